@@ -1,0 +1,30 @@
+//! # armo-core
+//!
+//! The pure-Rust core of armo: an articulated mouse body model, forward kinematics and linear
+//! blend skinning with hand-derived reverse-mode gradients, and model files (glTF 2.0).
+//! No Python here; `armo-py` wraps this crate for the `armo` package.
+//!
+//! The body model (see `../shared/ARCHITECTURE.md` of the project for the whole method):
+//!
+//! ```text
+//! G_j  = Π_{i ∈ A(j)} [ exp(θ_i) exp(θ*_i) | α_i J*_i ; 0 0 0 1 ]     (A(j): root … j)
+//! G*_j = Π_{i ∈ A(j)} [ exp(θ*_i)          | J*_i     ; 0 0 0 1 ]
+//! M'_i = Σ_j W_ij G_j (G*_j)^{-1} [M*_i; 1]        M_i = σ M'_i + γ
+//! P_k  = mean of M_i over i ∈ V_k
+//! ```
+//!
+#![warn(missing_docs)]
+
+pub mod body_model;
+
+pub mod error;
+pub mod gltf_io;
+pub mod kinematics;
+pub mod params;
+pub mod pose;
+pub mod rotation;
+pub mod skinning;
+
+pub use body_model::{BodyModel, BodyModelParts, Keypoint, KeypointSource, VertexInfluences};
+pub use error::{ArmoError, Result};
+pub use params::Params;
