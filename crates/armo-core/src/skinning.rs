@@ -1,0 +1,1 @@
+//! skinning (work in progress).
