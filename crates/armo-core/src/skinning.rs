@@ -1,1 +1,140 @@
-//! skinning (work in progress).
+//! Linear blend skinning, joints and keypoints of one frame, and their reverse-mode gradients.
+//!
+//! ```text
+//! M_i = σ Σ_j W_ij (RA_j M*_i + tA_j) + γ        J_j = σ tG_j + γ
+//! P_k = σ Σ_j (RA_j c_kj + tA_j w_kj) + γ        (c, w: the keypoint blend of the model)
+//! ```
+//!
+//! The reverse pass never needs the posed vertices: with `S_j = Σ_i W_ij ∂M_i M*_iᵀ` and
+//! `s_j = Σ_i W_ij ∂M_i` (plus the keypoints' `∂P_k c_kjᵀ` and `w_kj ∂P_k`),
+//!
+//! ```text
+//! ∂RA_j = σ S_j    ∂tA_j = σ s_j    ∂σ = Σ_j ⟨RA_j, S_j⟩ + tA_j·s_j + Σ_j ∂J_j·tG_j
+//! ∂γ = Σ_i ∂M_i + Σ_j ∂J_j + Σ_k ∂P_k    ∂tG_j = σ ∂J_j
+//! ```
+
+use crate::body_model::BodyModel;
+use crate::kinematics::{JointCotangents, JointTransforms};
+use nalgebra::{Matrix3, Vector3};
+
+/// Poses the rest mesh with the joints' transforms (linear blend skinning).
+///
+/// # Shapes
+/// - `out`: `(N, 3)` flat, vertices in metres, world frame
+pub fn skin_vertices(
+    model: &BodyModel,
+    transforms: &JointTransforms,
+    scale: f64,
+    translation: &Vector3<f64>,
+    out: &mut [f64],
+) {
+    debug_assert_eq!(out.len(), model.n_vertices() * 3);
+    for ((rest, influences), o) in model.rest_vertices().iter().zip(model.skin()).zip(out.chunks_exact_mut(3)) {
+        let mut v = Vector3::zeros();
+        for (j, w) in influences.iter() {
+            v += (transforms.skin_rotations[j] * rest + transforms.skin_translations[j]) * w;
+        }
+        let v = v * scale + translation;
+        o.copy_from_slice(v.as_slice());
+    }
+}
+
+/// Joint positions: `(J, 3)` flat, metres, world frame.
+pub fn joint_positions(transforms: &JointTransforms, scale: f64, translation: &Vector3<f64>, out: &mut [f64]) {
+    for (tg, o) in transforms.world_translations.iter().zip(out.chunks_exact_mut(3)) {
+        o.copy_from_slice((tg * scale + translation).as_slice());
+    }
+}
+
+/// Keypoints, without skinning the whole mesh: `(K, 3)` flat, metres, world frame.
+pub fn keypoint_positions(
+    model: &BodyModel,
+    transforms: &JointTransforms,
+    scale: f64,
+    translation: &Vector3<f64>,
+    out: &mut [f64],
+) {
+    for (blend, o) in model.keypoint_blends().iter().zip(out.chunks_exact_mut(3)) {
+        let mut p = Vector3::zeros();
+        for (j, c, w) in &blend.terms {
+            p += transforms.skin_rotations[*j] * c + transforms.skin_translations[*j] * *w;
+        }
+        o.copy_from_slice((p * scale + translation).as_slice());
+    }
+}
+
+/// Sums `S_j`, `s_j` of the module docs over the model's vertices and keypoints.
+#[derive(Clone, Debug)]
+pub struct SkinCotangentSums {
+    /// `S_j`, `(J,)`.
+    pub rotation_sums: Vec<Matrix3<f64>>,
+    /// `s_j`, `(J,)`.
+    pub translation_sums: Vec<Vector3<f64>>,
+    /// `∂γ` so far.
+    pub d_translation: Vector3<f64>,
+}
+
+impl SkinCotangentSums {
+    /// Zero sums for `n_joints` joints.
+    pub fn zeros(n_joints: usize) -> Self {
+        Self {
+            rotation_sums: vec![Matrix3::zeros(); n_joints],
+            translation_sums: vec![Vector3::zeros(); n_joints],
+            d_translation: Vector3::zeros(),
+        }
+    }
+
+    /// Adds the vertex cotangents `d_vertices`: `(N, 3)` flat, `∂L/∂M`.
+    pub fn add_vertices(&mut self, model: &BodyModel, d_vertices: &[f64]) {
+        for ((rest, influences), d) in model.rest_vertices().iter().zip(model.skin()).zip(d_vertices.chunks_exact(3)) {
+            let d = Vector3::new(d[0], d[1], d[2]);
+            self.d_translation += d;
+            for (j, w) in influences.iter() {
+                let dw = d * w;
+                self.rotation_sums[j] += dw * rest.transpose();
+                self.translation_sums[j] += dw;
+            }
+        }
+    }
+
+    /// Adds the keypoint cotangents `d_keypoints`: `(K, 3)` flat, `∂L/∂P`.
+    pub fn add_keypoints(&mut self, model: &BodyModel, d_keypoints: &[f64]) {
+        for (blend, d) in model.keypoint_blends().iter().zip(d_keypoints.chunks_exact(3)) {
+            let d = Vector3::new(d[0], d[1], d[2]);
+            self.d_translation += d;
+            for (j, c, w) in &blend.terms {
+                self.rotation_sums[*j] += d * c.transpose();
+                self.translation_sums[*j] += d * *w;
+            }
+        }
+    }
+
+    /// Turns the sums (and joint cotangents `d_joints`, `(J, 3)` flat, if any) into cotangents
+    /// of the joint transforms, returning them with `(∂σ, ∂γ)`.
+    pub fn into_joint_cotangents(
+        self,
+        transforms: &JointTransforms,
+        scale: f64,
+        d_joints: Option<&[f64]>,
+    ) -> (JointCotangents, f64, Vector3<f64>) {
+        let mut d_scale = 0.0;
+        let mut d_translation = self.d_translation;
+        let n = self.rotation_sums.len();
+        let mut out = JointCotangents::zeros(n);
+        for j in 0..n {
+            d_scale += transforms.skin_rotations[j].component_mul(&self.rotation_sums[j]).sum()
+                + transforms.skin_translations[j].dot(&self.translation_sums[j]);
+            out.skin_rotations[j] = self.rotation_sums[j] * scale;
+            out.skin_translations[j] = self.translation_sums[j] * scale;
+        }
+        if let Some(d_joints) = d_joints {
+            for (j, d) in d_joints.chunks_exact(3).enumerate() {
+                let d = Vector3::new(d[0], d[1], d[2]);
+                d_scale += d.dot(&transforms.world_translations[j]);
+                d_translation += d;
+                out.world_translations[j] = d * scale;
+            }
+        }
+        (out, d_scale, d_translation)
+    }
+}
