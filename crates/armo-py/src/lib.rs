@@ -1,1 +1,17 @@
-//! Python bindings (work in progress).
+//! Python bindings of armo-core: array conversion, error mapping and releasing the GIL around
+//! heavy work. The module is `armo._native`; users import `armo`, never this.
+
+mod arrays;
+mod error;
+mod model;
+mod threads;
+
+use pyo3::prelude::*;
+
+/// The native module.
+#[pymodule]
+fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<model::Model>()?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}

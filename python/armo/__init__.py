@@ -1,0 +1,38 @@
+"""armo: articulated mesh reconstruction of laboratory mice from multi-camera video.
+
+The public API::
+
+    import armo
+    model = armo.BodyModel.load()             # the default mouse
+    params = model.rest_params(n_frames=10)   # armo.Params
+    vertices, joints, keypoints = model.pose(params)
+
+``import armo`` stays light: heavy optional modules (plots, cameras) import their own
+dependencies when used.
+"""
+
+from armo.body_model import BodyModel, KeypointDefinition, PosedModel
+from armo.errors import (
+    ArmoError,
+    InvalidModelError,
+    InvalidValueError,
+    ModelFileError,
+    ModelNotFoundError,
+    ShapeError,
+)
+from armo.params import Params
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "ArmoError",
+    "BodyModel",
+    "InvalidModelError",
+    "InvalidValueError",
+    "KeypointDefinition",
+    "ModelFileError",
+    "ModelNotFoundError",
+    "Params",
+    "PosedModel",
+    "ShapeError",
+]

@@ -1,0 +1,102 @@
+"""Pictures of posed meshes (matplotlib, imported here and only here)."""
+
+from __future__ import annotations
+
+import os
+from typing import Iterable, Optional, Sequence, Union
+
+import numpy as np
+
+__all__ = ["VIEWS", "draw_mesh", "render_views"]
+
+#: Camera directions as (elevation, azimuth) in degrees, for matplotlib's 3D axes; the model
+#: frame has +x towards the nose, +y to the animal's left, +z up.
+VIEWS = {"side": (0.0, -90.0), "top": (90.0, -90.0), "front": (0.0, 0.0), "oblique": (25.0, -60.0)}
+
+_LIGHT_DIRECTION = np.array([0.4, -0.5, 0.77])
+
+
+def _shade(triangles: np.ndarray, base_rgb: Sequence[float]) -> np.ndarray:
+    """Lambert shading of (F, 3, 3) triangles: (F, 4) RGBA."""
+    normals = np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0])
+    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+    light = _LIGHT_DIRECTION / np.linalg.norm(_LIGHT_DIRECTION)
+    intensity = 0.35 + 0.65 * np.clip(normals @ light, 0.0, 1.0)
+    rgb = np.clip(np.asarray(base_rgb)[None, :] * intensity[:, None], 0.0, 1.0)
+    return np.concatenate([rgb, np.ones((len(rgb), 1))], axis=1)
+
+
+def draw_mesh(
+    ax: "object",
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    *,
+    view: str = "oblique",
+    color: Sequence[float] = (0.72, 0.62, 0.55),
+    joints: Optional[np.ndarray] = None,
+    keypoints: Optional[np.ndarray] = None,
+    limits_m: Optional[tuple[np.ndarray, np.ndarray]] = None,
+) -> None:
+    """Draws one mesh on a matplotlib 3D axis.
+
+    Args:
+        vertices: (N, 3) float64, metres.
+        faces: (F, 3) int.
+        joints: optional (J, 3) metres, drawn as dots.
+        keypoints: optional (K, 3) metres, drawn as crosses.
+        limits_m: optional (lower, upper) corners of the box to show, metres.
+    """
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    mm = 1e3
+    triangles = vertices[faces] * mm
+    collection = Poly3DCollection(triangles, facecolors=_shade(triangles, color), edgecolors="none")
+    ax.add_collection3d(collection)
+    if joints is not None:
+        ax.scatter(*(joints * mm).T, s=6, c="tab:blue", depthshade=False)
+    if keypoints is not None:
+        ax.scatter(*(keypoints * mm).T, s=18, c="tab:red", marker="x", depthshade=False)
+    lower, upper = limits_m if limits_m is not None else (vertices.min(axis=0), vertices.max(axis=0))
+    centre = (lower + upper) / 2 * mm
+    half = float(np.max(upper - lower)) / 2 * mm * 1.05
+    ax.set_xlim(centre[0] - half, centre[0] + half)
+    ax.set_ylim(centre[1] - half, centre[1] + half)
+    ax.set_zlim(centre[2] - half, centre[2] + half)
+    ax.set_box_aspect((1, 1, 1))
+    elevation, azimuth = VIEWS[view]
+    ax.view_init(elev=elevation, azim=azimuth)
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.set_zlabel("z (mm)")
+    if view in ("side", "top", "front"):
+        ax.set_proj_type("ortho")
+
+
+def render_views(
+    path: Union[str, "os.PathLike[str]"],
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    *,
+    title: str = "",
+    views: Iterable[str] = ("side", "top", "front", "oblique"),
+    joints: Optional[np.ndarray] = None,
+    keypoints: Optional[np.ndarray] = None,
+    dpi: int = 110,
+) -> None:
+    """Writes a PNG with one panel per view of a posed mesh ((N, 3) metres)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    views = list(views)
+    fig = plt.figure(figsize=(4.2 * len(views), 4.4))
+    for i, view in enumerate(views):
+        ax = fig.add_subplot(1, len(views), i + 1, projection="3d")
+        draw_mesh(ax, vertices, faces, view=view, joints=joints, keypoints=keypoints)
+        ax.set_title(view)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
