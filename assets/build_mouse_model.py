@@ -220,22 +220,22 @@ def body_primitives():
     """All primitives, trunk first (the order of the smooth unions)."""
     P = []
     # trunk, along the spine ("spine" = weights from the spine chain, see spine_weights)
-    P.append(ellipsoid("rump", "spine", 4.0, (3.0, 0, 1.5), (16.0, 13.5, 11.0)))
-    P.append(ellipsoid("abdomen", "spine", 5.0, (18.0, 0, 1.0), (15.0, 13.0, 10.8)))
-    P.append(ellipsoid("chest", "spine", 5.0, (33.0, 0, 1.5), (14.0, 11.0, 9.5)))
-    P.append(ellipsoid("neck", "spine", 4.0, (47.0, 0, 3.0), (10.0, 8.8, 8.0)))
-    cranium = ellipsoid("cranium", "head", 3.0, (58.0, 0, 5.0), (9.5, 8.0, 7.2))
-    snout = capsule("snout", "head", 3.0, SNOUT_BASE_MM, NOSE_TIP_MM - (1.6, 0, 0), 6.0, 1.6)
+    P.append(ellipsoid("rump", "spine", 4.0, (3.0, 0, 0.5), (16.0, 13.5, 11.5)))
+    P.append(ellipsoid("abdomen", "spine", 5.0, (18.0, 0, 0.0), (15.0, 13.5, 12.0)))
+    P.append(ellipsoid("chest", "spine", 5.0, (33.0, 0, 0.5), (14.0, 10.5, 10.0)))
+    P.append(ellipsoid("neck", "spine", 4.0, (46.5, 0, 2.5), (10.0, 8.3, 7.8)))
+    cranium = ellipsoid("cranium", "head", 3.0, (58.0, 0, 4.5), (9.5, 8.0, 7.0))
+    snout = capsule("snout", "head", 3.0, SNOUT_BASE_MM, NOSE_TIP_MM - (1.9, 0, 0), 6.0, 1.9)
     P += [cranium, snout]
-    # eyes: spheres set 0.55 mm inside the head surface so that they bulge ~1.1 mm
+    # eyes: spheres set 0.4 mm inside the head surface so that they bulge ~1.6 mm
     for s, sy in SIDES:
         surf = surface_point_along([cranium, snout], (65.0, 0.0, 7.0), (0.0, sy, 0.35))
-        centre = surf - 0.55 * np.array([0.0, sy, 0.35]) / np.linalg.norm([0.0, 1.0, 0.35])
-        P.append(ellipsoid(f"eye_{s}", "head", 0.5, centre, (1.7, 1.7, 1.7)))
+        centre = surf - 0.4 * np.array([0.0, sy, 0.35]) / np.linalg.norm([0.0, 1.0, 0.35])
+        P.append(ellipsoid(f"eye_{s}", "head", 0.4, centre, (2.0, 2.0, 2.0)))
     # ears: round thin discs, facing forward-lateral, standing above and behind the eyes
     for s, sy in SIDES:
-        rot = frame_from_normal((1.0, 0.75 * sy, -0.1))
-        P.append(ellipsoid(f"ear_{s}", "head", 1.2, (55.5, 7.8 * sy, 13.0), (0.85, 5.0, 5.6), rot))
+        rot = frame_from_normal((1.0, 0.6 * sy, 0.0))
+        P.append(ellipsoid(f"ear_{s}", "head", 1.2, (55.5, 8.3 * sy, 13.5), (0.9, 5.8, 6.3), rot))
     # forelimbs
     for s, sy in SIDES:
         sc, sh, el, wr = (pos(f"{n}_{s}") for n in ("scapula", "shoulder", "elbow", "wrist"))
@@ -246,7 +246,7 @@ def body_primitives():
     # hindlimbs
     for s, sy in SIDES:
         hp, kn, an, ft = (pos(f"{n}_{s}") for n in ("hip", "knee", "ankle", "foot"))
-        P.append(capsule(f"thigh_{s}", f"hip_{s}", 3.0, hp, kn, 5.2, 3.2))
+        P.append(capsule(f"thigh_{s}", f"hip_{s}", 3.0, hp, kn, 6.0, 3.4))
         P.append(capsule(f"shank_{s}", f"knee_{s}", 1.0, kn, an, 2.6, 1.45))
         P.append(capsule(f"metatarsus_{s}", f"ankle_{s}", 0.6, an - (1.2, 0, 0.2), ft, 1.45, 1.35))
         P.append(capsule(f"toes_{s}", f"foot_{s}", 0.6, ft, toe_tip_mm(sy), 1.3, 1.0))
@@ -732,7 +732,7 @@ def dof_table():
         a2 = mirrored(-0.5, 0.5)
         put(f"wrist_{s}", [-1.0, -1.0, a2[0]], [1.0, 0.8, a2[1]])  # 0: pronation/supination
         a2 = mirrored(-0.5, 0.8)
-        put(f"hip_{s}", [-0.7, -1.1, a2[0]], [0.7, 1.1, a2[1]])  # 1: flexion (-)
+        put(f"hip_{s}", [-0.7, -1.1, a2[0]], [0.7, 0.9, a2[1]])  # 1: flexion (-)
         put(f"knee_{s}", [0, -1.6, 0], [0, 0.8, 0])  # hinge: extension (-) / flexion (+)
         a2 = mirrored(-0.4, 0.4)
         put(f"ankle_{s}", [0, -1.2, a2[0]], [0, 1.2, a2[1]])
