@@ -17,6 +17,7 @@
 
 pub mod body_model;
 
+pub mod default_model;
 pub mod error;
 pub mod gltf_io;
 pub mod kinematics;
