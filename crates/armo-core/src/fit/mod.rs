@@ -1,0 +1,439 @@
+//! Fitting shape and pose to a session: the two-stage, two-phase procedure of ArMo.
+//!
+//! 1. **Initialisation** ([`init`]): keypoints are triangulated per frame and the model's rest
+//!    keypoints aligned to them (a similarity), giving per-frame root rotation and translation
+//!    and a first overall scale (the median over frames).
+//! 2. **Shape** on a random, non-contiguous subset of frames with λ_time = 0: phase 1 moves σ, γ
+//!    and the root rotations; phase 2 everything but σ (bone scales, all rotations, γ).
+//! 3. **Pose**, shape fixed, batch by batch of contiguous frames: phase 1 moves γ and the root
+//!    rotations, phase 2 γ and all rotations. Batches are independent given the shape (a pure
+//!    function of model, shape, cameras, the batch's observations and the options), so they run
+//!    in parallel. Each batch is warm-started (root from the initialisation, other joints from
+//!    the mean pose of the shape stage) and extended by `batch_overlap` frames on each side;
+//!    neighbouring batches are joined by a linear cross-fade over their common frames, so no
+//!    seam shows at the boundary.
+//!
+//! Every random choice comes from `seed`; with rayon's deterministic collection order the result
+//! is identical for any number of threads.
+
+pub mod init;
+pub mod layout;
+pub mod phase;
+
+use crate::body_model::BodyModel;
+use crate::camera::Camera;
+use crate::error::{ArmoError, Result};
+use crate::objective::{FrameData, FrameTerms, Objective, ObjectiveWeights};
+use crate::params::Params;
+use crate::triangulation::{triangulate_frames, TriangulationOptions};
+use layout::{LearningRates, VariableKind};
+use nalgebra::Vector3;
+use phase::{run_phase, IterationRecord, PhaseLimits};
+use rayon::prelude::*;
+
+/// Every setting of [`fit`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct FitOptions {
+    /// The weights λ and the Geman–McClure scale (λ_time is ignored in the shape stage).
+    pub weights: ObjectiveWeights,
+    /// Adam learning rates per kind of variable.
+    pub learning_rates: LearningRates,
+    /// Limits of the shape stage's phases 1 and 2.
+    pub shape_phases: [PhaseLimits; 2],
+    /// Limits of the pose stage's phases 1 and 2 (per batch).
+    pub pose_phases: [PhaseLimits; 2],
+    /// Frames in the random subset of the shape stage.
+    pub shape_frames: usize,
+    /// Contiguous frames per pose batch.
+    pub batch_size: usize,
+    /// Frames added on each side of a batch and cross-faded with the neighbour.
+    pub batch_overlap: usize,
+    /// Triangulation used by the initialisation.
+    pub triangulation: TriangulationOptions,
+    /// Seed of every random choice.
+    pub seed: u64,
+}
+
+impl Default for FitOptions {
+    fn default() -> Self {
+        let phase = |max_iterations| PhaseLimits { max_iterations, relative_tolerance: 1e-4, window: 20, nearest_refresh_every: 10 };
+        Self {
+            weights: ObjectiveWeights::default(),
+            learning_rates: LearningRates::default(),
+            shape_phases: [phase(150), phase(300)],
+            pose_phases: [phase(60), phase(200)],
+            shape_frames: 50,
+            batch_size: 300,
+            batch_overlap: 10,
+            triangulation: TriangulationOptions::default(),
+            seed: 0,
+        }
+    }
+}
+
+impl FitOptions {
+    /// Checks the options.
+    pub fn validate(&self) -> Result<()> {
+        self.weights.validate()?;
+        self.triangulation.validate()?;
+        if self.batch_size == 0 {
+            return Err(ArmoError::Value("batch_size must be at least 1".into()));
+        }
+        if self.shape_frames == 0 {
+            return Err(ArmoError::Value("shape_frames must be at least 1".into()));
+        }
+        let lr = &self.learning_rates;
+        for (name, v) in [
+            ("scale", lr.scale),
+            ("bone_scales", lr.bone_scales),
+            ("translations_m", lr.translations_m),
+            ("root_rotation_rad", lr.root_rotation_rad),
+            ("joint_rotations_rad", lr.joint_rotations_rad),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(ArmoError::Value(format!("learning rate {name} is {v}; it must be finite and >= 0")));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Which part of the fit a history entry belongs to.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StageHistory {
+    /// `"shape"` or `"pose"`.
+    pub stage: &'static str,
+    /// Batch index (0 for the shape stage).
+    pub batch: usize,
+    /// Phase 1 or 2.
+    pub phase: usize,
+    /// The loss per iteration.
+    pub iterations: Vec<IterationRecord>,
+}
+
+/// The outcome of [`fit`].
+#[derive(Clone, Debug)]
+pub struct FitResult {
+    /// Fitted parameters of every frame (shape shared).
+    pub params: Params,
+    /// Frames of the shape stage's subset, sorted.
+    pub shape_frames: Vec<usize>,
+    /// Loss histories of every phase of every stage and batch.
+    pub history: Vec<StageHistory>,
+    /// Unweighted per-frame terms at the result, exact, `(T,)`.
+    pub frame_terms: Vec<FrameTerms>,
+    /// Unweighted temporal term per transition at the result, `(T−1,)`.
+    pub temporal: Vec<f64>,
+    /// Initial parameters from the data (before any optimisation).
+    pub initial: Params,
+}
+
+/// Progress events, for a progress bar.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Progress {
+    /// The shape stage finished.
+    ShapeDone,
+    /// A pose batch of this many frames finished.
+    BatchDone {
+        /// Frames the batch owns (its core, without the overlap).
+        frames: usize,
+    },
+}
+
+/// The observations of a session.
+#[derive(Clone, Copy, Debug)]
+pub struct Session<'a> {
+    /// `(T, C, K, 3)` flat: x px, y px, confidence.
+    pub keypoints_px: &'a [f64],
+    /// `(T,)` clouds, metres, world frame (empty where none).
+    pub points: &'a [Vec<Vector3<f64>>],
+}
+
+impl<'a> Session<'a> {
+    fn frame(&self, t: usize, per_frame: usize) -> FrameData<'a> {
+        FrameData { keypoints_px: &self.keypoints_px[t * per_frame..(t + 1) * per_frame], points: &self.points[t] }
+    }
+}
+
+/// Initial parameters from triangulated keypoints (see [`init`]): root per frame, σ the median.
+pub fn initial_params(model: &BodyModel, cameras: &[Camera], session: &Session<'_>, options: &FitOptions) -> Result<Params> {
+    let t_frames = session.points.len();
+    let k = model.n_keypoints();
+    let tri = triangulate_frames(cameras, session.keypoints_px, t_frames, k, &options.triangulation)?;
+    let rest = crate::pose::pose(model, &Params::rest(model.n_joints(), 1), crate::pose::PoseRequest::KEYPOINTS)?;
+    let source: Vec<Vector3<f64>> = rest.keypoints.chunks_exact(3).map(|c| Vector3::new(c[0], c[1], c[2])).collect();
+    let per_frame: Vec<Option<(Vector3<f64>, f64, Vector3<f64>)>> = (0..t_frames)
+        .into_par_iter()
+        .map(|t| {
+            let target: Vec<Vector3<f64>> = (0..k)
+                .map(|i| {
+                    let p = &tri.points[(t * k + i) * 3..(t * k + i) * 3 + 3];
+                    Vector3::new(p[0], p[1], p[2])
+                })
+                .collect();
+            let weights: Vec<f64> = target.iter().map(|p| if p.iter().all(|x| x.is_finite()) { 1.0 } else { 0.0 }).collect();
+            let target: Vec<Vector3<f64>> = target.iter().map(|p| if p.iter().all(|x| x.is_finite()) { *p } else { Vector3::zeros() }).collect();
+            init::align_trimmed(&source, &target, &weights).map(|s| init::root_params_from_similarity(model, &s))
+        })
+        .collect();
+    let valid: Vec<usize> = (0..t_frames).filter(|&t| per_frame[t].is_some()).collect();
+    if valid.is_empty() {
+        return Err(ArmoError::Value(
+            "no frame has 3 or more keypoints seen by 2 or more cameras; the fit cannot be initialised \
+             (check that the keypoint names match the model and that the cameras are calibrated)"
+                .into(),
+        ));
+    }
+    let mut scales: Vec<f64> = valid.iter().filter_map(|&t| per_frame[t].map(|p| p.1)).collect();
+    scales.sort_by(f64::total_cmp);
+    let mut params = Params::rest(model.n_joints(), t_frames);
+    params.scale = scales[scales.len() / 2];
+    for t in 0..t_frames {
+        // Frames that could not be aligned take the nearest aligned frame's root.
+        let source_frame = match valid.binary_search(&t) {
+            Ok(_) => t,
+            Err(i) => {
+                let after = valid.get(i).copied();
+                let before = i.checked_sub(1).map(|i| valid[i]);
+                match (before, after) {
+                    (Some(b), Some(a)) => if t - b <= a - t { b } else { a },
+                    (Some(b), None) => b,
+                    (None, Some(a)) => a,
+                    (None, None) => t,
+                }
+            }
+        };
+        if let Some((theta, _, gamma)) = per_frame[source_frame] {
+            params.rotvecs[t][0] = theta;
+            params.translations[t] = gamma;
+        }
+    }
+    Ok(params)
+}
+
+/// Picks `count` distinct frames of `0..n` at random (seeded), sorted.
+fn random_subset(n: usize, count: usize, seed: u64) -> Vec<usize> {
+    // SplitMix64: small, seedable, and the same everywhere.
+    let mut state = seed ^ 0x9E37_79B9_7F4A_7C15;
+    let mut next = move || {
+        state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    };
+    let mut frames: Vec<usize> = (0..n).collect();
+    let count = count.min(n);
+    for i in 0..count {
+        let j = i + (next() % (n - i) as u64) as usize;
+        frames.swap(i, j);
+    }
+    let mut subset = frames[..count].to_vec();
+    subset.sort_unstable();
+    subset
+}
+
+/// The contiguous batches `(core_start, core_end, extended_start, extended_end)`.
+fn batches(n_frames: usize, batch_size: usize, overlap: usize) -> Vec<(usize, usize, usize, usize)> {
+    (0..n_frames)
+        .step_by(batch_size)
+        .map(|s| {
+            let e = (s + batch_size).min(n_frames);
+            (s, e, s.saturating_sub(overlap), (e + overlap).min(n_frames))
+        })
+        .collect()
+}
+
+/// Fits shape and pose to a session. See the module docs for the procedure.
+///
+/// # Shapes
+/// - `cameras`: `(C,)`; `session.keypoints_px`: `(T, C, K, 3)`; `session.points`: `(T,)` clouds
+pub fn fit(
+    model: &BodyModel,
+    cameras: &[Camera],
+    session: &Session<'_>,
+    options: &FitOptions,
+    progress: &(dyn Fn(Progress) + Sync),
+) -> Result<FitResult> {
+    options.validate()?;
+    let t_frames = session.points.len();
+    let per_frame = cameras.len() * model.n_keypoints() * 3;
+    if t_frames == 0 {
+        return Err(ArmoError::Shape("the session has no frames".into()));
+    }
+    if session.keypoints_px.len() != t_frames * per_frame {
+        return Err(ArmoError::Shape(format!(
+            "keypoints have {} values; expected (T={t_frames}, C={}, K={}, 3) to match the {t_frames} point clouds",
+            session.keypoints_px.len(),
+            cameras.len(),
+            model.n_keypoints()
+        )));
+    }
+    let initial = initial_params(model, cameras, session, options)?;
+    let mut history = Vec::new();
+
+    // Shape stage.
+    let shape_frames = random_subset(t_frames, options.shape_frames, options.seed);
+    let shape_weights = ObjectiveWeights { temporal: 0.0, ..options.weights.clone() };
+    let frames: Vec<FrameData<'_>> = shape_frames.iter().map(|&t| session.frame(t, per_frame)).collect();
+    let objective = Objective::new(model, cameras, frames, shape_weights)?;
+    let mut shape = Params {
+        bone_scales: initial.bone_scales.clone(),
+        rotvecs: shape_frames.iter().map(|&t| initial.rotvecs[t].clone()).collect(),
+        translations: shape_frames.iter().map(|&t| initial.translations[t]).collect(),
+        scale: initial.scale,
+    };
+    use VariableKind::*;
+    let phase_kinds: [&[VariableKind]; 2] = [&[Scale, Translations, RootRotation], &[BoneScales, Translations, RootRotation, JointRotations]];
+    for (phase, kinds) in phase_kinds.iter().enumerate() {
+        let label = format!("the shape stage, phase {}", phase + 1);
+        let iterations = run_phase(model, &objective, &mut shape, kinds, &options.learning_rates, &options.shape_phases[phase], &label)?;
+        history.push(StageHistory { stage: "shape", batch: 0, phase: phase + 1, iterations });
+    }
+    progress(Progress::ShapeDone);
+    // The warm start of every non-root joint: the mean pose of the shape stage.
+    let mut mean_pose = vec![Vector3::zeros(); model.n_joints()];
+    for frame in &shape.rotvecs {
+        for (m, r) in mean_pose.iter_mut().zip(frame) {
+            *m += r / shape.rotvecs.len() as f64;
+        }
+    }
+
+    // Pose stage, batches in parallel.
+    let batch_ranges = batches(t_frames, options.batch_size, options.batch_overlap);
+    let pose_kinds: [&[VariableKind]; 2] = [&[Translations, RootRotation], &[Translations, RootRotation, JointRotations]];
+    let results: Vec<Result<(Params, Vec<StageHistory>)>> = batch_ranges
+        .par_iter()
+        .enumerate()
+        .map(|(b, &(core_start, core_end, start, end))| {
+            let frames: Vec<FrameData<'_>> = (start..end).map(|t| session.frame(t, per_frame)).collect();
+            let objective = Objective::new(model, cameras, frames, options.weights.clone())?;
+            let mut params = Params {
+                bone_scales: shape.bone_scales.clone(),
+                rotvecs: (start..end)
+                    .map(|t| {
+                        let mut r = mean_pose.clone();
+                        r[0] = initial.rotvecs[t][0];
+                        r
+                    })
+                    .collect(),
+                translations: (start..end).map(|t| initial.translations[t]).collect(),
+                scale: shape.scale,
+            };
+            let mut batch_history = Vec::new();
+            for (phase, kinds) in pose_kinds.iter().enumerate() {
+                let label = format!("pose batch {b} (frames {start}..{end}), phase {}", phase + 1);
+                let iterations =
+                    run_phase(model, &objective, &mut params, kinds, &options.learning_rates, &options.pose_phases[phase], &label)?;
+                batch_history.push(StageHistory { stage: "pose", batch: b, phase: phase + 1, iterations });
+            }
+            progress(Progress::BatchDone { frames: core_end - core_start });
+            Ok((params, batch_history))
+        })
+        .collect();
+    let mut fitted = Vec::with_capacity(results.len());
+    for r in results {
+        let (params, h) = r?;
+        history.extend(h);
+        fitted.push(params);
+    }
+    let params = join_batches(&batch_ranges, &fitted, &shape);
+
+    // Exact per-frame terms at the result.
+    let frames: Vec<FrameData<'_>> = (0..t_frames).map(|t| session.frame(t, per_frame)).collect();
+    let final_objective = Objective::new(model, cameras, frames, options.weights.clone())?;
+    let evaluation = final_objective.evaluate(&params)?;
+    Ok(FitResult {
+        params,
+        shape_frames,
+        history,
+        frame_terms: evaluation.frame_terms,
+        temporal: evaluation.temporal,
+        initial,
+    })
+}
+
+/// Joins the batches' solutions: each frame from the batch that owns it, cross-faded linearly
+/// with the neighbour over the frames both fitted.
+fn join_batches(ranges: &[(usize, usize, usize, usize)], fitted: &[Params], shape: &Params) -> Params {
+    let t_frames = ranges.last().map_or(0, |r| r.1);
+    let mut out = Params {
+        bone_scales: shape.bone_scales.clone(),
+        rotvecs: Vec::with_capacity(t_frames),
+        translations: Vec::with_capacity(t_frames),
+        scale: shape.scale,
+    };
+    for t in 0..t_frames {
+        // Batches whose extended range holds t, with their blend weights.
+        let mut rot = vec![Vector3::zeros(); shape.bone_scales.len()];
+        let mut trans = Vector3::zeros();
+        let mut total = 0.0;
+        for (b, &(core_start, core_end, start, end)) in ranges.iter().enumerate() {
+            if t < start || t >= end {
+                continue;
+            }
+            // Weight 1 inside the core, ramping to 0 across the overlap on either side.
+            let ramp = |d: f64, width: f64| if width <= 0.0 { 0.0 } else { (0.5 + d / width).clamp(0.0, 1.0) };
+            let width = 2.0 * (core_start - start).max(end - core_end) as f64;
+            let tf = t as f64 + 0.5;
+            let w = if t < core_start {
+                ramp(tf - core_start as f64, width)
+            } else if t >= core_end {
+                ramp(core_end as f64 - tf, width)
+            } else {
+                let left = if b > 0 { ramp(tf - core_start as f64, width) } else { 1.0 };
+                let right = if b + 1 < ranges.len() { ramp(core_end as f64 - tf, width) } else { 1.0 };
+                left.min(right)
+            };
+            if w <= 0.0 {
+                continue;
+            }
+            let local = t - start;
+            for (r, x) in rot.iter_mut().zip(&fitted[b].rotvecs[local]) {
+                *r += x * w;
+            }
+            trans += fitted[b].translations[local] * w;
+            total += w;
+        }
+        out.rotvecs.push(rot.iter().map(|r| r / total).collect());
+        out.translations.push(trans / total);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn random_subset_is_seeded_sorted_and_distinct() {
+        let a = random_subset(600, 50, 3);
+        assert_eq!(a, random_subset(600, 50, 3));
+        assert_ne!(a, random_subset(600, 50, 4));
+        assert!(a.windows(2).all(|w| w[0] < w[1]) && a.len() == 50);
+        assert_eq!(random_subset(5, 50, 1), vec![0, 1, 2, 3, 4]);
+    }
+
+    #[test]
+    fn batches_cover_every_frame_once_in_their_cores() {
+        let b = batches(650, 300, 10);
+        assert_eq!(b, vec![(0, 300, 0, 310), (300, 600, 290, 610), (600, 650, 590, 650)]);
+    }
+
+    #[test]
+    fn cross_fade_weights_sum_to_one_and_blend_linearly() {
+        let ranges = batches(40, 20, 4);
+        let mk = |v: f64, n: usize| Params {
+            bone_scales: vec![1.0],
+            rotvecs: vec![vec![Vector3::new(v, 0.0, 0.0)]; n],
+            translations: vec![Vector3::new(v, 0.0, 0.0); n],
+            scale: 1.0,
+        };
+        let fitted = vec![mk(0.0, 24), mk(1.0, 24)];
+        let joined = join_batches(&ranges, &fitted, &mk(0.0, 0));
+        let xs: Vec<f64> = joined.translations.iter().map(|t| t.x).collect();
+        assert!(xs[..16].iter().all(|&x| x == 0.0) && xs[24..].iter().all(|&x| x == 1.0), "{xs:?}");
+        assert!(xs[16..24].windows(2).all(|w| w[1] > w[0]), "{xs:?}");
+        assert!((xs[19] + xs[20] - 1.0).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,91 @@
+//! One phase of Adam over a set of variables, with early stopping and nearest-triangle reuse.
+
+use super::layout::{Layout, LearningRates, VariableKind};
+use crate::body_model::BodyModel;
+use crate::error::{ArmoError, Result};
+use crate::objective::{Evaluation, Objective};
+use crate::adam::Adam;
+use crate::params::Params;
+
+/// How long a phase runs.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PhaseLimits {
+    /// Most Adam iterations.
+    pub max_iterations: usize,
+    /// Stop when the loss fell by less than this fraction over `window` iterations.
+    pub relative_tolerance: f64,
+    /// Iterations over which the improvement is measured.
+    pub window: usize,
+    /// Recompute the exact nearest triangles every this many iterations (1: always).
+    pub nearest_refresh_every: usize,
+}
+
+/// The loss at one iteration of a phase.
+#[derive(Clone, Debug, PartialEq)]
+pub struct IterationRecord {
+    /// Iteration within the phase.
+    pub iteration: usize,
+    /// The total loss L.
+    pub value: f64,
+    /// Means over frames of the unweighted per-frame terms: keypoints, point cloud, rotvec bounds, rest pose.
+    pub frame_term_means: [f64; 4],
+    /// Unweighted L_time (mean over transitions) and L_α.
+    pub temporal: f64,
+    /// Unweighted L_α.
+    pub bone_scale_bounds: f64,
+}
+
+impl IterationRecord {
+    fn new(iteration: usize, e: &Evaluation) -> Self {
+        let t = e.frame_terms.len().max(1) as f64;
+        let mut means = [0.0; 4];
+        for f in &e.frame_terms {
+            means[0] += f.keypoints / t;
+            means[1] += f.point_cloud / t;
+            means[2] += f.rotvec_bounds / t;
+            means[3] += f.rest_pose / t;
+        }
+        let temporal = if e.temporal.is_empty() { 0.0 } else { e.temporal.iter().sum::<f64>() / e.temporal.len() as f64 };
+        Self { iteration, value: e.value, frame_term_means: means, temporal, bone_scale_bounds: e.bone_scale_bounds }
+    }
+}
+
+/// Runs Adam on the variables of `kinds`, starting from `params`; returns the history.
+/// `label` names the phase in the error raised if the loss stops being finite.
+pub fn run_phase(
+    model: &BodyModel,
+    objective: &Objective<'_>,
+    params: &mut Params,
+    kinds: &[VariableKind],
+    rates: &LearningRates,
+    limits: &PhaseLimits,
+    label: &str,
+) -> Result<Vec<IterationRecord>> {
+    let layout = Layout::new(model, params.n_frames(), kinds);
+    let mut history = Vec::new();
+    if layout.is_empty() || limits.max_iterations == 0 {
+        return Ok(history);
+    }
+    let mut adam = Adam::new(layout.learning_rates(rates));
+    let mut x = layout.pack(params);
+    let mut cache = objective.new_cache();
+    let refresh_every = limits.nearest_refresh_every.max(1);
+    for iteration in 0..limits.max_iterations {
+        let refresh = iteration % refresh_every == 0;
+        let evaluation = objective.evaluate_cached(params, &mut cache, refresh).map_err(|e| match e {
+            ArmoError::Value(m) => ArmoError::Value(format!("the fit diverged in {label} at iteration {iteration}: {m}")),
+            other => other,
+        })?;
+        history.push(IterationRecord::new(iteration, &evaluation));
+        if refresh && history.len() > limits.window {
+            let then = history[history.len() - 1 - limits.window].value;
+            if then - evaluation.value <= limits.relative_tolerance * then.abs() {
+                break;
+            }
+        }
+        let g = layout.pack(&evaluation.gradient);
+        adam.step(&mut x, &g);
+        layout.unpack(&x, params);
+    }
+    Ok(history)
+}
