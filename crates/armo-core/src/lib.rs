@@ -15,16 +15,22 @@
 //!
 #![warn(missing_docs)]
 
+pub mod adam;
 pub mod body_model;
+pub mod camera;
 
 pub mod default_model;
 pub mod error;
+pub mod fit;
 pub mod gltf_io;
 pub mod kinematics;
+pub mod objective;
 pub mod params;
+pub mod point_mesh;
 pub mod pose;
 pub mod rotation;
 pub mod skinning;
+pub mod triangulation;
 
 pub use body_model::{BodyModel, BodyModelParts, Keypoint, KeypointSource, VertexInfluences};
 pub use error::{ArmoError, Result};

@@ -1,0 +1,232 @@
+//! The objective's gradient agrees with central finite differences of its value, term by term
+//! and all together; missing data is handled; results do not depend on the thread count.
+
+mod common;
+
+use armo_core::camera::Camera;
+use armo_core::objective::{FrameData, Objective, ObjectiveWeights};
+use armo_core::pose::{pose, PoseRequest};
+use armo_core::{BodyModel, Params};
+use common::{random_model, random_vector, rng};
+use nalgebra::{Matrix3, Vector3};
+use rand::Rng;
+
+fn look_at(name: &str, position: Vector3<f64>, distortion: [f64; 8]) -> Camera {
+    let z = (-position).normalize();
+    let x = z.cross(&Vector3::z()).normalize();
+    let y = z.cross(&x);
+    let r = Matrix3::from_rows(&[x.transpose(), y.transpose(), z.transpose()]);
+    let k = Matrix3::new(400.0, 0.0, 320.0, 0.0, 410.0, 240.0, 0.0, 0.0, 1.0);
+    Camera::new(name, [640, 480], &k, distortion, &r, &(-(r * position))).expect("valid camera")
+}
+
+struct Problem {
+    model: BodyModel,
+    cameras: Vec<Camera>,
+    keypoints: Vec<Vec<f64>>,
+    points: Vec<Vec<Vector3<f64>>>,
+    params: Params,
+}
+
+fn problem(frames: usize, seed: u64) -> Problem {
+    let model = random_model(seed);
+    let mut r = rng(seed + 100);
+    let cameras = vec![
+        look_at("a", Vector3::new(0.4, 0.1, 0.2), [0.05, -0.01, 0.001, 0.0005, 0.0, 0.0, 0.0, 0.0]),
+        look_at("b", Vector3::new(-0.3, 0.35, 0.15), [0.0; 8]),
+        look_at("c", Vector3::new(0.05, -0.45, 0.3), [-0.02, 0.0, 0.0, 0.0, 0.001, 0.01, 0.0, 0.0]),
+    ];
+    let mut params = Params::rest(model.n_joints(), frames);
+    let groups: Vec<f64> = (0..3).map(|_| r.random_range(0.8..1.2)).collect();
+    for j in 0..model.n_joints() {
+        if let Some(g) = model.bone_groups()[j] {
+            params.bone_scales[j] = groups[g];
+        }
+    }
+    for t in 0..frames {
+        for j in 0..model.n_joints() {
+            params.rotvecs[t][j] = random_vector(&mut r, 0.6);
+        }
+        params.translations[t] = random_vector(&mut r, 0.02);
+    }
+    // One component out of its bounds, one group out of its bounds: the penalties are active.
+    params.rotvecs[0][3].y = 3.5;
+    params.scale = 1.05;
+    // Observations: the truth perturbed, with a missing view, a zero confidence and an outlier.
+    let truth = pose(&model, &params, PoseRequest::ALL).expect("valid");
+    let k = model.n_keypoints();
+    let mut keypoints = Vec::new();
+    for t in 0..frames {
+        let mut frame = Vec::new();
+        for (c, cam) in cameras.iter().enumerate() {
+            for i in 0..k {
+                let p = &truth.keypoints[(t * k + i) * 3..(t * k + i) * 3 + 3];
+                let px = cam.project(&Vector3::new(p[0], p[1], p[2])).expect("in front");
+                let noise = random_vector(&mut r, 8.0);
+                let mut obs = [px.x + noise.x, px.y + noise.y, r.random_range(0.5..1.0)];
+                if c == 1 && i == 0 {
+                    obs = [f64::NAN, f64::NAN, 0.0];
+                }
+                if c == 2 && i == 1 {
+                    obs[2] = 0.0;
+                }
+                if c == 0 && i == 2 {
+                    obs[0] += 150.0; // gross outlier: the robust function saturates
+                }
+                frame.extend_from_slice(&obs);
+            }
+        }
+        keypoints.push(frame);
+    }
+    let n = model.n_vertices();
+    let mut points = Vec::new();
+    for t in 0..frames {
+        let cloud: Vec<Vector3<f64>> = (0..25)
+            .map(|_| {
+                let i = r.random_range(0..n);
+                let v = &truth.vertices[(t * n + i) * 3..(t * n + i) * 3 + 3];
+                Vector3::new(v[0], v[1], v[2]) + random_vector(&mut r, 0.01)
+            })
+            .collect();
+        points.push(if t == 1 { Vec::new() } else { cloud }); // frame 1 has an empty cloud
+    }
+    // Perturb the parameters away from the truth.
+    for t in 0..frames {
+        for j in 0..model.n_joints() {
+            params.rotvecs[t][j] += random_vector(&mut r, 0.05);
+        }
+    }
+    Problem { model, cameras, keypoints, points, params }
+}
+
+fn weights() -> ObjectiveWeights {
+    ObjectiveWeights {
+        keypoints: 1.0,
+        point_cloud: 2e4,
+        temporal: 3.0,
+        bone_scale_bounds: 50.0,
+        rotvec_bounds: 7.0,
+        rest_pose: 0.3,
+        geman_mcclure_scale_px: 20.0,
+    }
+}
+
+fn objective<'a>(p: &'a Problem, w: ObjectiveWeights) -> Objective<'a> {
+    let frames = p.keypoints.iter().zip(&p.points).map(|(k, x)| FrameData { keypoints_px: k, points: x }).collect();
+    Objective::new(&p.model, &p.cameras, frames, w).expect("valid objective")
+}
+
+fn check_gradient(p: &Problem, w: ObjectiveWeights, label: &str) {
+    let obj = objective(p, w);
+    let e = obj.evaluate(&p.params).expect("evaluates");
+    let h = 1e-6;
+    let value = |q: &Params| obj.evaluate(q).expect("evaluates").value;
+    let central = |f: &dyn Fn(&mut Params, f64)| {
+        let mut a = p.params.clone();
+        f(&mut a, h);
+        let mut b = p.params.clone();
+        f(&mut b, -h);
+        (value(&a) - value(&b)) / (2.0 * h)
+    };
+    let check = |fd: f64, an: f64, what: String| {
+        let err = (fd - an).abs() / (1e-6 + fd.abs().max(an.abs()));
+        assert!(err < 1e-6 || (fd - an).abs() < 1e-8, "{label}: {what}: fd {fd} vs analytic {an} (rel {err})");
+    };
+    for t in 0..p.params.n_frames() {
+        for j in 0..p.model.n_joints() {
+            for c in 0..3 {
+                let fd = central(&|q: &mut Params, e| q.rotvecs[t][j][c] += e);
+                check(fd, e.gradient.rotvecs[t][j][c], format!("rotvec t={t} j={j} c={c}"));
+            }
+        }
+        for c in 0..3 {
+            let fd = central(&|q: &mut Params, e| q.translations[t][c] += e);
+            check(fd, e.gradient.translations[t][c], format!("translation t={t} c={c}"));
+        }
+    }
+    for j in 0..p.model.n_joints() {
+        let g = p.model.bone_groups()[j];
+        let fd = central(&|q: &mut Params, e| {
+            for i in 0..q.bone_scales.len() {
+                if g.is_some() && p.model.bone_groups()[i] == g {
+                    q.bone_scales[i] += e;
+                }
+            }
+        });
+        check(fd, e.gradient.bone_scales[j], format!("bone scale j={j}"));
+    }
+    let fd = central(&|q: &mut Params, e| q.scale += e);
+    check(fd, e.gradient.scale, "scale".into());
+}
+
+#[test]
+fn objective_gradient_matches_finite_differences_for_each_term_and_all_together() {
+    let p = problem(3, 1);
+    let zero = ObjectiveWeights {
+        keypoints: 0.0,
+        point_cloud: 0.0,
+        temporal: 0.0,
+        bone_scale_bounds: 0.0,
+        rotvec_bounds: 0.0,
+        rest_pose: 0.0,
+        geman_mcclure_scale_px: 20.0,
+    };
+    check_gradient(&p, ObjectiveWeights { keypoints: 1.0, ..zero.clone() }, "keypoints");
+    check_gradient(&p, ObjectiveWeights { point_cloud: 1e4, ..zero.clone() }, "point cloud");
+    check_gradient(&p, ObjectiveWeights { temporal: 2.0, ..zero.clone() }, "temporal");
+    check_gradient(&p, ObjectiveWeights { rotvec_bounds: 3.0, rest_pose: 0.7, ..zero.clone() }, "rotvec penalties");
+    check_gradient(&p, weights(), "all terms");
+}
+
+#[test]
+fn bone_scale_bound_penalty_and_its_gradient_are_per_group() {
+    let mut p = problem(2, 2);
+    for j in 0..p.model.n_joints() {
+        if p.model.bone_groups()[j] == Some(1) {
+            p.params.bone_scales[j] = 2.3; // above the upper bound 2.0
+        }
+    }
+    let w = ObjectiveWeights { bone_scale_bounds: 10.0, ..weights() };
+    let e = objective(&p, w.clone()).evaluate(&p.params).expect("evaluates");
+    assert!((e.bone_scale_bounds - 0.3).abs() < 1e-12, "one group 0.3 above its bound: {}", e.bone_scale_bounds);
+    check_gradient(&p, w, "bone scale bounds");
+}
+
+#[test]
+fn per_frame_terms_report_missing_data_as_zero_not_errors() {
+    let p = problem(3, 3);
+    let e = objective(&p, weights()).evaluate(&p.params).expect("evaluates");
+    assert_eq!(e.frame_terms[1].point_cloud, 0.0, "frame 1 has an empty cloud");
+    assert!(e.frame_terms[0].point_cloud > 0.0 && e.frame_terms[0].keypoints > 0.0);
+    assert_eq!(e.temporal.len(), 2);
+    // A camera that sees nothing at all: every observation missing.
+    let mut q = problem(2, 4);
+    for frame in &mut q.keypoints {
+        for v in frame.iter_mut() {
+            *v = f64::NAN;
+        }
+    }
+    let e = objective(&q, weights()).evaluate(&q.params).expect("evaluates");
+    assert!(e.frame_terms.iter().all(|f| f.keypoints == 0.0));
+}
+
+#[test]
+fn objective_is_identical_on_one_and_two_threads() {
+    let p = problem(6, 5);
+    let obj = objective(&p, weights());
+    let run = |n| {
+        rayon::ThreadPoolBuilder::new().num_threads(n).build().expect("pool").install(|| obj.evaluate(&p.params).expect("ok"))
+    };
+    let (a, b) = (run(1), run(2));
+    assert_eq!(a.value, b.value);
+    assert_eq!(a.gradient, b.gradient);
+}
+
+#[test]
+fn observations_of_the_wrong_shape_are_errors_naming_the_frame() {
+    let p = problem(2, 6);
+    let short = vec![0.0; 5];
+    let frames = vec![FrameData { keypoints_px: &p.keypoints[0], points: &p.points[0] }, FrameData { keypoints_px: &short, points: &[] }];
+    let err = Objective::new(&p.model, &p.cameras, frames, weights()).err().expect("must fail");
+    assert!(err.to_string().contains("frame 1"), "{err}");
+}
