@@ -664,6 +664,36 @@ fn written_glb_is_valid_gltf_with_padded_chunks_and_position_bounds() {
     assert_eq!(doc["nodes"][0]["children"], json!([1]));
 }
 
+#[test]
+fn written_node_transforms_times_ibms_are_identity_so_viewers_show_the_rest_mesh() {
+    let model = BodyModel::default_mouse().expect("default mouse loads");
+    let bytes = to_glb_bytes(&model).expect("writes");
+    let gltf = gltf::Gltf::from_slice(&bytes).expect("valid");
+    let blob = gltf.blob.clone().expect("BIN chunk");
+    let skin = gltf.skins().next().expect("skin");
+    let ibms: Vec<[[f32; 4]; 4]> = skin
+        .reader(|_| Some(&blob[..]))
+        .read_inverse_bind_matrices()
+        .expect("IBMs")
+        .collect();
+    // Global transform of each joint node from the hierarchy (parents come first).
+    let n = model.n_joints();
+    let mut global = vec![nalgebra::Matrix4::<f64>::identity(); n];
+    for node in gltf.nodes().take(n) {
+        let local = nalgebra::Matrix4::from(node.transform().matrix()).cast::<f64>();
+        let j = node.index();
+        global[j] = match model.parents()[j] {
+            None => local,
+            Some(p) => global[p] * local,
+        };
+    }
+    for j in 0..n {
+        let ibm = nalgebra::Matrix4::from(ibms[j]).cast::<f64>();
+        let product = global[j] * ibm;
+        assert!((product - nalgebra::Matrix4::identity()).abs().max() < 1e-5, "joint {j}: {product}");
+    }
+}
+
 // ---------------------------------------------------------------------------------------
 // Keypoint files and posing
 

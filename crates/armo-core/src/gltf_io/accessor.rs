@@ -7,6 +7,10 @@ use super::FileContext;
 use crate::error::Result;
 use gltf::accessor::{DataType, Dimensions};
 
+/// Most elements of an accessor without a buffer view (its values are zeros, so its count is
+/// not bounded by any buffer).
+const MAX_BUFFERLESS_ELEMENTS: usize = 1 << 24;
+
 /// The values of one accessor, `count × components`, row-major (element by element).
 pub(crate) struct AccessorValues {
     /// Number of components per element (1 for SCALAR, 3 for VEC3, 16 for MAT4, ...).
@@ -164,7 +168,16 @@ pub(crate) fn read_accessor(
     let normalized = accessor.normalized();
     let element_bytes = data_type.size() * components;
     let mut values = match accessor.view() {
-        None => vec![0.0; count.checked_mul(components).ok_or_else(|| ctx.error(format!("{what}: count {count} is too large")))?],
+        None => {
+            // All zeros (then perhaps sparse); cap the size so a bogus count cannot exhaust memory.
+            if count > MAX_BUFFERLESS_ELEMENTS {
+                return Err(ctx.error(format!(
+                    "{what} has no bufferView and count {count}; armo reads at most \
+                     {MAX_BUFFERLESS_ELEMENTS} elements from such an accessor"
+                )));
+            }
+            vec![0.0; count * components]
+        }
         Some(view) => {
             let bytes = view_bytes(&view, buffers, ctx)?;
             let stride = view.stride().unwrap_or(element_bytes);

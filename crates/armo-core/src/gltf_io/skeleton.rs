@@ -119,7 +119,8 @@ fn rest_transform_from_ibm(
     }
     // G* = IBM^{-1} = [Rᵀ | −Rᵀ t].
     let rt = r.transpose();
-    Ok((rt, -(rt * t)))
+    // `+ 0.0` turns -0.0 into 0.0.
+    Ok((rt, -(rt * t) + Vector3::zeros()))
 }
 
 /// Reads the skeleton of `skin`: tree, order and rest transforms.

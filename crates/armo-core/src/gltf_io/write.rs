@@ -156,7 +156,8 @@ pub fn to_glb_bytes(model: &BodyModel) -> Result<Vec<u8>> {
         let o = model.rest_offsets()[j];
         let mut node = json!({
             "name": model.joint_names()[j],
-            "translation": [o.x as f32, o.y as f32, o.z as f32],
+            // `+ 0.0` turns -0.0 into 0.0.
+            "translation": [o.x as f32 + 0.0, o.y as f32 + 0.0, o.z as f32 + 0.0],
             "rotation": [q.i as f32, q.j as f32, q.k as f32, q.w as f32],
         });
         if !model.children()[j].is_empty() {
