@@ -18,7 +18,7 @@ pub enum ArmoError {
     /// A model file is not valid glTF or lacks what armo needs (skin, positions, ...).
     #[error("invalid model file {path}: {message}")]
     ModelFile {
-        /// The file, or "<bytes>" for in-memory data.
+        /// The file, or `<bytes>` for in-memory data.
         path: String,
         /// What was wrong and what would be right.
         message: String,

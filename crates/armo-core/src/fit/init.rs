@@ -10,8 +10,8 @@
 //!
 //! With every joint but the root at rest, the model is `σ (exp(θ_root)(M* − p*) + p*) + γ`
 //! (p* the root's rest position), so `θ_root = log R`, `σ = s` and `γ = t − σ (I − R) p*`.
-//! Outliers that survived triangulation are trimmed once: keypoints whose residual exceeds
-//! three times the median (and 5 mm) are dropped and the alignment is repeated.
+//! Outliers that survived triangulation are trimmed: while the worst keypoint's residual
+//! exceeds three times the median (and 5 mm), it is dropped and the alignment repeated.
 
 use crate::body_model::BodyModel;
 use crate::rotation::log_so3;
@@ -64,18 +64,32 @@ pub fn align_similarity(source: &[Vector3<f64>], target: &[Vector3<f64>], weight
     Some(Similarity { scale, rotation, translation })
 }
 
-/// Alignment, then one trimming pass of gross residuals (see the module docs).
+/// Alignment with gross residuals trimmed (see the module docs): the worst keypoint is dropped
+/// while its residual exceeds three times the median (and 5 mm) and 4 or more remain.
 pub fn align_trimmed(source: &[Vector3<f64>], target: &[Vector3<f64>], weights: &[f64]) -> Option<Similarity> {
-    let first = align_similarity(source, target, weights)?;
-    let residuals: Vec<f64> = (0..source.len())
-        .map(|i| (first.rotation * source[i] * first.scale + first.translation - target[i]).norm())
-        .collect();
-    let mut used: Vec<f64> = (0..source.len()).filter(|&i| weights[i] > 0.0).map(|i| residuals[i]).collect();
-    used.sort_by(f64::total_cmp);
-    let median = used[used.len() / 2];
-    let cut = (3.0 * median).max(5e-3);
-    let trimmed: Vec<f64> = (0..source.len()).map(|i| if residuals[i] > cut { 0.0 } else { weights[i] }).collect();
-    align_similarity(source, target, &trimmed).or(Some(first))
+    let mut weights = weights.to_vec();
+    let mut current = align_similarity(source, target, &weights)?;
+    loop {
+        let residuals: Vec<(usize, f64)> = (0..source.len())
+            .filter(|&i| weights[i] > 0.0)
+            .map(|i| (i, (current.rotation * source[i] * current.scale + current.translation - target[i]).norm()))
+            .collect();
+        if residuals.len() < 4 {
+            return Some(current);
+        }
+        let mut sorted: Vec<f64> = residuals.iter().map(|r| r.1).collect();
+        sorted.sort_by(f64::total_cmp);
+        let cut = (3.0 * sorted[sorted.len() / 2]).max(5e-3);
+        let Some(&(worst, r)) = residuals.iter().max_by(|a, b| a.1.total_cmp(&b.1)) else { return Some(current) };
+        if r <= cut {
+            return Some(current);
+        }
+        weights[worst] = 0.0;
+        match align_similarity(source, target, &weights) {
+            Some(next) => current = next,
+            None => return Some(current),
+        }
+    }
 }
 
 /// The root parameters `(θ_root, σ, γ)` that place the rest model by a similarity.
@@ -99,6 +113,11 @@ mod tests {
             Vector3::new(0.0, 0.02, 0.0),
             Vector3::new(0.01, 0.01, 0.03),
             Vector3::new(-0.04, 0.005, 0.0),
+            Vector3::new(0.08, -0.01, 0.02),
+            Vector3::new(-0.09, 0.0, -0.01),
+            Vector3::new(0.03, -0.015, 0.025),
+            Vector3::new(-0.02, 0.012, -0.02),
+            Vector3::new(0.06, 0.01, 0.0),
         ];
         let r = exp_so3(&Vector3::new(0.3, -1.1, 2.0));
         let t = Vector3::new(0.1, -0.2, 0.05);
@@ -106,8 +125,8 @@ mod tests {
         let w = vec![1.0; a.len()];
         let s = align_similarity(&a, &b, &w).expect("well posed");
         assert!((s.scale - 1.07).abs() < 1e-12 && (s.rotation - r).norm() < 1e-12 && (s.translation - t).norm() < 1e-12);
-        // A gross outlier is trimmed.
-        b[4] += Vector3::new(0.05, 0.0, 0.0);
+        // A gross outlier (3 cm, as a left/right swap would make) is trimmed.
+        b[4] += Vector3::new(0.0, 0.03, 0.0);
         let s = align_trimmed(&a, &b, &w).expect("well posed");
         assert!((s.rotation - r).norm() < 1e-9, "{}", (s.rotation - r).norm());
         let line: Vec<Vector3<f64>> = (0..4).map(|i| Vector3::new(i as f64 * 0.01, 0.0, 0.0)).collect();

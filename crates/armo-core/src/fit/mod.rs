@@ -50,6 +50,8 @@ pub struct FitOptions {
     pub batch_overlap: usize,
     /// Triangulation used by the initialisation.
     pub triangulation: TriangulationOptions,
+    /// Most cloud points used per frame (a deterministic, evenly strided subset); 0 keeps all.
+    pub max_points_per_frame: usize,
     /// Seed of every random choice.
     pub seed: u64,
 }
@@ -66,6 +68,7 @@ impl Default for FitOptions {
             batch_size: 300,
             batch_overlap: 10,
             triangulation: TriangulationOptions::default(),
+            max_points_per_frame: 400,
             seed: 0,
         }
     }
@@ -150,9 +153,20 @@ pub struct Session<'a> {
 }
 
 impl<'a> Session<'a> {
-    fn frame(&self, t: usize, per_frame: usize) -> FrameData<'a> {
-        FrameData { keypoints_px: &self.keypoints_px[t * per_frame..(t + 1) * per_frame], points: &self.points[t] }
+    fn frame<'b>(&self, t: usize, per_frame: usize, points: &'b [Vec<Vector3<f64>>]) -> FrameData<'b>
+    where
+        'a: 'b,
+    {
+        FrameData { keypoints_px: &self.keypoints_px[t * per_frame..(t + 1) * per_frame], points: &points[t] }
     }
+}
+
+/// At most `max` points of a cloud, evenly strided (deterministic); `max = 0` keeps all.
+pub fn subsample_cloud(points: &[Vector3<f64>], max: usize) -> Vec<Vector3<f64>> {
+    if max == 0 || points.len() <= max {
+        return points.to_vec();
+    }
+    (0..max).map(|i| points[i * points.len() / max]).collect()
 }
 
 /// Initial parameters from triangulated keypoints (see [`init`]): root per frame, σ the median.
@@ -270,12 +284,14 @@ pub fn fit(
         )));
     }
     let initial = initial_params(model, cameras, session, options)?;
+    let clouds: Vec<Vec<Vector3<f64>>> =
+        session.points.par_iter().map(|p| subsample_cloud(p, options.max_points_per_frame)).collect();
     let mut history = Vec::new();
 
     // Shape stage.
     let shape_frames = random_subset(t_frames, options.shape_frames, options.seed);
     let shape_weights = ObjectiveWeights { temporal: 0.0, ..options.weights.clone() };
-    let frames: Vec<FrameData<'_>> = shape_frames.iter().map(|&t| session.frame(t, per_frame)).collect();
+    let frames: Vec<FrameData<'_>> = shape_frames.iter().map(|&t| session.frame(t, per_frame, &clouds)).collect();
     let objective = Objective::new(model, cameras, frames, shape_weights)?;
     let mut shape = Params {
         bone_scales: initial.bone_scales.clone(),
@@ -306,7 +322,7 @@ pub fn fit(
         .par_iter()
         .enumerate()
         .map(|(b, &(core_start, core_end, start, end))| {
-            let frames: Vec<FrameData<'_>> = (start..end).map(|t| session.frame(t, per_frame)).collect();
+            let frames: Vec<FrameData<'_>> = (start..end).map(|t| session.frame(t, per_frame, &clouds)).collect();
             let objective = Objective::new(model, cameras, frames, options.weights.clone())?;
             let mut params = Params {
                 bone_scales: shape.bone_scales.clone(),
@@ -340,7 +356,7 @@ pub fn fit(
     let params = join_batches(&batch_ranges, &fitted, &shape);
 
     // Exact per-frame terms at the result.
-    let frames: Vec<FrameData<'_>> = (0..t_frames).map(|t| session.frame(t, per_frame)).collect();
+    let frames: Vec<FrameData<'_>> = (0..t_frames).map(|t| session.frame(t, per_frame, session.points)).collect();
     let final_objective = Objective::new(model, cameras, frames, options.weights.clone())?;
     let evaluation = final_objective.evaluate(&params)?;
     Ok(FitResult {
