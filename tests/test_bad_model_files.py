@@ -25,6 +25,14 @@ def load_error(path) -> armo.ArmoError:
     return info.value
 
 
+def message(error: Exception, path) -> str:
+    """The error's message with the file's path taken out, so that no assertion on a word of
+    it can be satisfied by the file name."""
+    text = str(error)
+    assert str(path) in text or path.name in text, f"the message names the file: {text}"
+    return text.replace(str(path), "<path>").replace(path.name, "<file>")
+
+
 def test_the_unmodified_copy_loads(simple_skin, tmp_path):
     m = armo.BodyModel.load(simple_skin.write(tmp_path / "ok.gltf"))
     assert m.n_vertices == 10
@@ -51,29 +59,38 @@ def test_garbage_is_a_model_file_error(tmp_path, name, content):
     error = load_error(path)
     assert isinstance(error, armo.ModelFileError)
     assert not isinstance(error, armo.ModelNotFoundError)
-    assert name in str(error)
+    message(error, path)  # names the file
 
 
 def test_file_without_a_skin_is_an_error_saying_so(simple_skin, tmp_path):
     del simple_skin.json["skins"]
     del simple_skin.json["nodes"][0]["skin"]
-    error = load_error(simple_skin.write(tmp_path / "noskin.gltf"))
+    path = simple_skin.write(tmp_path / "model.gltf")
+    error = load_error(path)
     assert isinstance(error, armo.ModelFileError)
-    assert "skin" in str(error).lower()
+    assert "skin" in message(error, path).lower()
 
 
 def test_weights_summing_to_0_8_are_an_error_saying_so(simple_skin, tmp_path):
     index = simple_skin.attribute("WEIGHTS_0")
     simple_skin.set_accessor(index, simple_skin.accessor(index) * np.float32(0.8))
-    error = load_error(simple_skin.write(tmp_path / "weights.gltf"))
-    message = str(error).lower()
-    assert "weight" in message and "0.8" in message
+    path = simple_skin.write(tmp_path / "model.gltf")
+    text = message(load_error(path), path).lower()
+    assert "weight" in text and "0.8" in text and "vertex 0" in text
 
 
 def test_a_cycle_in_node_children_is_an_error_saying_so(simple_skin, tmp_path):
-    simple_skin.json["nodes"][2]["children"] = [1]  # 1 → 2 → 1
-    error = load_error(simple_skin.write(tmp_path / "cycle.gltf"))
-    assert "cycl" in str(error).lower()
+    simple_skin.json["nodes"][0]["children"] = []
+    simple_skin.json["nodes"][2]["children"] = [1]  # 1 → 2 → 1, nobody else's child
+    path = simple_skin.write(tmp_path / "model.gltf")
+    assert "cycle" in message(load_error(path), path).lower()
+
+
+def test_a_node_with_two_parents_is_an_error_saying_so(simple_skin, tmp_path):
+    simple_skin.json["nodes"][2]["children"] = [1]  # node 1: child of nodes 0 and 2
+    path = simple_skin.write(tmp_path / "model.gltf")
+    text = message(load_error(path), path)
+    assert "tree" in text or "parent" in text
 
 
 def test_nan_in_positions_is_an_error_saying_so(simple_skin, tmp_path):
@@ -81,37 +98,38 @@ def test_nan_in_positions_is_an_error_saying_so(simple_skin, tmp_path):
     positions = simple_skin.accessor(index).copy()
     positions[3, 1] = np.nan
     simple_skin.set_accessor(index, positions)
-    error = load_error(simple_skin.write(tmp_path / "nan.gltf"))
-    message = str(error)
-    assert "POSITION" in message or "position" in message
-    assert "nan" in message.lower() or "finite" in message.lower()
+    path = simple_skin.write(tmp_path / "model.gltf")
+    text = message(load_error(path), path).lower()
+    assert "position" in text and "vertex 3" in text
+    assert "nan" in text or "finite" in text
 
 
 def test_accessor_count_beyond_its_buffer_is_an_error_saying_so(simple_skin, tmp_path):
     simple_skin.json["accessors"][simple_skin.attribute("POSITION")]["count"] = 11
-    error = load_error(simple_skin.write(tmp_path / "count.gltf"))
-    assert "POSITION" in str(error) or "accessor" in str(error).lower()
+    path = simple_skin.write(tmp_path / "model.gltf")
+    text = message(load_error(path), path)
+    assert "POSITION" in text and "11" in text
 
 
 def test_accessor_counts_that_disagree_are_an_error_saying_so(simple_skin, tmp_path):
     simple_skin.json["accessors"][simple_skin.attribute("WEIGHTS_0")]["count"] = 9
-    error = load_error(simple_skin.write(tmp_path / "count.gltf"))
-    assert "WEIGHTS_0" in str(error) or "weights" in str(error).lower()
+    path = simple_skin.write(tmp_path / "model.gltf")
+    text = message(load_error(path), path)
+    assert "WEIGHTS_0" in text and "9" in text
 
 
 def test_sidecar_naming_an_unknown_joint_is_an_error_naming_it(simple_skin, tmp_path):
     path = simple_skin.write(tmp_path / "rig.gltf")
     (tmp_path / "rig.armo.json").write_text(json.dumps({"dof_masks": {"no_such_joint": [True, False, True]}}))
-    error = load_error(path)
-    assert isinstance(error, armo.ArmoError)
-    assert "no_such_joint" in str(error)
-    assert "armo.json" in str(error) or "sidecar" in str(error)
+    text = message(load_error(path), path)
+    assert "no_such_joint" in text
+    assert "rig.armo.json" in text, "the message says which file holds the bad name"
 
 
 def test_sidecar_keypoint_on_an_unknown_joint_is_an_error_naming_it(simple_skin, tmp_path):
     path = simple_skin.write(tmp_path / "rig.gltf")
     (tmp_path / "rig.armo.json").write_text(json.dumps({"keypoints": [{"name": "k", "joint": "ghost_joint"}]}))
-    assert "ghost_joint" in str(load_error(path))
+    assert "ghost_joint" in message(load_error(path), path)
 
 
 def test_a_valid_sidecar_is_used(simple_skin, tmp_path):

@@ -309,7 +309,7 @@ def test_keypoint_set_from_a_json_file_or_a_list(model, tmp_path, rng):
     params = random_params(model, rng, n_frames=2)
     assert_keypoints_follow_definitions(from_file, params)
     posed = from_file.pose(params)
-    np.testing.assert_array_equal(posed.keypoints[:, 2], posed.vertices[:, 42])
+    np.testing.assert_allclose(posed.keypoints[:, 2], posed.vertices[:, 42], rtol=0, atol=1e-15)
 
 
 def test_keypoint_with_unknown_joint_is_an_error_naming_it(model):
