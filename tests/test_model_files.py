@@ -328,3 +328,10 @@ def test_keypoint_without_vertices_or_joint_is_an_error(model):
         model.with_keypoints([{"name": "x"}])
     with pytest.raises(armo.ArmoError):
         model.with_keypoints([{"name": "x", "vertices": []}])
+
+
+def test_keypoint_file_that_is_not_json_is_an_error_naming_the_file(model, tmp_path):
+    path = tmp_path / "dlc_keypoints.json"
+    path.write_text("snout: [1, 2]\n")
+    with pytest.raises(armo.InvalidValueError, match="dlc_keypoints.json"):
+        model.with_keypoints(path)

@@ -17,7 +17,7 @@ from typing import Mapping, NamedTuple, Optional, Sequence, Union
 import numpy as np
 
 from armo import _native
-from armo.errors import ShapeError
+from armo.errors import InvalidValueError, ShapeError
 from armo.params import Params
 
 __all__ = ["BodyModel", "PosedModel", "KeypointDefinition"]
@@ -115,7 +115,13 @@ class BodyModel:
         """
         if isinstance(keypoints, (str, os.PathLike)):
             text = Path(keypoints).read_text()
-            spec = json.loads(text)
+            try:
+                spec = json.loads(text)
+            except json.JSONDecodeError as error:
+                raise InvalidValueError(
+                    f"keypoint file {os.fspath(keypoints)} is not valid JSON ({error}); expected "
+                    '{"keypoints": [{"name": ..., "vertices": [...]} or {"name": ..., "joint": ...}]}'
+                ) from error
         elif isinstance(keypoints, Mapping):
             spec = dict(keypoints)
         else:
