@@ -335,3 +335,20 @@ def test_keypoint_file_that_is_not_json_is_an_error_naming_the_file(model, tmp_p
     path.write_text("snout: [1, 2]\n")
     with pytest.raises(armo.InvalidValueError, match="dlc_keypoints.json"):
         model.with_keypoints(path)
+
+
+def test_simple_skin_with_node_translations_equal_to_rest_offsets_needs_no_translation(simple_skin_path, tmp_path, rng):
+    """docs/model-format.md: with node translations = J*_j, armo's skinning (γ = 0) is glTF's."""
+    m = armo.BodyModel.load(simple_skin_path)
+    gltf = GltfFile(simple_skin_path)
+    node_of_joint = {gltf.node_name(n): n for n in gltf.json["skins"][0]["joints"]}
+    for j, name in enumerate(m.joint_names):
+        gltf.json["nodes"][node_of_joint[name]]["translation"] = m.rest_offsets[j].tolist()
+    m2 = armo.BodyModel.load(gltf.write(tmp_path / "moved.gltf"))
+    np.testing.assert_array_equal(m2.rest_vertices, m.rest_vertices)
+    np.testing.assert_allclose(simple_skin_gltf_skinning(gltf, {}), m.rest_vertices, rtol=0, atol=1e-7)
+    for _ in range(3):
+        rotations = {n: q / np.linalg.norm(q) for n, q in ((n, rng.normal(size=4)) for n in node_of_joint.values())}
+        quats = np.array([rotations[node_of_joint[name]] for name in m.joint_names])
+        params = armo.Params(np.ones(2), m.rotvecs_from_local_rotations(quats)[None], np.zeros((1, 3)), 1.0)
+        np.testing.assert_allclose(m.pose(params).vertices[0], simple_skin_gltf_skinning(gltf, rotations), rtol=0, atol=1e-7)
