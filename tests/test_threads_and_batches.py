@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 
-import armo
 from sampling import random_params
 
 N_FRAMES = 12
