@@ -30,6 +30,7 @@ __all__ = [
     "HEAD_POST",
     "OBJECT_NAMES",
     "rasterize",
+    "rasterize_numpy",
     "dilate",
     "erode",
     "cloud_from_renders",
@@ -63,6 +64,8 @@ def rasterize(
     from armo import _native
 
     width, height = image_size_px
+    if not hasattr(_native, "rasterize"):
+        return rasterize_numpy(vertices_in_camera_m, faces, object_ids, matrix, image_size_px)
     return _native.rasterize(
         np.ascontiguousarray(vertices_in_camera_m, dtype=np.float64),
         np.ascontiguousarray(faces, dtype=np.int64),
@@ -70,6 +73,77 @@ def rasterize(
         float(matrix[0, 0]), float(matrix[1, 1]), float(matrix[0, 2]), float(matrix[1, 2]),
         int(width), int(height),
     )
+
+
+def rasterize_numpy(
+    vertices_in_camera_m: np.ndarray,
+    faces: np.ndarray,
+    object_ids: np.ndarray,
+    matrix: np.ndarray,
+    image_size_px: tuple[int, int],
+    *,
+    near_m: float = 1e-3,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A vectorised NumPy z-buffer with :func:`rasterize`'s contract (a slow reference).
+
+    A pixel (centre at integer coordinates) is covered by a triangle when its centre lies
+    inside the projected triangle; its depth is where the pixel's ray meets the triangle's
+    plane. Triangles with a vertex nearer than ``near_m`` are skipped; both windings are drawn.
+    """
+    width, height = image_size_px
+    depth = np.full((height, width), np.inf)
+    triangle = np.full((height, width), -1, dtype=np.int64)
+    objects = np.full((height, width), -1, dtype=np.int64)
+    v = np.asarray(vertices_in_camera_m, float)
+    f = np.asarray(faces, dtype=np.int64)
+    tri = v[f]  # (F, 3, 3)
+    keep = np.all(tri[:, :, 2] > near_m, axis=1)
+    fx, fy, cx, cy = matrix[0, 0], matrix[1, 1], matrix[0, 2], matrix[1, 2]
+    uv = np.empty(tri.shape[:2] + (2,))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv[..., 0] = fx * tri[..., 0] / tri[..., 2] + cx
+        uv[..., 1] = fy * tri[..., 1] / tri[..., 2] + cy
+    lo = np.ceil(np.nan_to_num(uv.min(axis=1), nan=1e9, posinf=1e9, neginf=-1e9)).astype(np.int64)
+    hi = np.floor(np.nan_to_num(uv.max(axis=1), nan=-1e9, posinf=1e9, neginf=-1e9)).astype(np.int64)
+    lo = np.maximum(lo, 0)
+    hi = np.minimum(hi, [width - 1, height - 1])
+    keep &= np.all(hi >= lo, axis=1)
+    ids = np.flatnonzero(keep)
+    if ids.size == 0:
+        return depth, triangle, objects
+    nx = hi[ids, 0] - lo[ids, 0] + 1
+    ny = hi[ids, 1] - lo[ids, 1] + 1
+    counts = nx * ny
+    owner = np.repeat(np.arange(ids.size), counts)
+    offset = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+    pu = lo[ids, 0][owner] + offset % nx[owner]
+    pv = lo[ids, 1][owner] + offset // nx[owner]
+    a, b, c = (uv[ids, i][owner] for i in range(3))
+
+    def edge(p, q, x, y):
+        return (q[:, 0] - p[:, 0]) * (y - p[:, 1]) - (q[:, 1] - p[:, 1]) * (x - p[:, 0])
+
+    e0, e1, e2 = edge(b, c, pu, pv), edge(c, a, pu, pv), edge(a, b, pu, pv)
+    inside = ((e0 >= 0) & (e1 >= 0) & (e2 >= 0)) | ((e0 <= 0) & (e1 <= 0) & (e2 <= 0))
+    inside &= (e0 != 0) | (e1 != 0) | (e2 != 0)
+    owner, pu, pv = owner[inside], pu[inside], pv[inside]
+    t = tri[ids][owner]
+    normal = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+    ray = np.stack([(pu - cx) / fx, (pv - cy) / fy, np.ones(pu.shape)], axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = np.einsum("ij,ij->i", normal, t[:, 0]) / np.einsum("ij,ij->i", normal, ray)
+    ok = np.isfinite(z) & (z > 0)
+    owner, pu, pv, z = owner[ok], pu[ok], pv[ok], z[ok]
+    pixel = pv * width + pu
+    order = np.lexsort((z, pixel))
+    pixel, z, owner = pixel[order], z[order], owner[order]
+    first = np.ones(pixel.size, dtype=bool)
+    first[1:] = pixel[1:] != pixel[:-1]
+    pixel, z, face = pixel[first], z[first], ids[owner[first]]
+    depth.reshape(-1)[pixel] = z
+    triangle.reshape(-1)[pixel] = face
+    objects.reshape(-1)[pixel] = np.asarray(object_ids, dtype=np.int64)[face]
+    return depth, triangle, objects
 
 
 def dilate(mask: np.ndarray, radius_px: int = 1) -> np.ndarray:
