@@ -60,6 +60,10 @@ def rasterize(
     Returns:
         depth (H, W) float64, metres along the optical axis, +inf where empty;
         triangle_id (H, W) int64, face index or -1; object_id (H, W) int64, id or -1.
+
+    Uses ``armo._native.rasterize(vertices, faces, object_ids, fx, fy, cx, cy, width, height)``
+    (same arrays and return values, pixel centres at integer coordinates) when the native module
+    has it, else the NumPy reference :func:`rasterize_numpy` (about 0.1 s per 640×480 view).
     """
     from armo import _native
 
