@@ -80,18 +80,30 @@ pub fn validate_params(model: &BodyModel, params: &Params) -> Result<()> {
             }
         }
     }
+    if let Some(j) = (0..model.n_joints()).find(|&j| groups[j].is_some() && params.bone_scales[j] <= 0.0) {
+        return Err(ArmoError::Value(format!(
+            "bone_scales[{j}] ({}) is {}; bone scales must be positive",
+            model.joint_names()[j],
+            params.bone_scales[j]
+        )));
+    }
     if params.scale <= 0.0 {
         return Err(ArmoError::Value(format!("scale must be positive, got {}", params.scale)));
     }
     Ok(())
 }
 
-fn check_len(what: &str, got: usize, frames: usize, per_frame: usize, letter: &str) -> Result<()> {
+fn check_cotangent(what: &str, values: &[f64], frames: usize, per_frame: usize, letter: &str) -> Result<()> {
+    let got = values.len();
     if got != frames * per_frame * 3 {
         return Err(ArmoError::Shape(format!(
             "{what} has {got} values; expected (T={frames}, {letter}={per_frame}, 3) = {}",
             frames * per_frame * 3
         )));
+    }
+    if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+        let (t, rest) = (i / (per_frame * 3), i % (per_frame * 3));
+        return Err(ArmoError::Value(format!("{what}[{t}, {}, {}] is {}", rest / 3, rest % 3, values[i])));
     }
     Ok(())
 }
@@ -173,13 +185,13 @@ pub fn pose_vjp(model: &BodyModel, params: &Params, cotangents: PoseCotangents<'
     let t_frames = params.n_frames();
     let (n, j, k) = (model.n_vertices(), model.n_joints(), model.n_keypoints());
     if let Some(d) = cotangents.vertices {
-        check_len("d_vertices", d.len(), t_frames, n, "N")?;
+        check_cotangent("d_vertices", d, t_frames, n, "N")?;
     }
     if let Some(d) = cotangents.joints {
-        check_len("d_joints", d.len(), t_frames, j, "J")?;
+        check_cotangent("d_joints", d, t_frames, j, "J")?;
     }
     if let Some(d) = cotangents.keypoints {
-        check_len("d_keypoints", d.len(), t_frames, k, "K")?;
+        check_cotangent("d_keypoints", d, t_frames, k, "K")?;
     }
     let frames: Vec<FrameGradient> = (0..t_frames)
         .into_par_iter()

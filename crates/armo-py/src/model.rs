@@ -6,7 +6,7 @@ use crate::threads::run_with_threads;
 use armo_core::pose::{pose, pose_vjp, PoseCotangents, PoseRequest};
 use armo_core::{gltf_io, ArmoError, BodyModel, KeypointSource, Params};
 use nalgebra::{Quaternion, UnitQuaternion};
-use numpy::PyReadonlyArrayDyn;
+use numpy::{PyArrayMethods, PyReadonlyArrayDyn};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use std::path::PathBuf;
@@ -15,10 +15,10 @@ use std::sync::Arc;
 /// A validated body model (immutable).
 #[pyclass(frozen, module = "armo._native", name = "Model")]
 pub struct Model {
-    inner: Arc<BodyModel>,
+    pub(crate) inner: Arc<BodyModel>,
 }
 
-fn params_from_arrays(
+pub(crate) fn params_from_arrays(
     model: &BodyModel,
     bone_scales: &PyReadonlyArrayDyn<'_, f64>,
     rotvecs: &PyReadonlyArrayDyn<'_, f64>,
@@ -126,7 +126,7 @@ impl Model {
         vertices: bool,
         joints: bool,
         keypoints: bool,
-        n_threads: Option<usize>,
+        n_threads: Option<i64>,
     ) -> PyResult<(Option<Bound<'py, PyAny>>, Option<Bound<'py, PyAny>>, Option<Bound<'py, PyAny>>)> {
         let m = self.inner.clone();
         let p = params_from_arrays(&m, &bone_scales, &rotvecs, &translations, scale)?;
@@ -157,7 +157,7 @@ impl Model {
         d_vertices: Option<PyReadonlyArrayDyn<'py, f64>>,
         d_joints: Option<PyReadonlyArrayDyn<'py, f64>>,
         d_keypoints: Option<PyReadonlyArrayDyn<'py, f64>>,
-        n_threads: Option<usize>,
+        n_threads: Option<i64>,
     ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>, Bound<'py, PyAny>, f64)> {
         let m = self.inner.clone();
         let p = params_from_arrays(&m, &bone_scales, &rotvecs, &translations, scale)?;

@@ -10,8 +10,9 @@ use std::sync::{Arc, Mutex, OnceLock};
 static POOLS: OnceLock<Mutex<HashMap<usize, Arc<ThreadPool>>>> = OnceLock::new();
 
 /// Runs `work` on a pool of `n_threads` threads (`None`: rayon's global pool, one thread per core).
-pub fn run_with_threads<T: Send>(n_threads: Option<usize>, work: impl FnOnce() -> T + Send) -> PyResult<T> {
+pub fn run_with_threads<T: Send>(n_threads: Option<i64>, work: impl FnOnce() -> T + Send) -> PyResult<T> {
     let Some(n) = n_threads else { return Ok(work()) };
+    let n = usize::try_from(n).map_err(|_| PyValueError::new_err(format!("n_threads must be at least 1, got {n}")))?;
     if n == 0 {
         return Err(PyValueError::new_err("n_threads must be at least 1"));
     }
