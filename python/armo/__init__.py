@@ -12,6 +12,7 @@ dependencies when used.
 """
 
 from armo.body_model import BodyModel, KeypointDefinition, PosedModel
+from armo.cameras import Camera, CameraGroup
 from armo.errors import (
     ArmoError,
     InvalidModelError,
@@ -27,6 +28,8 @@ __version__ = "0.1.0"
 __all__ = [
     "ArmoError",
     "BodyModel",
+    "Camera",
+    "CameraGroup",
     "InvalidModelError",
     "InvalidValueError",
     "KeypointDefinition",

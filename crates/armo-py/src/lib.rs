@@ -2,6 +2,7 @@
 //! heavy work. The module is `armo._native`; users import `armo`, never this.
 
 mod arrays;
+mod camera;
 mod error;
 mod model;
 mod threads;
@@ -12,6 +13,8 @@ use pyo3::prelude::*;
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<model::Model>()?;
+    m.add_function(wrap_pyfunction!(camera::project_points, m)?)?;
+    m.add_function(wrap_pyfunction!(camera::triangulate, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }
