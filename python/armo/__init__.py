@@ -15,18 +15,27 @@ from armo.body_model import BodyModel, KeypointDefinition, PosedModel
 from armo.cameras import Camera, CameraGroup
 from armo.errors import (
     ArmoError,
+    FitDivergedError,
     InvalidModelError,
     InvalidValueError,
     ModelFileError,
     ModelNotFoundError,
     ShapeError,
 )
+from armo.fitting import FitOptions, FitResult, LossHistory, Objective, ObjectiveValue, fit
 from armo.params import Params
 
 __version__ = "0.1.0"
 
 __all__ = [
     "ArmoError",
+    "FitDivergedError",
+    "FitOptions",
+    "FitResult",
+    "LossHistory",
+    "Objective",
+    "ObjectiveValue",
+    "fit",
     "BodyModel",
     "Camera",
     "CameraGroup",

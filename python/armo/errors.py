@@ -9,6 +9,7 @@ __all__ = [
     "InvalidModelError",
     "ShapeError",
     "InvalidValueError",
+    "FitDivergedError",
 ]
 
 
@@ -34,3 +35,7 @@ class ShapeError(ArmoError, ValueError):
 
 class InvalidValueError(ArmoError, ValueError):
     """A value that is NaN, infinite or outside its allowed range."""
+
+
+class FitDivergedError(ArmoError):
+    """A fit whose loss stopped being finite; no result is returned. Lower the learning rates."""

@@ -32,6 +32,9 @@ pub enum ArmoError {
     /// A value that is NaN, infinite or out of its allowed range.
     #[error("invalid value: {0}")]
     Value(String),
+    /// An optimisation whose loss stopped being finite.
+    #[error("{0}")]
+    Diverged(String),
 }
 
 /// Result alias used throughout the core.

@@ -12,6 +12,7 @@ pub fn to_py_err(error: ArmoError) -> PyErr {
         ArmoError::InvalidModel(_) => "InvalidModelError",
         ArmoError::Shape(_) => "ShapeError",
         ArmoError::Value(_) => "InvalidValueError",
+        ArmoError::Diverged(_) => "FitDivergedError",
     };
     let message = error.to_string();
     Python::attach(|py| {

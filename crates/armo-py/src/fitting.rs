@@ -93,6 +93,7 @@ fn fit_options_from(dict: &Bound<'_, PyDict>) -> PyResult<(FitOptions, Option<i6
         shape_phases: [phase(&mut f, shape.0)?, phase(&mut f, shape.1)?],
         pose_phases: [phase(&mut f, pose.0)?, phase(&mut f, pose.1)?],
         shape_frames: f.get("shape_frames")?,
+        shape_rounds: f.get("shape_rounds")?,
         batch_size: f.get("batch_size")?,
         batch_overlap: f.get("batch_overlap")?,
         triangulation: TriangulationOptions { threshold_px: f.get("triangulation_threshold_px")?, ..Default::default() },

@@ -4,6 +4,7 @@
 mod arrays;
 mod camera;
 mod error;
+mod fitting;
 mod model;
 mod threads;
 
@@ -15,6 +16,8 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<model::Model>()?;
     m.add_function(wrap_pyfunction!(camera::project_points, m)?)?;
     m.add_function(wrap_pyfunction!(camera::triangulate, m)?)?;
+    m.add_class::<fitting::Objective>()?;
+    m.add_function(wrap_pyfunction!(fitting::fit, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

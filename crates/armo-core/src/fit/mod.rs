@@ -4,7 +4,9 @@
 //!    keypoints aligned to them (a similarity), giving per-frame root rotation and translation
 //!    and a first overall scale (the median over frames).
 //! 2. **Shape** on a random, non-contiguous subset of frames with λ_time = 0: phase 1 moves σ, γ
-//!    and the root rotations; phase 2 everything but σ (bone scales, all rotations, γ).
+//!    and the root rotations; phase 2 everything but σ (bone scales, all rotations, γ). The two
+//!    phases repeat `shape_rounds` times, so that σ is re-estimated once the pose is no longer
+//!    the rest pose (one round is the paper's procedure).
 //! 3. **Pose**, shape fixed, batch by batch of contiguous frames: phase 1 moves γ and the root
 //!    rotations, phase 2 γ and all rotations. Batches are independent given the shape (a pure
 //!    function of model, shape, cameras, the batch's observations and the options), so they run
@@ -44,6 +46,9 @@ pub struct FitOptions {
     pub pose_phases: [PhaseLimits; 2],
     /// Frames in the random subset of the shape stage.
     pub shape_frames: usize,
+    /// Times the shape stage runs its two phases (σ is re-estimated with the pose of the
+    /// previous round in place of the rest pose); 1 is the paper's procedure.
+    pub shape_rounds: usize,
     /// Contiguous frames per pose batch.
     pub batch_size: usize,
     /// Frames added on each side of a batch and cross-faded with the neighbour.
@@ -65,6 +70,7 @@ impl Default for FitOptions {
             shape_phases: [phase(150), phase(300)],
             pose_phases: [phase(60), phase(200)],
             shape_frames: 50,
+            shape_rounds: 1,
             batch_size: 300,
             batch_overlap: 10,
             triangulation: TriangulationOptions::default(),
@@ -106,7 +112,7 @@ impl FitOptions {
 pub struct StageHistory {
     /// `"shape"` or `"pose"`.
     pub stage: &'static str,
-    /// Batch index (0 for the shape stage).
+    /// Batch index (the round for the shape stage).
     pub batch: usize,
     /// Phase 1 or 2.
     pub phase: usize,
@@ -301,10 +307,13 @@ pub fn fit(
     };
     use VariableKind::*;
     let phase_kinds: [&[VariableKind]; 2] = [&[Scale, Translations, RootRotation], &[BoneScales, Translations, RootRotation, JointRotations]];
-    for (phase, kinds) in phase_kinds.iter().enumerate() {
-        let label = format!("the shape stage, phase {}", phase + 1);
-        let iterations = run_phase(model, &objective, &mut shape, kinds, &options.learning_rates, &options.shape_phases[phase], &label)?;
-        history.push(StageHistory { stage: "shape", batch: 0, phase: phase + 1, iterations });
+    for round in 0..options.shape_rounds.max(1) {
+        for (phase, kinds) in phase_kinds.iter().enumerate() {
+            let label = format!("the shape stage, round {}, phase {}", round + 1, phase + 1);
+            let iterations =
+                run_phase(model, &objective, &mut shape, kinds, &options.learning_rates, &options.shape_phases[phase], &label)?;
+            history.push(StageHistory { stage: "shape", batch: round, phase: phase + 1, iterations });
+        }
     }
     progress(Progress::ShapeDone);
     // The warm start of every non-root joint: the mean pose of the shape stage.

@@ -73,7 +73,9 @@ pub fn run_phase(
     for iteration in 0..limits.max_iterations {
         let refresh = iteration % refresh_every == 0;
         let evaluation = objective.evaluate_cached(params, &mut cache, refresh).map_err(|e| match e {
-            ArmoError::Value(m) => ArmoError::Value(format!("the fit diverged in {label} at iteration {iteration}: {m}")),
+            ArmoError::Value(m) => ArmoError::Diverged(format!(
+                "the fit diverged in {label} at iteration {iteration}: {m}; try smaller learning rates"
+            )),
             other => other,
         })?;
         history.push(IterationRecord::new(iteration, &evaluation));

@@ -54,7 +54,7 @@ impl Default for ObjectiveWeights {
     fn default() -> Self {
         Self {
             keypoints: 1.0,
-            point_cloud: 1e5,
+            point_cloud: 1e7,
             temporal: 20.0,
             bone_scale_bounds: 1e3,
             rotvec_bounds: 1e3,

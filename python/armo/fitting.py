@@ -1,0 +1,371 @@
+"""Fitting the body model to a session: ``armo.fit``, ``armo.FitOptions``, ``armo.Objective``.
+
+The procedure (Rust core, ``crates/armo-core/src/fit``):
+
+1. Initialisation from the data: keypoints triangulated per frame, the model's rest keypoints
+   aligned to them (scale, rotation, translation).
+2. Shape: on a random, non-contiguous subset of ``shape_frames`` frames, with λ_time = 0; phase 1
+   moves σ, γ and the root rotations, phase 2 everything but σ.
+3. Pose: shape fixed, batches of ``batch_size`` contiguous frames in parallel; phase 1 moves γ
+   and the root rotations, phase 2 all rotations and γ. Batches overlap by ``batch_overlap``
+   frames on each side and are cross-faded, so no seam shows.
+
+The objective (ARCHITECTURE.md, "The objective")::
+
+    L = (1/T) Σ_t ( λ_kp L_kp + λ_pc L_pc + λ_θ1 L_θ1 + λ_θ2 L_θ2 ) + λ_time L_time + λ_α L_α
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING, Callable, Optional, Sequence
+
+import numpy as np
+
+from armo import _native
+from armo.body_model import BodyModel
+from armo.errors import ShapeError
+from armo.params import Params
+
+if TYPE_CHECKING:
+    from armo.cameras import CameraGroup
+
+__all__ = ["FitOptions", "FitResult", "LossHistory", "Objective", "ObjectiveValue", "fit", "FRAME_TERMS"]
+
+#: Names of the per-frame terms, in the order of ``frame_losses`` columns.
+FRAME_TERMS = ("keypoints", "point_cloud", "rotvec_bounds", "rest_pose")
+
+_WEIGHT_FIELDS = (
+    "keypoint_weight",
+    "point_cloud_weight",
+    "temporal_weight",
+    "bone_scale_bounds_weight",
+    "rotvec_bounds_weight",
+    "rest_pose_weight",
+    "geman_mcclure_scale_px",
+)
+
+
+@dataclass(frozen=True, kw_only=True)
+class FitOptions:
+    """Every setting of :func:`fit`; the defaults work on ``armo.synth`` sessions.
+
+    Weights (λ of the objective):
+        keypoint_weight: λ_kp, per px² of robust reprojection error (summed over cameras and
+            keypoints, confidence weighted).
+        point_cloud_weight: λ_pc, per m² of mean squared cloud-to-mesh distance; 1e7 makes 1 mm
+            RMS distance cost 10, as much as a 1 px error on 10 keypoint detections.
+        temporal_weight: λ_time, per radian (all joints together) or metre of frame-to-frame
+            change; ignored in the shape stage.
+        bone_scale_bounds_weight, rotvec_bounds_weight: λ_α, λ_θ1: steep penalties outside the
+            model's bounds (per unit outside).
+        rest_pose_weight: λ_θ2, a gentle L1 pull of every rotation towards the rest pose,
+            per radian; it resolves what the data leave undetermined (e.g. unseen tail tips).
+        geman_mcclure_scale_px: scale of the robust function: residuals well above it (gross
+            outliers, swapped left/right detections) cost at most its square.
+
+    Optimiser (Adam; learning rates are step sizes per iteration):
+        lr_scale, lr_bone_scales: dimensionless.
+        lr_translations_m: metres.
+        lr_root_rotation_rad, lr_joint_rotations_rad: radians.
+        shape_iterations, pose_iterations: most iterations of phases 1 and 2 of each stage.
+        relative_tolerance, early_stop_window: a phase stops when its loss fell by less than
+            this fraction over that many iterations.
+        nearest_refresh_every: the exact nearest triangles of the cloud points are searched
+            every this many iterations; in between, the closest points on the last triangles.
+
+    Stages:
+        shape_frames: frames in the random subset of the shape stage.
+        shape_rounds: times the shape stage runs its two phases; from the second round on, σ is
+            re-estimated with the fitted pose instead of the rest pose (1: the paper's procedure).
+        batch_size, batch_overlap: contiguous frames per pose batch, and frames shared with
+            each neighbour (cross-faded).
+        triangulation_threshold_px: reprojection error above which a view is an outlier in the
+            initial triangulation.
+        max_points_per_frame: at most this many cloud points per frame are fitted (an even,
+            deterministic subset); 0 keeps all. Final per-frame losses use every point.
+        n_threads: worker threads (None: one per core). Results do not depend on it.
+        seed: seed of every random choice (the shape subset).
+    """
+
+    keypoint_weight: float = 1.0
+    point_cloud_weight: float = 1e7
+    temporal_weight: float = 20.0
+    bone_scale_bounds_weight: float = 1e3
+    rotvec_bounds_weight: float = 1e3
+    rest_pose_weight: float = 0.5
+    geman_mcclure_scale_px: float = 20.0
+    lr_scale: float = 0.005
+    lr_bone_scales: float = 0.005
+    lr_translations_m: float = 5e-4
+    lr_root_rotation_rad: float = 0.01
+    lr_joint_rotations_rad: float = 0.02
+    shape_iterations: tuple[int, int] = (150, 300)
+    pose_iterations: tuple[int, int] = (60, 200)
+    relative_tolerance: float = 1e-4
+    early_stop_window: int = 20
+    nearest_refresh_every: int = 10
+    shape_frames: int = 50
+    shape_rounds: int = 1
+    batch_size: int = 300
+    batch_overlap: int = 10
+    triangulation_threshold_px: float = 15.0
+    max_points_per_frame: int = 400
+    n_threads: Optional[int] = None
+    seed: int = 0
+
+    def replace(self, **changes: object) -> FitOptions:
+        """A copy with some settings changed."""
+        values = asdict(self)
+        unknown = set(changes) - set(values)
+        if unknown:
+            raise TypeError(f"FitOptions has no setting(s) {sorted(unknown)}")
+        values.update(changes)
+        return FitOptions(**values)  # type: ignore[arg-type]
+
+    def _native(self) -> dict[str, object]:
+        d = asdict(self)
+        d["shape_iterations"] = tuple(int(x) for x in self.shape_iterations)
+        d["pose_iterations"] = tuple(int(x) for x in self.pose_iterations)
+        return d
+
+    def _weights(self) -> dict[str, float]:
+        return {k: float(getattr(self, k)) for k in _WEIGHT_FIELDS}
+
+
+def _camera_arrays(cameras: "CameraGroup") -> tuple:
+    cams = list(cameras)
+    return (
+        [c.name for c in cams],
+        np.asarray([c.image_size_px for c in cams], dtype=np.float64).reshape(len(cams), 2),
+        np.asarray([c.matrix for c in cams], dtype=np.float64).reshape(len(cams), 3, 3),
+        np.asarray([c.distortion for c in cams], dtype=np.float64).reshape(len(cams), 8),
+        np.asarray([c.rotvec_camera_from_world for c in cams], dtype=np.float64).reshape(len(cams), 3),
+        np.asarray([c.translation_camera_from_world_m for c in cams], dtype=np.float64).reshape(len(cams), 3),
+    )
+
+
+def _observations(
+    model: BodyModel,
+    cameras: "CameraGroup",
+    keypoints: np.ndarray,
+    points: Optional[Sequence[np.ndarray]],
+    keypoint_names: Optional[Sequence[str]],
+) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Checks and orders the observations: keypoints (T, C, K, 3) in the model's keypoint order."""
+    keypoints = np.asarray(keypoints, dtype=np.float64)
+    if keypoints.ndim != 4 or keypoints.shape[-1] != 3:
+        raise ShapeError(f"keypoints must be (T, C, K, 3): x px, y px, confidence; got shape {keypoints.shape}")
+    t, c, k, _ = keypoints.shape
+    if c != len(cameras):
+        raise ShapeError(f"keypoints have {c} cameras but the camera group has {len(cameras)}")
+    if keypoint_names is not None:
+        names = list(keypoint_names)
+        if len(names) != k:
+            raise ShapeError(f"{len(names)} keypoint names for {k} keypoints in the array")
+        unknown = [n for n in names if n not in model.keypoint_names]
+        if unknown:
+            raise ShapeError(
+                f"keypoint names {unknown} are not keypoints of the model; the model has "
+                f"{list(model.keypoint_names)} (map your set onto the mesh with BodyModel.with_keypoints)"
+            )
+        ordered = np.full((t, c, model.n_keypoints, 3), np.nan)
+        ordered[..., 2] = 0.0
+        for i, n in enumerate(names):
+            ordered[:, :, model.keypoint_names.index(n)] = keypoints[:, :, i]
+        keypoints = ordered
+    elif k != model.n_keypoints:
+        raise ShapeError(
+            f"keypoints have {k} keypoints but the model has {model.n_keypoints} "
+            f"({list(model.keypoint_names)}); pass keypoint_names= to map them"
+        )
+    if points is None:
+        clouds = [np.zeros((0, 3)) for _ in range(t)]
+    else:
+        clouds = [np.ascontiguousarray(p, dtype=np.float64).reshape(-1, 3) if len(p) else np.zeros((0, 3)) for p in points]
+        if len(clouds) != t:
+            raise ShapeError(f"points holds {len(clouds)} clouds but keypoints has {t} frames")
+    return np.ascontiguousarray(keypoints), clouds
+
+
+@dataclass(frozen=True)
+class ObjectiveValue:
+    """The objective at some parameters.
+
+    Attributes:
+        value: L.
+        gradient: ∂L/∂params (a :class:`Params`).
+        frame_losses: unweighted per-frame terms, name → (T,), see :data:`FRAME_TERMS`
+            (keypoints px², point_cloud m², rotvec_bounds rad, rest_pose rad).
+        temporal: (T−1,) unweighted temporal term per transition.
+        bone_scale_bounds: unweighted L_α.
+    """
+
+    value: float
+    gradient: Params
+    frame_losses: dict[str, np.ndarray]
+    temporal: np.ndarray
+    bone_scale_bounds: float
+
+
+class Objective:
+    """The ArMo objective of a session, for inspection or another optimiser (e.g. scipy).
+
+    Args:
+        model: the body model.
+        cameras: the camera group (C cameras).
+        keypoints: (T, C, K, 3) detections: x px, y px, confidence (NaN or 0 where missing).
+        points: T clouds (P, 3), metres, world frame, or None.
+        options: the weights come from these :class:`FitOptions`.
+        keypoint_names: names of the K keypoints of the array, if not the model's order.
+    """
+
+    def __init__(
+        self,
+        model: BodyModel,
+        cameras: "CameraGroup",
+        *,
+        keypoints: np.ndarray,
+        points: Optional[Sequence[np.ndarray]] = None,
+        options: FitOptions = FitOptions(),
+        keypoint_names: Optional[Sequence[str]] = None,
+    ) -> None:
+        kp, clouds = _observations(model, cameras, keypoints, points, keypoint_names)
+        self.model = model
+        self.n_frames = kp.shape[0]
+        self._native = _native.Objective(
+            model._native, *_camera_arrays(cameras), kp, clouds, options._weights(), n_threads=options.n_threads
+        )
+
+    def evaluate(self, params: Params) -> ObjectiveValue:
+        """Value, gradient and every term at ``params``."""
+        value, grad, terms, temporal, bone_bounds = self._native.value_and_grad(
+            params.bone_scales, params.rotvecs, params.translations, params.scale
+        )
+        return ObjectiveValue(
+            value=value,
+            gradient=Params(**grad),
+            frame_losses={name: terms[:, i].copy() for i, name in enumerate(FRAME_TERMS)},
+            temporal=temporal,
+            bone_scale_bounds=bone_bounds,
+        )
+
+    def value_and_grad(self, params: Params) -> tuple[float, Params]:
+        """``(L, ∂L/∂params)``."""
+        e = self.evaluate(params)
+        return e.value, e.gradient
+
+
+@dataclass(frozen=True)
+class LossHistory:
+    """The loss of one phase of one stage, per iteration.
+
+    Attributes:
+        stage: "shape" or "pose".
+        batch: pose batch index (the round, for the shape stage).
+        phase: 1 or 2.
+        total: (I,) the loss L.
+        terms: name → (I,) unweighted means over the frames: keypoints, point_cloud,
+            rotvec_bounds, rest_pose, temporal, bone_scale_bounds.
+    """
+
+    stage: str
+    batch: int
+    phase: int
+    total: np.ndarray
+    terms: dict[str, np.ndarray]
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """The outcome of :func:`fit`.
+
+    Attributes:
+        params: fitted :class:`Params` (shape shared, rotvecs and translations per frame).
+        joints: (T, J, 3) metres, world frame.
+        keypoints: (T, K, 3) metres, world frame.
+        frame_losses: unweighted per-frame terms at the result, name → (T,), exact, on every
+            cloud point (see :data:`FRAME_TERMS`).
+        temporal: (T−1,) unweighted temporal term per transition.
+        history: loss histories of every phase, stage and batch.
+        shape_frames: the frames of the shape stage's subset.
+        initial: the initialisation from the data.
+        model: the model that was fitted.
+    """
+
+    params: Params
+    joints: np.ndarray
+    keypoints: np.ndarray
+    frame_losses: dict[str, np.ndarray]
+    temporal: np.ndarray
+    history: tuple[LossHistory, ...]
+    shape_frames: tuple[int, ...]
+    initial: Params
+    model: BodyModel = field(repr=False)
+
+    def vertices(self, frames: Optional[Sequence[int] | slice] = None) -> np.ndarray:
+        """(T', N, 3) posed vertices of ``frames`` (all when None), computed on demand, metres."""
+        index = np.arange(self.params.n_frames)[frames if frames is not None else slice(None)]
+        index = np.atleast_1d(index)
+        sub = Params(self.params.bone_scales, self.params.rotvecs[index], self.params.translations[index], self.params.scale)
+        out = self.model.pose(sub, joints=False, keypoints=False).vertices
+        assert out is not None
+        return out
+
+
+_HISTORY_TERMS = ("keypoints", "point_cloud", "rotvec_bounds", "rest_pose", "temporal", "bone_scale_bounds")
+
+
+def fit(
+    model: BodyModel,
+    cameras: "CameraGroup",
+    *,
+    keypoints: np.ndarray,
+    points: Optional[Sequence[np.ndarray]] = None,
+    options: FitOptions = FitOptions(),
+    keypoint_names: Optional[Sequence[str]] = None,
+    progress: Optional[Callable[[str, int], None]] = None,
+) -> FitResult:
+    """Fits shape and pose of ``model`` to a session (see the module docs for the procedure).
+
+    Args:
+        model: the body model.
+        cameras: the camera group (C cameras).
+        keypoints: (T, C, K, 3) detections: x px, y px, confidence (NaN or 0 where missing).
+        points: T clouds (P, 3), metres, world frame (empty arrays where none), or None.
+        options: :class:`FitOptions`.
+        keypoint_names: names of the K keypoints of the array, if not the model's order.
+        progress: called as ``progress("shape", 0)`` and ``progress("batch", n_frames)`` as
+            stages finish (from worker threads).
+
+    Raises:
+        ShapeError: observations that do not agree with the model or the cameras.
+        InvalidValueError: NaN in a calibration, bad options, too little data to initialise.
+        FitDivergedError: the loss stopped being finite.
+    """
+    kp, clouds = _observations(model, cameras, keypoints, points, keypoint_names)
+    raw = _native.fit(model._native, *_camera_arrays(cameras), kp, clouds, options._native(), progress)
+    params = Params(**raw["params"])
+    posed = model.pose(params, vertices=False, n_threads=options.n_threads)
+    assert posed.joints is not None and posed.keypoints is not None
+    history = tuple(
+        LossHistory(
+            stage=h["stage"],
+            batch=int(h["batch"]),
+            phase=int(h["phase"]),
+            total=h["values"][:, 0].copy(),
+            terms={name: h["values"][:, i + 1].copy() for i, name in enumerate(_HISTORY_TERMS)},
+        )
+        for h in raw["history"]
+    )
+    return FitResult(
+        params=params,
+        joints=posed.joints,
+        keypoints=posed.keypoints,
+        frame_losses={name: raw["frame_terms"][:, i].copy() for i, name in enumerate(FRAME_TERMS)},
+        temporal=raw["temporal"],
+        history=history,
+        shape_frames=tuple(int(x) for x in raw["shape_frames"]),
+        initial=Params(**raw["initial"]),
+        model=model,
+    )
