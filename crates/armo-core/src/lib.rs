@@ -28,6 +28,7 @@ pub mod objective;
 pub mod params;
 pub mod point_mesh;
 pub mod pose;
+pub mod rasterizer;
 pub mod rotation;
 pub mod skinning;
 pub mod triangulation;

@@ -201,4 +201,5 @@ pub(crate) fn check_points(points: &[f64]) -> Result<()> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests;
