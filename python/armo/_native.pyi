@@ -39,3 +39,27 @@ class Model:
         n_threads: Optional[int] = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]: ...
     def rotvecs_from_local_rotations(self, quaternions_xyzw: np.ndarray) -> np.ndarray: ...
+
+def project_points(
+    names: list[str],
+    image_sizes_px: np.ndarray,
+    matrices: np.ndarray,
+    distortions: np.ndarray,
+    rotvecs_camera_from_world: np.ndarray,
+    translations_camera_from_world_m: np.ndarray,
+    points: np.ndarray,
+    *,
+    n_threads: Optional[int] = None,
+) -> np.ndarray: ...
+def triangulate(
+    names: list[str],
+    image_sizes_px: np.ndarray,
+    matrices: np.ndarray,
+    distortions: np.ndarray,
+    rotvecs_camera_from_world: np.ndarray,
+    translations_camera_from_world_m: np.ndarray,
+    observations: np.ndarray,
+    *,
+    threshold_px: float,
+    n_threads: Optional[int] = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...

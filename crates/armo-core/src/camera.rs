@@ -249,7 +249,7 @@ impl Camera {
     /// (depth ≤ [`MIN_DEPTH_M`]) or the distortion model overflows there.
     pub fn project(&self, p_world: &Vector3<f64>) -> Option<Vector2<f64>> {
         let p = self.to_camera_frame(p_world);
-        if !(p.z > MIN_DEPTH_M) {
+        if p.z.is_nan() || p.z <= MIN_DEPTH_M {
             return None;
         }
         let pixel = self.to_pixel(&self.distort_normalized(&Vector2::new(p.x / p.z, p.y / p.z)));
@@ -260,7 +260,7 @@ impl Camera {
     /// or `None` where [`Camera::project`] gives none.
     pub fn project_with_jacobian(&self, p_world: &Vector3<f64>) -> Option<(Vector2<f64>, Matrix2x3<f64>)> {
         let p = self.to_camera_frame(p_world);
-        if !(p.z > MIN_DEPTH_M) {
+        if p.z.is_nan() || p.z <= MIN_DEPTH_M {
             return None;
         }
         let inv_z = 1.0 / p.z;

@@ -393,8 +393,8 @@ mod tests {
         for tt in 0..t {
             for kk in 0..k {
                 let truth = Vector3::new(rng.random_range(-0.05..0.05), rng.random_range(-0.05..0.05), rng.random_range(-0.05..0.05));
-                for cc in 0..c {
-                    let p = cameras[cc].project(&truth).expect("in front");
+                for (cc, camera) in cameras.iter().enumerate() {
+                    let p = camera.project(&truth).expect("in front");
                     let i = ((tt * c + cc) * k + kk) * 3;
                     observations[i..i + 3].copy_from_slice(&[p.x + gaussian(&mut rng), p.y + gaussian(&mut rng), rng.random_range(0.2..1.0)]);
                 }
