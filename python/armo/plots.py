@@ -57,19 +57,22 @@ def draw_mesh(
     if keypoints is not None:
         ax.scatter(*(keypoints * mm).T, s=18, c="tab:red", marker="x", depthshade=False)
     lower, upper = limits_m if limits_m is not None else (vertices.min(axis=0), vertices.max(axis=0))
-    centre = (lower + upper) / 2 * mm
-    half = float(np.max(upper - lower)) / 2 * mm * 1.05
-    ax.set_xlim(centre[0] - half, centre[0] + half)
-    ax.set_ylim(centre[1] - half, centre[1] + half)
-    ax.set_zlim(centre[2] - half, centre[2] + half)
-    ax.set_box_aspect((1, 1, 1))
+    lower, upper = lower * mm - 2.0, upper * mm + 2.0
+    ax.set_xlim(lower[0], upper[0])
+    ax.set_ylim(lower[1], upper[1])
+    ax.set_zlim(lower[2], upper[2])
+    # Equal scale on every axis: the box takes the shape of the data.
+    ax.set_box_aspect(tuple(upper - lower), zoom=1.0)
     elevation, azimuth = VIEWS[view]
     ax.view_init(elev=elevation, azim=azimuth)
-    ax.set_xlabel("x (mm)")
-    ax.set_ylabel("y (mm)")
-    ax.set_zlabel("z (mm)")
     if view in ("side", "top", "front"):
+        # Orthographic views read like drawings: no panes, a scale bar in the title instead.
         ax.set_proj_type("ortho")
+        ax.set_axis_off()
+    else:
+        ax.set_xlabel("x (mm)")
+        ax.set_ylabel("y (mm)")
+        ax.set_zlabel("z (mm)")
 
 
 def render_views(
@@ -90,11 +93,14 @@ def render_views(
     import matplotlib.pyplot as plt
 
     views = list(views)
-    fig = plt.figure(figsize=(4.2 * len(views), 4.4))
+    columns = 2 if len(views) > 2 else len(views)
+    rows = -(-len(views) // columns)
+    fig = plt.figure(figsize=(6.0 * columns, 3.6 * rows))
     for i, view in enumerate(views):
-        ax = fig.add_subplot(1, len(views), i + 1, projection="3d")
+        ax = fig.add_subplot(rows, columns, i + 1, projection="3d")
         draw_mesh(ax, vertices, faces, view=view, joints=joints, keypoints=keypoints)
-        ax.set_title(view)
+        extent_mm = (vertices.max(axis=0) - vertices.min(axis=0)) * 1e3
+        ax.set_title(f"{view} ({extent_mm[0]:.0f} × {extent_mm[1]:.0f} × {extent_mm[2]:.0f} mm)" if i == 0 else view)
     if title:
         fig.suptitle(title)
     fig.tight_layout()

@@ -48,19 +48,27 @@ def _both_sides(rotations: Mapping[str, Sequence[float]]) -> dict[str, np.ndarra
 
 
 def example_poses(model: BodyModel) -> dict[str, Params]:
-    """A few recognisable poses of the default mouse (rest, stride, turn, rear), by name."""
-    tail_sway = {f"tail_{i}": [0.0, 0.0, 0.12] for i in range(9)}
+    """A few recognisable poses of the default mouse (rest, stride, turn, rear), by name.
+
+    Signs follow the default model's frames (component 1 is flexion/extension: positive turns a
+    forward-pointing bone downwards; hip and elbow flexion are negative, knee flexion positive).
+    """
     stride = {
-        "hip_l": [0.0, -0.5, 0.0], "hip_r": [0.0, 0.45, 0.0],
-        "knee_l": [0.0, 0.4, 0.0], "knee_r": [0.0, -0.5, 0.0],
-        "shoulder_l": [0.0, 0.45, 0.0], "shoulder_r": [0.0, -0.4, 0.0],
-        "elbow_l": [0.0, -0.5, 0.0], "elbow_r": [0.0, 0.4, 0.0],
-        "tail_2": [0.0, -0.1, 0.0],
+        "hip_l": [0.0, -0.7, 0.0], "knee_l": [0.0, 0.7, 0.0], "ankle_l": [0.0, -0.4, 0.0],
+        "hip_r": [0.0, 0.6, 0.0], "knee_r": [0.0, 0.2, 0.0], "ankle_r": [0.0, 0.3, 0.0],
+        "shoulder_l": [0.0, 0.6, 0.0], "elbow_l": [0.0, -0.3, 0.0],
+        "shoulder_r": [0.0, -0.6, 0.0], "elbow_r": [0.0, -0.9, 0.0], "wrist_r": [0.0, 0.6, 0.0],
+        "tail_1": [0.0, -0.15, 0.1], "tail_4": [0.0, 0.1, -0.15],
     }
-    turn = {"neck": [0.0, 0.0, 0.45], "head": [0.0, -0.2, 0.35], "spine_thoracic": [0.0, 0.0, 0.2], **tail_sway}
+    turn = {
+        "spine_lumbar": [0.0, 0.0, 0.25], "spine_thoracic": [0.0, 0.0, 0.3], "neck": [0.0, 0.2, 0.6],
+        "head": [0.0, 0.2, 0.4], **{f"tail_{i}": [0.0, 0.0, 0.3 if i < 4 else -0.35] for i in range(9)},
+    }
     rear = _both_sides({
-        "spine_lumbar": [0.0, -0.35, 0.0], "spine_thoracic": [0.0, -0.3, 0.0], "neck": [0.0, 0.3, 0.0],
-        "shoulder_*": [0.0, 0.6, 0.0], "elbow_*": [0.0, -0.9, 0.0], "wrist_*": [0.0, 0.5, 0.0],
+        "spine_lumbar": [0.0, -0.5, 0.0], "spine_thoracic": [0.0, -0.55, 0.0], "neck": [0.0, 0.5, 0.0],
+        "head": [0.0, 0.4, 0.0], "hip_*": [0.0, -0.6, 0.0], "knee_*": [0.0, 0.3, 0.0],
+        "shoulder_*": [0.0, -1.0, 0.0], "elbow_*": [0.0, -1.2, 0.0], "wrist_*": [0.0, 0.6, 0.0],
+        "tail_0": [0.0, 0.4, 0.0],
     })
     return {
         "rest": model.rest_params(1),
