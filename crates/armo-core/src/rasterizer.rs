@@ -318,9 +318,11 @@ impl TriangleSetup {
         for triangle in self.triangles.iter().flatten() {
             let (cols, tri_rows) = (triangle.pixel_box(camera), triangle.pixel_rows(camera));
             let (Some(cols), Some(tri_rows)) = (cols, tri_rows) else { continue };
+            let cols = (cols.0.max(self.cols.0), cols.1.min(self.cols.1));
             for row in rows.0.max(tri_rows.0)..=rows.1.min(tri_rows.1) {
                 let v = row as f64;
-                for col in cols.0.max(self.cols.0)..=cols.1.min(self.cols.1) {
+                let Some((first, last)) = triangle.row_span(v, cols) else { continue };
+                for col in first..=last {
                     let u = col as f64;
                     if triangle.covers([u, v]) {
                         let z = self.depth_at(u, v, camera);
@@ -362,6 +364,29 @@ impl ScreenTriangle {
             let w = orient(self.corners[m], self.corners[(m + 1) % 3], p);
             w > 0.0 || (w == 0.0 && self.top_left[m])
         })
+    }
+
+    /// A conservative bound (one pixel wider) of the columns within `cols` that row `v` can
+    /// have inside: where each edge function, linear along the row, `w(u) = α u + β` with
+    /// `α = a_y − b_y`, is not negative. [`Self::covers`] decides each pixel of it exactly.
+    fn row_span(&self, v: f64, cols: (usize, usize)) -> Option<(usize, usize)> {
+        let (mut lo, mut hi) = (cols.0 as f64, cols.1 as f64);
+        for m in 0..3 {
+            let (a, b) = (self.corners[m], self.corners[(m + 1) % 3]);
+            let alpha = a[1] - b[1];
+            let beta = a[0] * (b[1] - v) - (a[1] - v) * b[0];
+            if alpha > 0.0 {
+                lo = lo.max(-beta / alpha - 1.0);
+            } else if alpha < 0.0 {
+                hi = hi.min(-beta / alpha + 1.0);
+            }
+        }
+        // Also false for NaN.
+        if lo <= hi {
+            Some((lo.ceil() as usize, hi.floor() as usize))
+        } else {
+            None
+        }
     }
 
     fn pixel_box(&self, camera: &RasterCamera) -> Option<(usize, usize)> {
