@@ -112,32 +112,39 @@ fn check_cotangent(what: &str, values: &[f64], frames: usize, per_frame: usize, 
 pub fn pose(model: &BodyModel, params: &Params, request: PoseRequest) -> Result<Posed> {
     validate_params(model, params)?;
     let (n, j, k) = (model.n_vertices(), model.n_joints(), model.n_keypoints());
-    let frames: Vec<(Vec<f64>, Vec<f64>, Vec<f64>)> = (0..params.n_frames())
-        .into_par_iter()
-        .map(|t| {
-            let transforms = forward_kinematics(model, &params.bone_scales, &params.rotvecs[t]);
-            let gamma = &params.translations[t];
-            let mut v = vec![0.0; if request.vertices { n * 3 } else { 0 }];
-            let mut jo = vec![0.0; if request.joints { j * 3 } else { 0 }];
-            let mut kp = vec![0.0; if request.keypoints { k * 3 } else { 0 }];
-            if request.vertices {
-                skin_vertices(model, &transforms, params.scale, gamma, &mut v);
-            }
-            if request.joints {
-                joint_positions(&transforms, params.scale, gamma, &mut jo);
-            }
-            if request.keypoints {
-                keypoint_positions(model, &transforms, params.scale, gamma, &mut kp);
-            }
-            (v, jo, kp)
-        })
-        .collect();
-    let mut out = Posed::default();
-    for (v, jo, kp) in frames {
-        out.vertices.extend_from_slice(&v);
-        out.joints.extend_from_slice(&jo);
-        out.keypoints.extend_from_slice(&kp);
+    let t_frames = params.n_frames();
+    let size = |wanted: bool, per_frame: usize| if wanted { t_frames * per_frame * 3 } else { 0 };
+    let mut out = Posed {
+        vertices: vec![0.0; size(request.vertices, n)],
+        joints: vec![0.0; size(request.joints, j)],
+        keypoints: vec![0.0; size(request.keypoints, k)],
+    };
+    // Each frame writes straight into its own rows of the outputs.
+    fn rows(values: &mut [f64], per_frame: usize, t_frames: usize) -> Vec<&mut [f64]> {
+        if values.is_empty() {
+            (0..t_frames).map(|_| <&mut [f64]>::default()).collect()
+        } else {
+            values.chunks_mut(per_frame * 3).collect()
+        }
     }
+    let frames: Vec<((&mut [f64], &mut [f64]), &mut [f64])> = rows(&mut out.vertices, n, t_frames)
+        .into_iter()
+        .zip(rows(&mut out.joints, j, t_frames))
+        .zip(rows(&mut out.keypoints, k, t_frames))
+        .collect();
+    frames.into_par_iter().enumerate().for_each(|(t, ((v, jo), kp))| {
+        let transforms = forward_kinematics(model, &params.bone_scales, &params.rotvecs[t]);
+        let gamma = &params.translations[t];
+        if request.vertices {
+            skin_vertices(model, &transforms, params.scale, gamma, v);
+        }
+        if request.joints {
+            joint_positions(&transforms, params.scale, gamma, jo);
+        }
+        if request.keypoints {
+            keypoint_positions(model, &transforms, params.scale, gamma, kp);
+        }
+    });
     Ok(out)
 }
 
