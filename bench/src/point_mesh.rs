@@ -7,7 +7,7 @@
 //! (1,802 vertices, the size of the mouse) and a cloud of 500 points near its surface.
 
 use armo_core::point_mesh::{MeshBvh, NearestSearch};
-use armo_core::rasterizer::{rasterize, RasterCamera, RasterOptions};
+use armo_core::rasterizer::{rasterize, rasterize_into, RasterCamera, RasterOptions};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::time::Instant;
@@ -88,6 +88,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let small_px = silhouette_px(&in_camera, &faces)?;
     let big_px = silhouette_px(&big_in_camera, &big_faces)?;
 
+    let mut reused = rasterize(&[], &[], None, &camera, &options)?;
     let mut refit_mesh = mesh.clone();
     let mut frame = 0usize;
     type Case<'a> = (String, Box<dyn FnMut() + Send + 'a>);
@@ -97,7 +98,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             "BVH refit (µs/frame)".into(),
             Box::new(|| {
                 frame += 1;
-                let v = if frame % 2 == 0 { &vertices } else { &moved };
+                let v = if frame & 1 == 0 { &vertices } else { &moved };
                 drop(refit_mesh.update_vertices(v));
             }),
         ),
@@ -120,8 +121,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             format!("render 640×480, {big_px} px covered (µs/image)"),
             Box::new(|| drop(rasterize(&big_in_camera, &big_faces, None, &camera, &options))),
         ),
+        (
+            format!("render into reused buffers, {small_px} px covered (µs/image)"),
+            Box::new(|| drop(rasterize_into(&in_camera, &faces, None, &camera, &options, &mut reused))),
+        ),
     ];
-    let per = [1, 1, POINTS, POINTS, 1, 1, 1, 1, 1];
+    let per = [1, 1, POINTS, POINTS, 1, 1, 1, 1, 1, 1];
     let pools: Vec<rayon::ThreadPool> =
         [1, 2].iter().map(|&n| rayon::ThreadPoolBuilder::new().num_threads(n).build()).collect::<Result<_, _>>()?;
     println!(

@@ -176,6 +176,25 @@ pub fn rasterize(
     camera: &RasterCamera,
     options: &RasterOptions,
 ) -> Result<DepthRender> {
+    let mut out = DepthRender { width: 0, height: 0, depth: Vec::new(), triangle: Vec::new(), object: Vec::new(), mask: Vec::new() };
+    rasterize_into(vertices_in_camera, faces, face_objects, camera, options, &mut out)?;
+    Ok(out)
+}
+
+/// [`rasterize`] into the buffers of an earlier render (resized as needed), which saves
+/// allocating and faulting in about 5 MB per 640×480 frame when rendering many frames. `out`
+/// is left unchanged on error.
+///
+/// # Errors
+/// As [`rasterize`].
+pub fn rasterize_into(
+    vertices_in_camera: &[f64],
+    faces: &[[u32; 3]],
+    face_objects: Option<&[u32]>,
+    camera: &RasterCamera,
+    options: &RasterOptions,
+    out: &mut DepthRender,
+) -> Result<()> {
     camera.validate()?;
     if !(options.near_m.is_finite() && options.near_m > 0.0) {
         return Err(ArmoError::Value(format!("near_m must be finite and positive, got {}", options.near_m)));
@@ -216,16 +235,24 @@ pub fn rasterize(
         }
     }
 
-    let mut depth = vec![f64::INFINITY; width * height];
-    let mut triangle = vec![-1i32; width * height];
-    let mut object = vec![-1i32; width * height];
-    depth
-        .par_chunks_mut(width * BAND_ROWS)
-        .zip(triangle.par_chunks_mut(width * BAND_ROWS))
-        .zip(object.par_chunks_mut(width * BAND_ROWS))
+    let n_pixels = width * height;
+    (out.width, out.height) = (width, height);
+    out.depth.resize(n_pixels, f64::INFINITY);
+    out.triangle.resize(n_pixels, -1);
+    out.object.resize(n_pixels, -1);
+    out.mask.resize(n_pixels, false);
+    let band_len = width * BAND_ROWS;
+    out.depth
+        .par_chunks_mut(band_len)
+        .zip(out.triangle.par_chunks_mut(band_len))
+        .zip(out.object.par_chunks_mut(band_len))
+        .zip(out.mask.par_chunks_mut(band_len))
         .zip(bands.par_iter())
         .enumerate()
-        .for_each(|(band, (((depth, triangle), object), members))| {
+        .for_each(|(band, ((((depth, triangle), object), mask), members))| {
+            depth.fill(f64::INFINITY);
+            triangle.fill(-1);
+            object.fill(-1);
             let first_row = band * BAND_ROWS;
             let last_row = first_row + depth.len() / width - 1;
             for &s in members {
@@ -240,9 +267,11 @@ pub fn rasterize(
                     }
                 });
             }
+            for (m, &t) in mask.iter_mut().zip(triangle.iter()) {
+                *m = t >= 0;
+            }
         });
-    let mask = triangle.iter().map(|&t| t >= 0).collect();
-    Ok(DepthRender { width, height, depth, triangle, object, mask })
+    Ok(())
 }
 
 /// A face clipped, projected and ready to scan.
@@ -836,6 +865,21 @@ mod tests {
         let (one, two) = (run(1), run(2));
         assert_eq!(one, two);
         assert!(one.object.contains(&0) && one.object.contains(&1));
+    }
+
+    #[test]
+    fn rendering_into_reused_buffers_equals_a_fresh_render() {
+        let (sphere_vertices, sphere_faces) = sphere(12, 24, 0.05, Vector3::new(0.0, 0.0, 0.3));
+        let (cube_vertices, cube_faces) = cube(0.03, Vector3::new(0.02, 0.0, 0.25));
+        let small = RasterCamera { width: 320, height: 200, ..VGA };
+        let mut out = render(&cube_vertices, &cube_faces, None, &VGA, &RasterOptions::default());
+        for camera in [VGA, small, VGA] {
+            rasterize_into(&sphere_vertices, &sphere_faces, None, &camera, &RasterOptions::default(), &mut out).unwrap();
+            assert_eq!(out, render(&sphere_vertices, &sphere_faces, None, &camera, &RasterOptions::default()));
+        }
+        let before = out.clone();
+        assert!(rasterize_into(&[f64::NAN; 3], &[], None, &VGA, &RasterOptions::default(), &mut out).is_err());
+        assert_eq!(out, before);
     }
 
     #[test]

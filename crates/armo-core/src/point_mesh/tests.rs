@@ -140,8 +140,8 @@ fn closest_point_on_triangle_regions_have_the_analytic_answer() {
     ];
     for (p, bary, sq) in cases {
         let proj = closest_point_on_triangle(&v(p), &a, &b, &c);
-        for m in 0..3 {
-            assert!((proj.barycentric[m] - bary[m]).abs() < 1e-15, "{p:?}: {proj:?}");
+        for (got, want) in proj.barycentric.iter().zip(bary) {
+            assert!((got - want).abs() < 1e-15, "{p:?}: {proj:?}");
         }
         assert!((proj.sq_distance - sq).abs() < 1e-14, "{p:?}: {proj:?}");
     }
