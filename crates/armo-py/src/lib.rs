@@ -6,6 +6,7 @@ mod camera;
 mod error;
 mod fitting;
 mod model;
+mod rasterizer;
 mod threads;
 
 use pyo3::prelude::*;
@@ -18,6 +19,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(camera::triangulate, m)?)?;
     m.add_class::<fitting::Objective>()?;
     m.add_function(wrap_pyfunction!(fitting::fit, m)?)?;
+    m.add_function(wrap_pyfunction!(rasterizer::rasterize, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }
