@@ -1,5 +1,10 @@
 //! Nearest triangle of a mesh through a bounding volume hierarchy (parry's [`Bvh`]).
 //!
+//! parry 0.25 replaced its `Qbvh` with this binary [`Bvh`], which supports in-place leaf
+//! updates ([`Bvh::insert_or_update_partially`]), refits and a best-first search
+//! ([`Bvh::find_best`]) with caller-supplied box and leaf costs, so no tree of armo's own is
+//! needed.
+//!
 //! The tree is built once for a topology over the triangles' axis-aligned bounding boxes
 //! (AABBs). When the vertices move (every optimizer iteration), the leaves' boxes are
 //! recomputed and the internal nodes refitted bottom-up ([`Bvh::refit_without_opt`]): the

@@ -333,3 +333,17 @@ fn bad_input_is_an_error_not_a_panic() {
     assert_eq!(mesh.vertices().len() * 3, vertices.len());
     assert!(mesh.vertices().iter().all(|p| p.iter().all(|x| x.is_finite())));
 }
+
+#[test]
+fn tiny_meshes_of_one_and_two_faces_refit_correctly() {
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    for faces in [vec![[0, 1, 2]], vec![[0, 1, 2], [1, 3, 2]], vec![[0, 1, 2], [1, 3, 2], [0, 3, 1]]] {
+        let vertices: Vec<f64> = (0..12).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let mut mesh = MeshBvh::new(&vertices, &faces).unwrap();
+        let points: Vec<f64> = (0..300).map(|_| rng.random_range(-3.0..3.0)).collect();
+        assert_bvh_matches_brute_force(&mesh, &points);
+        let moved: Vec<f64> = vertices.iter().map(|x| x + 5.0 + rng.random_range(-1.0..1.0)).collect();
+        mesh.update_vertices(&moved).unwrap();
+        assert_bvh_matches_brute_force(&mesh, &points);
+    }
+}
