@@ -87,6 +87,10 @@ impl SkinCotangentSums {
     /// Adds the vertex cotangents `d_vertices`: `(N, 3)` flat, `∂L/∂M`.
     pub fn add_vertices(&mut self, model: &BodyModel, d_vertices: &[f64]) {
         for ((rest, influences), d) in model.rest_vertices().iter().zip(model.skin()).zip(d_vertices.chunks_exact(3)) {
+            // Point-cloud cotangents touch only the corners of the nearest triangles.
+            if d[0] == 0.0 && d[1] == 0.0 && d[2] == 0.0 {
+                continue;
+            }
             let d = Vector3::new(d[0], d[1], d[2]);
             self.d_translation += d;
             for (j, w) in influences.iter() {

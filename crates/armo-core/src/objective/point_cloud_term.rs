@@ -40,14 +40,19 @@ impl PointCloudTerm {
         weight: f64,
     ) -> Result<(f64, Vec<f64>)> {
         let flat: Vec<f64> = points.iter().flat_map(|p| [p.x, p.y, p.z]).collect();
+        let exact = refresh || state.triangles.len() != points.len();
         let tree = match state.tree.as_mut() {
+            // Between refreshes only the cached triangles are needed: no refit.
+            Some(tree) if !exact => {
+                tree.move_vertices(vertices)?;
+                tree
+            }
             Some(tree) => {
                 tree.update_vertices(vertices)?;
                 tree
             }
             None => state.tree.insert(MeshBvh::new(vertices, &self.faces)?),
         };
-        let exact = refresh || state.triangles.len() != points.len();
         let search = if exact { NearestSearch::Exact } else { NearestSearch::Cached(&state.triangles) };
         let result = tree.point_cloud_loss_and_vjp(&flat, search)?;
         if exact {

@@ -38,6 +38,8 @@ pub struct MeshBvh {
     faces: Vec<[u32; 3]>,
     vertices: Vec<Vector3<f64>>,
     bvh: Bvh,
+    /// False after [`MeshBvh::move_vertices`] until the next refit: exact queries are refused.
+    tree_is_current: bool,
 }
 
 impl std::fmt::Debug for MeshBvh {
@@ -62,7 +64,7 @@ impl MeshBvh {
     pub fn new(vertices: &[f64], faces: &[[u32; 3]]) -> Result<Self> {
         let vertices = check_vertices(vertices)?;
         check_faces(faces, vertices.len())?;
-        let mut mesh = Self { faces: faces.to_vec(), vertices, bvh: Bvh::new() };
+        let mut mesh = Self { faces: faces.to_vec(), vertices, bvh: Bvh::new(), tree_is_current: true };
         mesh.rebuild();
         Ok(mesh)
     }
@@ -86,6 +88,27 @@ impl MeshBvh {
             self.bvh.insert_or_update_partially(triangle_aabb(&self.vertices, face), i as u32, 0.0);
         }
         self.bvh.refit_without_opt();
+        self.tree_is_current = true;
+        Ok(())
+    }
+
+    /// Moves the vertices without refitting the tree, for [`Self::requery_cached`] only, which
+    /// needs no tree (an optimiser between exact refreshes saves the refit). Exact queries
+    /// fail until [`Self::update_vertices`] refits the tree.
+    ///
+    /// # Errors
+    /// As [`Self::update_vertices`].
+    pub fn move_vertices(&mut self, vertices: &[f64]) -> Result<()> {
+        if vertices.len() != self.vertices.len() * 3 {
+            return Err(ArmoError::Shape(format!(
+                "vertices has {} values, but this mesh has {} vertices and needs {} (N, 3)",
+                vertices.len(),
+                self.vertices.len(),
+                self.vertices.len() * 3
+            )));
+        }
+        self.vertices = check_vertices(vertices)?;
+        self.tree_is_current = false;
         Ok(())
     }
 
@@ -94,6 +117,7 @@ impl MeshBvh {
     pub fn rebuild(&mut self) {
         let aabbs: Vec<Aabb> = self.faces.iter().map(|face| triangle_aabb(&self.vertices, face)).collect();
         self.bvh = Bvh::from_leaves(BvhBuildStrategy::Binned, &aabbs);
+        self.tree_is_current = true;
     }
 
     /// Number of vertices N.
@@ -149,6 +173,11 @@ impl MeshBvh {
     /// faces; [`ArmoError::Value`] for a non-finite coordinate.
     pub fn query(&self, points: &[f64]) -> Result<Vec<NearestPoint>> {
         check_points(points)?;
+        if !self.tree_is_current {
+            return Err(ArmoError::Value(
+                "the tree is out of date after move_vertices; call update_vertices before an exact query".into(),
+            ));
+        }
         if self.faces.is_empty() && !points.is_empty() {
             return Err(ArmoError::Shape(
                 "the mesh has no faces, so points have no nearest surface point".into(),
