@@ -290,6 +290,7 @@ class FitResult:
         history: loss histories of every phase, stage and batch.
         shape_frames: the frames of the shape stage's subset.
         initial: the initialisation from the data.
+        stage_seconds: wall-clock seconds of the initialisation, the shape and the pose stage.
         model: the model that was fitted.
     """
 
@@ -301,6 +302,7 @@ class FitResult:
     history: tuple[LossHistory, ...]
     shape_frames: tuple[int, ...]
     initial: Params
+    stage_seconds: dict[str, float]
     model: BodyModel = field(repr=False)
 
     def vertices(self, frames: Optional[Sequence[int] | slice] = None) -> np.ndarray:
@@ -367,5 +369,6 @@ def fit(
         history=history,
         shape_frames=tuple(int(x) for x in raw["shape_frames"]),
         initial=Params(**raw["initial"]),
+        stage_seconds=dict(zip(("initialisation", "shape", "pose"), raw["stage_seconds"])),
         model=model,
     )

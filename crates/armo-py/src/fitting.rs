@@ -305,5 +305,6 @@ pub fn fit<'py>(
         history.append(entry)?;
     }
     d.set_item("history", history)?;
+    d.set_item("stage_seconds", result.stage_seconds.to_vec())?;
     Ok(d)
 }

@@ -135,6 +135,8 @@ pub struct FitResult {
     pub temporal: Vec<f64>,
     /// Initial parameters from the data (before any optimisation).
     pub initial: Params,
+    /// Wall-clock seconds of the initialisation, the shape stage and the pose stage.
+    pub stage_seconds: [f64; 3],
 }
 
 /// Progress events, for a progress bar.
@@ -289,7 +291,9 @@ pub fn fit(
             model.n_keypoints()
         )));
     }
+    let clock = std::time::Instant::now();
     let initial = initial_params(model, cameras, session, options)?;
+    let init_seconds = clock.elapsed().as_secs_f64();
     let clouds: Vec<Vec<Vector3<f64>>> =
         session.points.par_iter().map(|p| subsample_cloud(p, options.max_points_per_frame)).collect();
     let mut history = Vec::new();
@@ -316,6 +320,7 @@ pub fn fit(
         }
     }
     progress(Progress::ShapeDone);
+    let shape_seconds = clock.elapsed().as_secs_f64() - init_seconds;
     // The warm start of every non-root joint: the mean pose of the shape stage.
     let mut mean_pose = vec![Vector3::zeros(); model.n_joints()];
     for frame in &shape.rotvecs {
@@ -363,6 +368,7 @@ pub fn fit(
         fitted.push(params);
     }
     let params = join_batches(&batch_ranges, &fitted, &shape);
+    let pose_seconds = clock.elapsed().as_secs_f64() - init_seconds - shape_seconds;
 
     // Exact per-frame terms at the result.
     let frames: Vec<FrameData<'_>> = (0..t_frames).map(|t| session.frame(t, per_frame, session.points)).collect();
@@ -375,6 +381,7 @@ pub fn fit(
         frame_terms: evaluation.frame_terms,
         temporal: evaluation.temporal,
         initial,
+        stage_seconds: [init_seconds, shape_seconds, pose_seconds],
     })
 }
 

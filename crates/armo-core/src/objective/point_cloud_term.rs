@@ -40,7 +40,8 @@ impl PointCloudTerm {
         weight: f64,
     ) -> Result<(f64, Vec<f64>)> {
         let flat: Vec<f64> = points.iter().flat_map(|p| [p.x, p.y, p.z]).collect();
-        let exact = refresh || state.triangles.len() != points.len();
+        let have_cache = state.triangles.len() == points.len();
+        let exact = refresh || !have_cache;
         let tree = match state.tree.as_mut() {
             // Between refreshes only the cached triangles are needed: no refit.
             Some(tree) if !exact => {
@@ -53,7 +54,12 @@ impl PointCloudTerm {
             }
             None => state.tree.insert(MeshBvh::new(vertices, &self.faces)?),
         };
-        let search = if exact { NearestSearch::Exact } else { NearestSearch::Cached(&state.triangles) };
+        let search = match (exact, have_cache) {
+            (false, _) => NearestSearch::Cached(&state.triangles),
+            // The last nearest triangles bound the exact search: same result, much faster.
+            (true, true) => NearestSearch::ExactFromHints(&state.triangles),
+            (true, false) => NearestSearch::Exact,
+        };
         let result = tree.point_cloud_loss_and_vjp(&flat, search)?;
         if exact {
             state.triangles = result.nearest.iter().map(|n| n.triangle).collect();

@@ -162,6 +162,58 @@ impl MeshBvh {
         Some(NearestPoint::from_projection(triangle, &projection.1))
     }
 
+    /// Exact nearest point, with the search bounded from the start by the distance to `hint`
+    /// (a triangle that is probably near, e.g. the nearest one of the last refresh): the same
+    /// answer as [`Self::nearest`] (up to ties), with less of the tree visited.
+    pub fn nearest_from_hint(&self, point: &Vector3<f64>, hint: u32) -> Option<NearestPoint> {
+        let [a, b, c] = self.corners(hint as usize);
+        let hinted = NearestPoint::from_projection(hint, &closest_point_on_triangle(point, a, b, c));
+        // Strictly below the bound is searched; the hint itself must stay a candidate.
+        let bound = hinted.sq_distance * (1.0 + 1e-9) + f64::MIN_POSITIVE;
+        let p = Point3::from(*point);
+        let found = self.bvh.find_best(
+            bound,
+            |node: &BvhNode, _best| sq_distance_to_box(&p, node),
+            |leaf, _best| {
+                let [a, b, c] = self.corners(leaf as usize);
+                let projection = closest_point_on_triangle(point, a, b, c);
+                Some((projection.sq_distance, projection))
+            },
+        );
+        Some(match found {
+            Some((triangle, projection)) if projection.1.sq_distance < hinted.sq_distance => {
+                NearestPoint::from_projection(triangle, &projection.1)
+            }
+            _ => hinted,
+        })
+    }
+
+    /// [`Self::query`] with one hint triangle per point ([`Self::nearest_from_hint`]): exact.
+    ///
+    /// # Errors
+    /// As [`Self::query`] and [`Self::requery_cached`].
+    pub fn query_from_hints(&self, points: &[f64], hints: &[u32]) -> Result<Vec<NearestPoint>> {
+        check_points(points)?;
+        if !self.tree_is_current {
+            return Err(ArmoError::Value(
+                "the tree is out of date after move_vertices; call update_vertices before an exact query".into(),
+            ));
+        }
+        if hints.len() * 3 != points.len() {
+            return Err(ArmoError::Shape(format!("{} hints for {} points; give one per point", hints.len(), points.len() / 3)));
+        }
+        if let Some((i, t)) = hints.iter().enumerate().find(|(_, &t)| t as usize >= self.faces.len()) {
+            return Err(ArmoError::Shape(format!("hint {t} of point {i} is out of range: the mesh has {} faces", self.faces.len())));
+        }
+        Ok(points
+            .par_chunks(3 * POINTS_PER_TASK)
+            .zip(hints.par_chunks(POINTS_PER_TASK))
+            .flat_map_iter(|(chunk, hs)| {
+                chunk.chunks_exact(3).zip(hs).map(|(p, &h)| self.nearest_from_hint(&point_at(p), h).unwrap_or(NearestPoint::NONE))
+            })
+            .collect())
+    }
+
     /// The nearest point of the mesh surface to each point, through the tree: exact.
     ///
     /// # Shapes

@@ -96,6 +96,9 @@ impl NearestPoint {
 pub enum NearestSearch<'a> {
     /// Exact: through the BVH.
     Exact,
+    /// Exact, through the BVH, each search bounded by a hint triangle per point, `(P,)`
+    /// (see [`MeshBvh::query_from_hints`]).
+    ExactFromHints(&'a [u32]),
     /// On the given faces only, `(P,)` (see [`MeshBvh::requery_cached`]).
     Cached(&'a [u32]),
 }
@@ -152,6 +155,7 @@ impl MeshBvh {
     pub fn point_cloud_loss_and_vjp(&self, points: &[f64], search: NearestSearch<'_>) -> Result<PointCloudLoss> {
         let nearest = match search {
             NearestSearch::Exact => self.query(points)?,
+            NearestSearch::ExactFromHints(hints) => self.query_from_hints(points, hints)?,
             NearestSearch::Cached(triangles) => self.requery_cached(points, triangles)?,
         };
         Ok(self.point_cloud_loss_vjp_from_nearest(points, nearest))

@@ -347,3 +347,33 @@ fn tiny_meshes_of_one_and_two_faces_refit_correctly() {
         assert_bvh_matches_brute_force(&mesh, &points);
     }
 }
+
+#[test]
+fn hinted_queries_equal_brute_force_whatever_the_hints() {
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let (vertices, faces) = random_mesh_with_degenerates(&mut rng, 200, 400);
+    let mesh = MeshBvh::new(&vertices, &faces).unwrap();
+    let points = probe_points(&mut rng, &vertices, &faces, 300);
+    // Good hints (the true nearest faces) and bad ones (random faces) give the same distances.
+    let good: Vec<u32> = mesh.query(&points).unwrap().iter().map(|n| n.triangle).collect();
+    let bad: Vec<u32> = good.iter().map(|_| rng.random_range(0..faces.len() as u32)).collect();
+    for hints in [&good, &bad] {
+        for (p, n) in points.chunks_exact(3).zip(mesh.query_from_hints(&points, hints).unwrap()) {
+            let brute = mesh.nearest_brute_force(&Vector3::new(p[0], p[1], p[2])).unwrap();
+            assert!((n.sq_distance - brute.sq_distance).abs() <= 1e-12, "{} vs {}", n.sq_distance, brute.sq_distance);
+        }
+    }
+}
+
+#[test]
+fn exact_queries_are_refused_after_moving_vertices_without_a_refit() {
+    let (vertices, faces) = sphere(6, 8, 1.0);
+    let mut mesh = MeshBvh::new(&vertices, &faces).unwrap();
+    let moved: Vec<f64> = vertices.iter().map(|x| x * 2.0).collect();
+    mesh.move_vertices(&moved).unwrap();
+    let err = mesh.query(&[0.0, 0.0, 3.0]).unwrap_err();
+    assert!(err.to_string().contains("update_vertices"), "{err}");
+    assert!(mesh.requery_cached(&[0.0, 0.0, 3.0], &[0]).is_ok());
+    mesh.update_vertices(&moved).unwrap();
+    assert!(mesh.query(&[0.0, 0.0, 3.0]).is_ok());
+}
