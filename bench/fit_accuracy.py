@@ -44,6 +44,9 @@ def timed_fit(session: CachedSession, options: armo.FitOptions) -> tuple[armo.Fi
     result = armo.fit(session.model, session.cameras, keypoints=session.keypoints, points=session.points,
                       options=options, progress=progress)
     end = time.perf_counter()
+    stage_seconds = getattr(result, "stage_seconds", None)  # the core's own stage timing, where it has one
+    if stage_seconds and "pose" in stage_seconds:
+        return result, end - start, float(stage_seconds["pose"])
     return result, end - start, end - (shape_done_at[0] if shape_done_at else start)
 
 
