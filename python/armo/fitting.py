@@ -101,10 +101,10 @@ class FitOptions:
     lr_root_rotation_rad: float = 0.01
     lr_joint_rotations_rad: float = 0.02
     shape_iterations: tuple[int, int] = (150, 300)
-    pose_iterations: tuple[int, int] = (60, 200)
-    relative_tolerance: float = 1e-4
+    pose_iterations: tuple[int, int] = (30, 200)
+    relative_tolerance: float = 1e-3
     early_stop_window: int = 20
-    nearest_refresh_every: int = 10
+    nearest_refresh_every: int = 20
     shape_frames: int = 50
     shape_rounds: int = 1
     batch_size: int = 300

@@ -7,7 +7,7 @@ from typing import Iterable, Optional, Sequence, Union
 
 import numpy as np
 
-__all__ = ["VIEWS", "draw_mesh", "render_views"]
+__all__ = ["VIEWS", "draw_mesh", "plot_loss_history", "render_fit_against_truth", "render_views"]
 
 #: Camera directions as (elevation, azimuth) in degrees, for matplotlib's 3D axes; the model
 #: frame has +x towards the nose, +y to the animal's left, +z up.
@@ -103,6 +103,73 @@ def render_views(
         ax.set_title(f"{view} ({extent_mm[0]:.0f} × {extent_mm[1]:.0f} × {extent_mm[2]:.0f} mm)" if i == 0 else view)
     if title:
         fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+
+
+def render_fit_against_truth(
+    path: Union[str, "os.PathLike[str]"],
+    fitted_vertices: np.ndarray,
+    truth_vertices: np.ndarray,
+    faces: np.ndarray,
+    *,
+    frames: Sequence[int],
+    title: str = "",
+    dpi: int = 90,
+) -> None:
+    """Writes a PNG comparing fitted meshes (left) with the truth (right), one row per frame.
+
+    Args:
+        fitted_vertices, truth_vertices: (T', N, 3) metres, world frame, for the frames shown.
+        frames: the frame numbers, for the labels.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = len(frames)
+    fig = plt.figure(figsize=(10.0, 3.3 * rows))
+    both = np.concatenate([fitted_vertices, truth_vertices])
+    limits = (both.reshape(-1, 3).min(axis=0), both.reshape(-1, 3).max(axis=0))
+    for r, frame in enumerate(frames):
+        for c, (vertices, label, colour) in enumerate(
+            [(fitted_vertices[r], "fitted", (0.45, 0.62, 0.85)), (truth_vertices[r], "truth", (0.72, 0.62, 0.55))]
+        ):
+            ax = fig.add_subplot(rows, 2, 2 * r + c + 1, projection="3d")
+            draw_mesh(ax, vertices, faces, view="oblique", color=colour, limits_m=limits)
+            ax.set_title(f"frame {frame}: {label}")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+
+
+def plot_loss_history(path: Union[str, "os.PathLike[str]"], history: Sequence["object"], *, dpi: int = 100) -> None:
+    """Writes a PNG of the loss per iteration of every stage, phase and batch of a fit
+    (``FitResult.history``), on a log scale."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for stage, ax in zip(("shape", "pose"), axes):
+        offset: dict[int, int] = {}
+        for h in history:
+            if h.stage != stage:  # type: ignore[attr-defined]
+                continue
+            start = offset.get(h.batch, 0)  # type: ignore[attr-defined]
+            x = np.arange(start, start + len(h.total))  # type: ignore[attr-defined]
+            ax.semilogy(x, h.total, label=f"batch {h.batch}, phase {h.phase}" if stage == "pose" else f"round {h.batch + 1}, phase {h.phase}")  # type: ignore[attr-defined]
+            offset[h.batch] = start + len(h.total)  # type: ignore[attr-defined]
+        ax.set_title(f"{stage} stage")
+        ax.set_xlabel("iteration")
+        ax.set_ylabel("loss L")
+        if len(ax.lines) <= 8:
+            ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=dpi)
     plt.close(fig)

@@ -63,12 +63,12 @@ pub struct FitOptions {
 
 impl Default for FitOptions {
     fn default() -> Self {
-        let phase = |max_iterations| PhaseLimits { max_iterations, relative_tolerance: 1e-4, window: 20, nearest_refresh_every: 10 };
+        let phase = |max_iterations| PhaseLimits { max_iterations, relative_tolerance: 1e-3, window: 20, nearest_refresh_every: 20 };
         Self {
             weights: ObjectiveWeights::default(),
             learning_rates: LearningRates::default(),
             shape_phases: [phase(150), phase(300)],
-            pose_phases: [phase(60), phase(200)],
+            pose_phases: [phase(30), phase(200)],
             shape_frames: 50,
             shape_rounds: 1,
             batch_size: 300,
@@ -311,11 +311,12 @@ pub fn fit(
     };
     use VariableKind::*;
     let phase_kinds: [&[VariableKind]; 2] = [&[Scale, Translations, RootRotation], &[BoneScales, Translations, RootRotation, JointRotations]];
+    let mut cache = objective.new_cache();
     for round in 0..options.shape_rounds.max(1) {
         for (phase, kinds) in phase_kinds.iter().enumerate() {
             let label = format!("the shape stage, round {}, phase {}", round + 1, phase + 1);
             let iterations =
-                run_phase(model, &objective, &mut shape, kinds, &options.learning_rates, &options.shape_phases[phase], &label)?;
+                run_phase(model, &objective, &mut shape, kinds, &options.learning_rates, &options.shape_phases[phase], &label, &mut cache)?;
             history.push(StageHistory { stage: "shape", batch: round, phase: phase + 1, iterations });
         }
     }
@@ -351,10 +352,11 @@ pub fn fit(
                 scale: shape.scale,
             };
             let mut batch_history = Vec::new();
+            let mut cache = objective.new_cache();
             for (phase, kinds) in pose_kinds.iter().enumerate() {
                 let label = format!("pose batch {b} (frames {start}..{end}), phase {}", phase + 1);
                 let iterations =
-                    run_phase(model, &objective, &mut params, kinds, &options.learning_rates, &options.pose_phases[phase], &label)?;
+                    run_phase(model, &objective, &mut params, kinds, &options.learning_rates, &options.pose_phases[phase], &label, &mut cache)?;
                 batch_history.push(StageHistory { stage: "pose", batch: b, phase: phase + 1, iterations });
             }
             progress(Progress::BatchDone { frames: core_end - core_start });

@@ -3,6 +3,7 @@
 use super::layout::{Layout, LearningRates, VariableKind};
 use crate::body_model::BodyModel;
 use crate::error::{ArmoError, Result};
+use crate::objective::point_cloud_term::NearestTriangles;
 use crate::objective::{Evaluation, Objective};
 use crate::adam::Adam;
 use crate::params::Params;
@@ -51,7 +52,8 @@ impl IterationRecord {
 }
 
 /// Runs Adam on the variables of `kinds`, starting from `params`; returns the history.
-/// `label` names the phase in the error raised if the loss stops being finite.
+/// `label` names the phase in the error raised if the loss stops being finite; `cache` (from
+/// [`Objective::new_cache`]) carries the nearest triangles from one phase to the next.
 pub fn run_phase(
     model: &BodyModel,
     objective: &Objective<'_>,
@@ -60,6 +62,7 @@ pub fn run_phase(
     rates: &LearningRates,
     limits: &PhaseLimits,
     label: &str,
+    cache: &mut [NearestTriangles],
 ) -> Result<Vec<IterationRecord>> {
     let layout = Layout::new(model, params.n_frames(), kinds);
     let mut history = Vec::new();
@@ -68,11 +71,10 @@ pub fn run_phase(
     }
     let mut adam = Adam::new(layout.learning_rates(rates));
     let mut x = layout.pack(params);
-    let mut cache = objective.new_cache();
     let refresh_every = limits.nearest_refresh_every.max(1);
     for iteration in 0..limits.max_iterations {
         let refresh = iteration % refresh_every == 0;
-        let evaluation = objective.evaluate_cached(params, &mut cache, refresh).map_err(|e| match e {
+        let evaluation = objective.evaluate_cached(params, cache, refresh).map_err(|e| match e {
             ArmoError::Value(m) => ArmoError::Diverged(format!(
                 "the fit diverged in {label} at iteration {iteration}: {m}; try smaller learning rates"
             )),
