@@ -1,34 +1,47 @@
-"""``armo-fit demo`` runs on the built-in model and writes real pictures."""
+"""``armo-fit demo`` fits a built-in synthetic session end to end and writes real pictures."""
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
+import pytest
 
 from armo import cli
 
 
-def test_demo_writes_nontrivial_pictures(tmp_path, capsys):
-    output = tmp_path / "demo"
-    assert cli.main(["demo", "--output", str(output)]) == 0
-    pictures = sorted(output.glob("*.png"))
-    assert len(pictures) >= 1
+def _assert_not_blank(path) -> None:
     import matplotlib.image
 
-    for path in pictures:
-        assert path.stat().st_size > 10_000, path.name
-        image = matplotlib.image.imread(path)
-        assert image.ndim == 3 and image.shape[0] > 100 and image.shape[1] > 100
-        rgb = image[..., :3].astype(float)
-        assert rgb.std() > 0.02, f"{path.name} is blank"
-        # more than background: a sizeable share of pixels differs from the most common colour
-        flat = rgb.reshape(-1, 3)
-        colours, counts = np.unique(np.round(flat, 2), axis=0, return_counts=True)
-        background = colours[np.argmax(counts)]
-        assert np.mean(np.any(np.abs(flat - background) > 0.05, axis=1)) > 0.02, f"{path.name} is nearly empty"
-    assert "posed" in capsys.readouterr().out
+    assert path.stat().st_size > 10_000, path.name
+    image = matplotlib.image.imread(path)
+    assert image.ndim == 3 and image.shape[0] > 100 and image.shape[1] > 100
+    rgb = image[..., :3].astype(float)
+    # More than background: a sizeable share of pixels differs from the most common colour.
+    flat = rgb.reshape(-1, 3)
+    colours, counts = np.unique(np.round(flat, 2), axis=0, return_counts=True)
+    background = colours[np.argmax(counts)]
+    assert np.mean(np.any(np.abs(flat - background) > 0.05, axis=1)) > 0.02, f"{path.name} is nearly empty"
 
 
-def test_demo_with_a_missing_model_fails_cleanly(tmp_path, capsys):
-    code = cli.main(["demo", "--output", str(tmp_path), "--model", str(tmp_path / "missing.glb")])
+def test_demo_fits_a_synthetic_session_reports_accuracy_and_writes_pictures(tmp_path, capsys):
+    output = tmp_path / "demo"
+    assert cli.main(["demo", "--output", str(output), "--frames", "30", "--threads", "2"]) == 0
+    out = capsys.readouterr().out
+    names = {p.name for p in output.glob("*.png")}
+    assert {"fit_vs_truth.png", "loss_history.png", "model_pose_0.png"} <= names, names
+    for name in names:
+        _assert_not_blank(output / name)
+    # The printed accuracy is a real number and a plausible one for a 30-frame fit.
+    joint_error_mm = float(re.search(r"joints \(non-tail\): mean ([0-9.]+) mm", out).group(1))
+    assert 0.0 < joint_error_mm < 5.0, out
+    assert re.search(r"[0-9.]+ frames/s", out), out
+    fitted = np.load(output / "fit_params.npz")
+    assert fitted["rotvecs"].shape == (30, 30, 3) and fitted["joints"].shape == (30, 30, 3)
+
+
+@pytest.mark.parametrize("argv", [["demo", "--frames", "0"], ["demo", "--threads", "0"]])
+def test_demo_with_bad_arguments_fails_cleanly(tmp_path, capsys, argv):
+    code = cli.main(argv + ["--output", str(tmp_path)])
     assert code == 2
-    assert "missing.glb" in capsys.readouterr().err
+    assert "error" in capsys.readouterr().err

@@ -19,6 +19,10 @@ __all__ = ["main"]
 def _demo(args: argparse.Namespace) -> int:
     from armo.demo import run_demo
 
+    if args.frames < 1:
+        raise ValueError(f"--frames must be at least 1, got {args.frames}")
+    if args.threads is not None and args.threads < 1:
+        raise ValueError(f"--threads must be at least 1, got {args.threads}")
     run_demo(Path(args.output), n_frames=args.frames, seed=args.seed, n_threads=args.threads)
     return 0
 
@@ -42,7 +46,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     args = _parser().parse_args(argv)
     try:
         return int(args.run(args))
-    except (ArmoError, FileNotFoundError) as error:
+    except (ArmoError, FileNotFoundError, ValueError) as error:
         print(f"armo-fit: error: {error}", file=sys.stderr)
         return 2
 
