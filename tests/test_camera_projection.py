@@ -140,11 +140,11 @@ def test_native_binding_rejects_bad_shapes_naming_the_argument():
     group = random_group(9, n=2)
     names, sizes, matrices, distortions, rotvecs, translations = group._arrays()
     with pytest.raises(armo.ShapeError, match="distortions"):
-        _native.project_points(names, sizes, matrices, distortions[:, :5], rotvecs, translations, np.zeros((1, 3)))
+        _native.project_points((names, sizes, matrices, distortions[:, :5], rotvecs, translations), np.zeros((1, 3)))
     with pytest.raises(armo.ShapeError, match="observations"):
-        _native.triangulate(names, sizes, matrices, distortions, rotvecs, translations, np.zeros((1, 3, 2, 3)), threshold_px=5.0)
+        _native.triangulate(group._arrays(), np.zeros((1, 3, 2, 3)), threshold_px=5.0)
     with pytest.raises(armo.InvalidValueError, match="threshold_px"):
-        _native.triangulate(names, sizes, matrices, distortions, rotvecs, translations, np.zeros((1, 2, 2, 3)), threshold_px=-1.0)
+        _native.triangulate(group._arrays(), np.zeros((1, 2, 2, 3)), threshold_px=-1.0)
 
 
 def test_group_indexing_names_and_dict_round_trip():

@@ -1,6 +1,6 @@
 """Type stub of the private native module (crates/armo-py). Users import ``armo``."""
 
-from typing import Any, Optional
+from typing import Any, Callable, Optional
 
 import numpy as np
 
@@ -40,26 +40,53 @@ class Model:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]: ...
     def rotvecs_from_local_rotations(self, quaternions_xyzw: np.ndarray) -> np.ndarray: ...
 
-def project_points(
-    names: list[str],
-    image_sizes_px: np.ndarray,
-    matrices: np.ndarray,
-    distortions: np.ndarray,
-    rotvecs_camera_from_world: np.ndarray,
-    translations_camera_from_world_m: np.ndarray,
-    points: np.ndarray,
-    *,
-    n_threads: Optional[int] = None,
-) -> np.ndarray: ...
+#: names (C,), image sizes (C, 2) px, matrices (C, 3, 3), distortions (C, 8),
+#: rotvecs camera-from-world (C, 3) rad, translations camera-from-world (C, 3) m.
+CameraArrays = tuple[list[str], np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+def project_points(cameras: CameraArrays, points: np.ndarray, *, n_threads: Optional[int] = None) -> np.ndarray: ...
 def triangulate(
-    names: list[str],
-    image_sizes_px: np.ndarray,
-    matrices: np.ndarray,
-    distortions: np.ndarray,
-    rotvecs_camera_from_world: np.ndarray,
-    translations_camera_from_world_m: np.ndarray,
+    cameras: CameraArrays,
     observations: np.ndarray,
     *,
     threshold_px: float,
     n_threads: Optional[int] = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+
+class Objective:
+    def __init__(
+        self,
+        model: Model,
+        cameras: CameraArrays,
+        keypoints: np.ndarray,
+        points: list[np.ndarray],
+        weights: dict[str, float],
+        *,
+        n_threads: Optional[int] = None,
+    ) -> None: ...
+    def value_and_grad(
+        self, bone_scales: np.ndarray, rotvecs: np.ndarray, translations: np.ndarray, scale: float
+    ) -> tuple[float, dict[str, Any], np.ndarray, np.ndarray, float]: ...
+
+def fit(
+    model: Model,
+    cameras: CameraArrays,
+    keypoints: np.ndarray,
+    points: list[np.ndarray],
+    options: dict[str, Any],
+    progress: Optional[Callable[[str, int], None]] = None,
+) -> dict[str, Any]: ...
+def rasterize(
+    vertices_in_camera: np.ndarray,
+    faces: np.ndarray,
+    object_ids: np.ndarray,
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    width: int,
+    height: int,
+    *,
+    near_m: float = 1e-3,
+    cull_back_faces: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...

@@ -312,7 +312,7 @@ class CameraGroup(Sequence[Camera]):
         if points.ndim == 0 or points.shape[-1] != 3:
             raise ShapeError(f"points has shape {points.shape}, expected (..., 3)")
         flat = np.ascontiguousarray(points.reshape(-1, 3))
-        pixels = _native.project_points(*self._arrays(), flat, n_threads=n_threads)
+        pixels = _native.project_points(self._arrays(), flat, n_threads=n_threads)
         return pixels.reshape((len(self),) + points.shape[:-1] + (2,))
 
     def triangulate_with_errors(
@@ -341,7 +341,7 @@ class CameraGroup(Sequence[Camera]):
                 f"observations has shape {observations.shape}, expected (T, {len(self)}, K, 3) or ({len(self)}, K, 3)"
             )
         points, errors, inliers = _native.triangulate(
-            *self._arrays(), np.ascontiguousarray(batch), threshold_px=float(threshold_px), n_threads=n_threads
+            self._arrays(), np.ascontiguousarray(batch), threshold_px=float(threshold_px), n_threads=n_threads
         )
         if single:
             return Triangulation(points[0], errors[0], inliers[0])

@@ -133,18 +133,6 @@ class FitOptions:
         return {k: float(getattr(self, k)) for k in _WEIGHT_FIELDS}
 
 
-def _camera_arrays(cameras: "CameraGroup") -> tuple:
-    cams = list(cameras)
-    return (
-        [c.name for c in cams],
-        np.asarray([c.image_size_px for c in cams], dtype=np.float64).reshape(len(cams), 2),
-        np.asarray([c.matrix for c in cams], dtype=np.float64).reshape(len(cams), 3, 3),
-        np.asarray([c.distortion for c in cams], dtype=np.float64).reshape(len(cams), 8),
-        np.asarray([c.rotvec_camera_from_world for c in cams], dtype=np.float64).reshape(len(cams), 3),
-        np.asarray([c.translation_camera_from_world_m for c in cams], dtype=np.float64).reshape(len(cams), 3),
-    )
-
-
 def _observations(
     model: BodyModel,
     cameras: "CameraGroup",
@@ -234,7 +222,7 @@ class Objective:
         self.model = model
         self.n_frames = kp.shape[0]
         self._native = _native.Objective(
-            model._native, *_camera_arrays(cameras), kp, clouds, options._weights(), n_threads=options.n_threads
+            model._native, cameras._arrays(), kp, clouds, options._weights(), n_threads=options.n_threads
         )
 
     def evaluate(self, params: Params) -> ObjectiveValue:
@@ -346,7 +334,7 @@ def fit(
         FitDivergedError: the loss stopped being finite.
     """
     kp, clouds = _observations(model, cameras, keypoints, points, keypoint_names)
-    raw = _native.fit(model._native, *_camera_arrays(cameras), kp, clouds, options._native(), progress)
+    raw = _native.fit(model._native, cameras._arrays(), kp, clouds, options._native(), progress)
     params = Params(**raw["params"])
     posed = model.pose(params, vertices=False, n_threads=options.n_threads)
     assert posed.joints is not None and posed.keypoints is not None

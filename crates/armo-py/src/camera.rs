@@ -20,65 +20,61 @@ use numpy::{PyArray1, PyArrayMethods, PyReadonlyArrayDyn};
 use pyo3::prelude::*;
 use rayon::prelude::*;
 
-/// Builds and validates the cameras from their stacked parameters (module docs).
-pub(crate) fn cameras_from_arrays(
-    names: Vec<String>,
-    image_sizes_px: &PyReadonlyArrayDyn<'_, f64>,
-    matrices: &PyReadonlyArrayDyn<'_, f64>,
-    distortions: &PyReadonlyArrayDyn<'_, f64>,
-    rotvecs_camera_from_world: &PyReadonlyArrayDyn<'_, f64>,
-    translations_camera_from_world_m: &PyReadonlyArrayDyn<'_, f64>,
-) -> PyResult<Vec<Camera>> {
-    let c = names.len();
-    let (_, sizes) = flat("image_sizes_px", image_sizes_px, &[Some(c), Some(2)])?;
-    let (_, k) = flat("matrices", matrices, &[Some(c), Some(3), Some(3)])?;
-    let (_, d) = flat("distortions", distortions, &[Some(c), Some(8)])?;
-    let (_, r) = flat("rotvecs_camera_from_world", rotvecs_camera_from_world, &[Some(c), Some(3)])?;
-    let (_, t) = flat("translations_camera_from_world_m", translations_camera_from_world_m, &[Some(c), Some(3)])?;
-    let (rotvecs, translations) = (vectors(&r), vectors(&t));
-    names
-        .into_iter()
-        .enumerate()
-        .map(|(i, name)| {
-            let size = [sizes[2 * i], sizes[2 * i + 1]];
-            if size.iter().any(|&s| !(s.is_finite() && s >= 1.0 && s.fract() == 0.0 && s <= f64::from(u32::MAX))) {
-                return Err(to_py_err(ArmoError::Value(format!(
-                    "camera {name:?}: image_size_px must be two positive integers (width, height), got {size:?}"
-                ))));
-            }
-            let matrix = Matrix3::from_row_slice(&k[9 * i..9 * i + 9]);
-            let mut distortion = [0.0; 8];
-            distortion.copy_from_slice(&d[8 * i..8 * i + 8]);
-            Camera::from_rotvec(name, [size[0] as u32, size[1] as u32], &matrix, distortion, &rotvecs[i], &translations[i])
-                .into_py_result()
-        })
-        .collect()
+/// The stacked camera parameters of the module docs, passed from Python as one tuple
+/// (`armo.CameraGroup._arrays()`).
+#[derive(FromPyObject)]
+pub(crate) struct CameraArrays<'py>(
+    Vec<String>,
+    PyReadonlyArrayDyn<'py, f64>,
+    PyReadonlyArrayDyn<'py, f64>,
+    PyReadonlyArrayDyn<'py, f64>,
+    PyReadonlyArrayDyn<'py, f64>,
+    PyReadonlyArrayDyn<'py, f64>,
+);
+
+impl CameraArrays<'_> {
+    /// Builds and validates the cameras (module docs).
+    pub(crate) fn cameras(&self) -> PyResult<Vec<Camera>> {
+        let CameraArrays(names, image_sizes_px, matrices, distortions, rotvecs, translations) = self;
+        let c = names.len();
+        let (_, sizes) = flat("image_sizes_px", image_sizes_px, &[Some(c), Some(2)])?;
+        let (_, k) = flat("matrices", matrices, &[Some(c), Some(3), Some(3)])?;
+        let (_, d) = flat("distortions", distortions, &[Some(c), Some(8)])?;
+        let (_, r) = flat("rotvecs_camera_from_world", rotvecs, &[Some(c), Some(3)])?;
+        let (_, t) = flat("translations_camera_from_world_m", translations, &[Some(c), Some(3)])?;
+        let (rotvecs, translations) = (vectors(&r), vectors(&t));
+        names
+            .iter()
+            .enumerate()
+            .map(|(i, name)| {
+                let size = [sizes[2 * i], sizes[2 * i + 1]];
+                if size.iter().any(|&s| !(s.is_finite() && s >= 1.0 && s.fract() == 0.0 && s <= f64::from(u32::MAX))) {
+                    return Err(to_py_err(ArmoError::Value(format!(
+                        "camera {name:?}: image_size_px must be two positive integers (width, height), got {size:?}"
+                    ))));
+                }
+                let matrix = Matrix3::from_row_slice(&k[9 * i..9 * i + 9]);
+                let mut distortion = [0.0; 8];
+                distortion.copy_from_slice(&d[8 * i..8 * i + 8]);
+                Camera::from_rotvec(name.clone(), [size[0] as u32, size[1] as u32], &matrix, distortion, &rotvecs[i], &translations[i])
+                    .into_py_result()
+            })
+            .collect()
+    }
 }
 
 /// Projects world points `(P, 3)` (metres) into every camera: `(C, P, 2)` pixels, NaN where a
 /// point is behind a camera.
 #[pyfunction]
-#[pyo3(signature = (names, image_sizes_px, matrices, distortions, rotvecs_camera_from_world, translations_camera_from_world_m, points, *, n_threads=None))]
+#[pyo3(signature = (cameras, points, *, n_threads=None))]
 #[allow(clippy::too_many_arguments)]
 pub fn project_points<'py>(
     py: Python<'py>,
-    names: Vec<String>,
-    image_sizes_px: PyReadonlyArrayDyn<'py, f64>,
-    matrices: PyReadonlyArrayDyn<'py, f64>,
-    distortions: PyReadonlyArrayDyn<'py, f64>,
-    rotvecs_camera_from_world: PyReadonlyArrayDyn<'py, f64>,
-    translations_camera_from_world_m: PyReadonlyArrayDyn<'py, f64>,
+    cameras: CameraArrays<'py>,
     points: PyReadonlyArrayDyn<'py, f64>,
     n_threads: Option<i64>,
 ) -> PyResult<Bound<'py, PyAny>> {
-    let cameras = cameras_from_arrays(
-        names,
-        &image_sizes_px,
-        &matrices,
-        &distortions,
-        &rotvecs_camera_from_world,
-        &translations_camera_from_world_m,
-    )?;
+    let cameras = cameras.cameras()?;
     let (shape, values) = flat("points", &points, &[None, Some(3)])?;
     let points = vectors(&values);
     let n_points = shape[0];
@@ -101,28 +97,16 @@ pub fn project_points<'py>(
 /// ≤ 0: missing): returns points `(T, K, 3)` metres (NaN where fewer than two views agree),
 /// reprojection errors `(T, C, K)` pixels (NaN for missing views) and inliers `(T, C, K)` bool.
 #[pyfunction]
-#[pyo3(signature = (names, image_sizes_px, matrices, distortions, rotvecs_camera_from_world, translations_camera_from_world_m, observations, *, threshold_px, n_threads=None))]
+#[pyo3(signature = (cameras, observations, *, threshold_px, n_threads=None))]
 #[allow(clippy::too_many_arguments)]
 pub fn triangulate<'py>(
     py: Python<'py>,
-    names: Vec<String>,
-    image_sizes_px: PyReadonlyArrayDyn<'py, f64>,
-    matrices: PyReadonlyArrayDyn<'py, f64>,
-    distortions: PyReadonlyArrayDyn<'py, f64>,
-    rotvecs_camera_from_world: PyReadonlyArrayDyn<'py, f64>,
-    translations_camera_from_world_m: PyReadonlyArrayDyn<'py, f64>,
+    cameras: CameraArrays<'py>,
     observations: PyReadonlyArrayDyn<'py, f64>,
     threshold_px: f64,
     n_threads: Option<i64>,
 ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>, Bound<'py, PyAny>)> {
-    let cameras = cameras_from_arrays(
-        names,
-        &image_sizes_px,
-        &matrices,
-        &distortions,
-        &rotvecs_camera_from_world,
-        &translations_camera_from_world_m,
-    )?;
+    let cameras = cameras.cameras()?;
     let c = cameras.len();
     let (shape, values) = flat("observations", &observations, &[None, Some(c), None, Some(3)])?;
     let (t, k) = (shape[0], shape[2]);

@@ -1,11 +1,11 @@
 //! `armo._native.Objective` and `armo._native.fit`: the objective and the fit of the core.
 //!
-//! Cameras arrive as the stacked arrays of [`crate::camera`]; options as a dict whose keys are
+//! Cameras arrive as the stacked arrays of [`crate::camera`] (one tuple); options as a dict whose keys are
 //! exactly the fields that `armo.FitOptions` sends (an unknown or missing key is an error, so
 //! the two sides cannot drift apart silently).
 
 use crate::arrays::{flat, flatten, to_numpy, vectors};
-use crate::camera::cameras_from_arrays;
+use crate::camera::CameraArrays;
 use crate::error::{to_py_err, IntoPyResult};
 use crate::model::Model;
 use crate::threads::run_with_threads;
@@ -161,29 +161,17 @@ pub struct Objective {
 #[pymethods]
 impl Objective {
     #[new]
-    #[pyo3(signature = (model, names, image_sizes_px, matrices, distortions, rotvecs_camera_from_world, translations_camera_from_world_m, keypoints, points, weights, *, n_threads=None))]
+    #[pyo3(signature = (model, cameras, keypoints, points, weights, *, n_threads=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         model: &Model,
-        names: Vec<String>,
-        image_sizes_px: PyReadonlyArrayDyn<'_, f64>,
-        matrices: PyReadonlyArrayDyn<'_, f64>,
-        distortions: PyReadonlyArrayDyn<'_, f64>,
-        rotvecs_camera_from_world: PyReadonlyArrayDyn<'_, f64>,
-        translations_camera_from_world_m: PyReadonlyArrayDyn<'_, f64>,
+        cameras: CameraArrays<'_>,
         keypoints: PyReadonlyArrayDyn<'_, f64>,
         points: &Bound<'_, PyList>,
         weights: &Bound<'_, PyDict>,
         n_threads: Option<i64>,
     ) -> PyResult<Self> {
-        let cameras = cameras_from_arrays(
-            names,
-            &image_sizes_px,
-            &matrices,
-            &distortions,
-            &rotvecs_camera_from_world,
-            &translations_camera_from_world_m,
-        )?;
+        let cameras = cameras.cameras()?;
         let (keypoints, points) = session_from(&model.inner, &cameras, &keypoints, points)?;
         let mut f = Fields::new(weights);
         let weights = weights_from(&mut f)?;
@@ -235,30 +223,18 @@ impl Objective {
 /// Fits a session; returns a dict of the result (see `armo.fit`). `progress(kind, frames)` is
 /// called with `("shape", 0)` and `("batch", frames)` as stages finish.
 #[pyfunction]
-#[pyo3(signature = (model, names, image_sizes_px, matrices, distortions, rotvecs_camera_from_world, translations_camera_from_world_m, keypoints, points, options, progress=None))]
+#[pyo3(signature = (model, cameras, keypoints, points, options, progress=None))]
 #[allow(clippy::too_many_arguments)]
 pub fn fit<'py>(
     py: Python<'py>,
     model: &Model,
-    names: Vec<String>,
-    image_sizes_px: PyReadonlyArrayDyn<'py, f64>,
-    matrices: PyReadonlyArrayDyn<'py, f64>,
-    distortions: PyReadonlyArrayDyn<'py, f64>,
-    rotvecs_camera_from_world: PyReadonlyArrayDyn<'py, f64>,
-    translations_camera_from_world_m: PyReadonlyArrayDyn<'py, f64>,
+    cameras: CameraArrays<'py>,
     keypoints: PyReadonlyArrayDyn<'py, f64>,
     points: &Bound<'py, PyList>,
     options: &Bound<'py, PyDict>,
     progress: Option<Py<PyAny>>,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let cameras = cameras_from_arrays(
-        names,
-        &image_sizes_px,
-        &matrices,
-        &distortions,
-        &rotvecs_camera_from_world,
-        &translations_camera_from_world_m,
-    )?;
+    let cameras = cameras.cameras()?;
     let m = model.inner.clone();
     let (keypoints, points) = session_from(&m, &cameras, &keypoints, points)?;
     let (options, n_threads) = fit_options_from(options)?;
