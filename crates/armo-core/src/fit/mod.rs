@@ -302,7 +302,7 @@ pub fn fit(
     let shape_frames = random_subset(t_frames, options.shape_frames, options.seed);
     let shape_weights = ObjectiveWeights { temporal: 0.0, ..options.weights.clone() };
     let frames: Vec<FrameData<'_>> = shape_frames.iter().map(|&t| session.frame(t, per_frame, &clouds)).collect();
-    let objective = Objective::new(model, cameras, frames, shape_weights)?;
+    let objective = Objective::new(model, cameras, frames, shape_weights)?.skipping_zero_weight_terms();
     let mut shape = Params {
         bone_scales: initial.bone_scales.clone(),
         rotvecs: shape_frames.iter().map(|&t| initial.rotvecs[t].clone()).collect(),
@@ -338,7 +338,7 @@ pub fn fit(
         .enumerate()
         .map(|(b, &(core_start, core_end, start, end))| {
             let frames: Vec<FrameData<'_>> = (start..end).map(|t| session.frame(t, per_frame, &clouds)).collect();
-            let objective = Objective::new(model, cameras, frames, options.weights.clone())?;
+            let objective = Objective::new(model, cameras, frames, options.weights.clone())?.skipping_zero_weight_terms();
             let mut params = Params {
                 bone_scales: shape.bone_scales.clone(),
                 rotvecs: (start..end)
@@ -407,7 +407,14 @@ fn join_batches(ranges: &[(usize, usize, usize, usize)], fitted: &[Params], shap
                 continue;
             }
             // Weight 1 inside the core, ramping to 0 across the overlap on either side.
-            let ramp = |d: f64, width: f64| if width <= 0.0 { 0.0 } else { (0.5 + d / width).clamp(0.0, 1.0) };
+            // Without overlap (width 0) the ramp is a step at the core's edge.
+            let ramp = |d: f64, width: f64| {
+                if width <= 0.0 {
+                    if d >= 0.0 { 1.0 } else { 0.0 }
+                } else {
+                    (0.5 + d / width).clamp(0.0, 1.0)
+                }
+            };
             let width = 2.0 * (core_start - start).max(end - core_end) as f64;
             let tf = t as f64 + 0.5;
             let w = if t < core_start {
@@ -452,6 +459,20 @@ mod tests {
     fn batches_cover_every_frame_once_in_their_cores() {
         let b = batches(650, 300, 10);
         assert_eq!(b, vec![(0, 300, 0, 310), (300, 600, 290, 610), (600, 650, 590, 650)]);
+    }
+
+    #[test]
+    fn batches_without_overlap_join_as_a_plain_concatenation() {
+        let ranges = batches(40, 20, 0);
+        let mk = |v: f64| Params {
+            bone_scales: vec![1.0],
+            rotvecs: vec![vec![Vector3::new(v, 0.0, 0.0)]; 20],
+            translations: vec![Vector3::new(v, 0.0, 0.0); 20],
+            scale: 1.0,
+        };
+        let joined = join_batches(&ranges, &[mk(0.0), mk(1.0)], &mk(0.0));
+        let xs: Vec<f64> = joined.translations.iter().map(|t| t.x).collect();
+        assert!(xs[..20].iter().all(|&x| x == 0.0) && xs[20..].iter().all(|&x| x == 1.0), "{xs:?}");
     }
 
     #[test]

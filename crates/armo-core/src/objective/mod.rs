@@ -133,6 +133,7 @@ pub struct Objective<'a> {
     frames: Vec<FrameData<'a>>,
     weights: ObjectiveWeights,
     point_cloud: PointCloudTerm,
+    skip_zero_weight_terms: bool,
 }
 
 impl<'a> Objective<'a> {
@@ -158,7 +159,15 @@ impl<'a> Objective<'a> {
                 return Err(ArmoError::Value(format!("point {i} of the cloud of frame {t} is not finite")));
             }
         }
-        Ok(Self { model, cameras, frames, point_cloud: PointCloudTerm::new(model), weights })
+        Ok(Self { model, cameras, frames, point_cloud: PointCloudTerm::new(model), weights, skip_zero_weight_terms: false })
+    }
+
+    /// This objective, not computing the data terms whose weight is 0 (their per-frame values
+    /// then read 0): an optimiser needs only the weighted sum. By default every term is
+    /// computed and reported unweighted, so that an ablated term can still be inspected.
+    pub fn skipping_zero_weight_terms(mut self) -> Self {
+        self.skip_zero_weight_terms = true;
+        self
     }
 
     /// Number of frames T.
@@ -273,7 +282,8 @@ impl<'a> Objective<'a> {
         let mut sums = SkinCotangentSums::zeros(model.n_joints());
         let mut terms = FrameTerms::default();
 
-        if w.keypoints > 0.0 && model.n_keypoints() > 0 {
+        let wanted = |weight: f64| weight > 0.0 || !self.skip_zero_weight_terms;
+        if wanted(w.keypoints) && model.n_keypoints() > 0 {
             let mut flat = vec![0.0; model.n_keypoints() * 3];
             crate::skinning::keypoint_positions(model, &transforms, params.scale, &gamma, &mut flat);
             let keypoints: Vec<Vector3<f64>> = flat.chunks_exact(3).map(|c| Vector3::new(c[0], c[1], c[2])).collect();
@@ -289,7 +299,7 @@ impl<'a> Objective<'a> {
             let d_flat: Vec<f64> = d_keypoints.iter().flat_map(|d| [d.x, d.y, d.z]).collect();
             sums.add_keypoints(model, &d_flat);
         }
-        if w.point_cloud > 0.0 && !data.points.is_empty() {
+        if wanted(w.point_cloud) && !data.points.is_empty() {
             let mut vertices = vec![0.0; model.n_vertices() * 3];
             skin_vertices(model, &transforms, params.scale, &gamma, &mut vertices);
             let (value, d_vertices) =
