@@ -11,7 +11,9 @@
 Clouds are reduced to ``FitOptions.max_points_per_frame`` points per frame (an even subset), as
 the fit does. Writes ``bench/results/torch_baseline.json`` and prints Markdown tables.
 
-    python bench/torch_baseline.py [--frames 300] [--seed 1]
+    python bench/torch_baseline.py [--frames 300] [--seed 1] [--torch-fit-iterations N] [--skip-fit]
+
+Needs torch (the `bench` extra: `pip install armo[bench]`) and scipy.
 """
 
 from __future__ import annotations
