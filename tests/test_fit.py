@@ -149,8 +149,6 @@ def test_the_point_cloud_term_brings_the_mesh_closer_to_the_cloud_at_little_keyp
     assert abs(kp_on - kp_off) < 0.05 * kp_off, numbers
 
 
-@pytest.mark.xfail(strict=True, reason="core: with point_cloud_weight=0 the fit reports frame_losses['point_cloud'] "
-                                       "as 0 instead of the unweighted distance of the result (see test_objective_python)")
 def test_an_ablated_point_cloud_term_is_still_reported_at_the_result(session, fitted):
     without_pc = fitted(FAST.replace(point_cloud_weight=0.0))
     reference = armo.Objective(session.model, session.cameras, keypoints=session.keypoints,
@@ -229,9 +227,6 @@ def test_overlap_joins_batches_as_a_single_batch_would_fit_them_and_a_minimal_ov
     assert overlap_1 > 3.0 * overlap_5, numbers
 
 
-@pytest.mark.xfail(raises=armo.InvalidValueError, strict=True,
-                   reason="core bug: join_batches gives every frame weight 0 when batch_overlap=0 and there are "
-                          "several batches (ramp of width 0), so the joined rotvecs are 0/0 = NaN")
 def test_zero_overlap_fits_and_shows_a_bigger_seam_than_an_overlap_of_five(session, fitted):
     no_overlap = fitted(BATCHED.replace(batch_overlap=0))
     assert np.all(np.isfinite(no_overlap.params.rotvecs))

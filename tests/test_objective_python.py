@@ -227,8 +227,6 @@ def test_doubling_a_weight_doubles_its_contribution_to_the_value(session, outsid
                                once.gradient.rotvecs - zero.gradient.rotvecs, rtol=1e-6, atol=1e-9)
 
 
-@pytest.mark.xfail(strict=True, reason="core: Objective::frame skips the keypoint and point-cloud terms when their "
-                                       "weight is 0 and reports them as 0, though frame_losses are documented as unweighted")
 @pytest.mark.parametrize("weight, term", [("keypoint_weight", "keypoints"), ("point_cloud_weight", "point_cloud")])
 def test_a_term_with_zero_weight_still_reports_its_unweighted_value(session, inside_bounds, weight, term):
     weighted = make_objective(session).evaluate(inside_bounds).frame_losses[term]
