@@ -13,6 +13,7 @@ use armo_core::camera::Camera;
 use armo_core::fit::layout::LearningRates;
 use armo_core::fit::phase::PhaseLimits;
 use armo_core::fit::{fit as core_fit, FitOptions, Progress, Session};
+use armo_core::objective::point_cloud_term::NearestTriangles;
 use armo_core::objective::{FrameData, FrameTerms, Objective as CoreObjective, ObjectiveWeights};
 use armo_core::triangulation::TriangulationOptions;
 use armo_core::{ArmoError, BodyModel, Params};
@@ -21,7 +22,7 @@ use numpy::PyReadonlyArrayDyn;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 use std::collections::HashSet;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 /// Reads the keys of `dict` exactly once each; reports unknown and missing keys.
 struct Fields<'a, 'py> {
@@ -156,6 +157,9 @@ pub struct Objective {
     points: Vec<Vec<Vector3<f64>>>,
     weights: ObjectiveWeights,
     n_threads: Option<i64>,
+    /// Trees and nearest triangles of the last evaluation: every evaluation is exact, but one
+    /// near the last starts its search from the last answers (much faster for an optimiser).
+    cache: Mutex<Vec<NearestTriangles>>,
 }
 
 #[pymethods]
@@ -176,7 +180,9 @@ impl Objective {
         let mut f = Fields::new(weights);
         let weights = weights_from(&mut f)?;
         f.finish()?;
-        let this = Self { model: model.inner.clone(), cameras, keypoints, points, weights, n_threads };
+        let n_frames = points.len();
+        let cache = Mutex::new((0..n_frames).map(|_| NearestTriangles::default()).collect());
+        let this = Self { model: model.inner.clone(), cameras, keypoints, points, weights, n_threads, cache };
         this.objective()?; // validates once, here
         Ok(this)
     }
@@ -195,7 +201,11 @@ impl Objective {
     ) -> PyResult<(f64, Bound<'py, PyDict>, Bound<'py, PyAny>, Bound<'py, PyAny>, f64)> {
         let params = crate::model::params_from_arrays(&self.model, &bone_scales, &rotvecs, &translations, scale)?;
         let objective = self.objective()?;
-        let e = py.detach(|| run_with_threads(self.n_threads, || objective.evaluate(&params)))?.into_py_result()?;
+        let mut guard = self.cache.lock().map_err(|_| to_py_err(ArmoError::Value("the objective's cache is poisoned".into())))?;
+        let mut cache = std::mem::take(&mut *guard);
+        let result = py.detach(|| run_with_threads(self.n_threads, || objective.evaluate_cached(&params, &mut cache, true)));
+        *guard = cache;
+        let e = result?.into_py_result()?;
         let t = e.temporal.len();
         Ok((
             e.value,
