@@ -26,6 +26,7 @@ pub mod gltf_io;
 pub mod kinematics;
 pub mod objective;
 pub mod params;
+pub mod point_cloud;
 pub mod point_mesh;
 pub mod pose;
 pub mod rasterizer;
