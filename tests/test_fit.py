@@ -297,3 +297,20 @@ def test_a_diverging_fit_raises_fit_diverged_error_and_returns_nothing(session):
 def test_a_non_finite_learning_rate_is_rejected_before_fitting(session):
     with pytest.raises(armo.InvalidValueError, match="translations_m"):
         armo.fit(session.model, session.cameras, keypoints=session.keypoints, options=FAST.replace(lr_translations_m=np.inf))
+
+
+def test_an_exception_in_the_progress_callback_stops_the_fit_and_is_raised(session):
+    class Stop(Exception):
+        pass
+
+    calls = []
+
+    def stop_after_the_shape_stage(kind, frames):
+        calls.append(kind)
+        raise Stop("enough")
+
+    with pytest.raises(Stop, match="enough"):
+        armo.fit(session.model, session.cameras, keypoints=session.keypoints, points=list(session.points),
+                 options=BATCHED, progress=stop_after_the_shape_stage)
+    # The shape stage reported, and the batches stopped instead of all reporting.
+    assert calls[0] == "shape" and len(calls) < 1 + 3, calls

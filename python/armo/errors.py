@@ -10,6 +10,9 @@ __all__ = [
     "ShapeError",
     "InvalidValueError",
     "FitDivergedError",
+    "CalibrationFileError",
+    "CalibrationFileNotFoundError",
+    "CalibrationError",
 ]
 
 
@@ -39,3 +42,20 @@ class InvalidValueError(ArmoError, ValueError):
 
 class FitDivergedError(ArmoError):
     """A fit whose loss stopped being finite; no result is returned. Lower the learning rates."""
+
+
+class CalibrationFileError(ArmoError, ValueError):
+    """A calibration file that cannot be read: bad syntax, a missing or malformed field (the
+    message names the file and the field)."""
+
+
+class CalibrationFileNotFoundError(CalibrationFileError, FileNotFoundError):
+    """A calibration file (or an image folder or video given to calibrate) does not exist."""
+
+
+class CalibrationError(ArmoError):
+    """Calibrating a rig failed: too few board detections, cameras that share no view."""
+
+
+class CancelledError(ArmoError):
+    """A long job stopped because its progress callback raised (or Ctrl-C was pressed)."""

@@ -326,7 +326,8 @@ def fit(
         options: :class:`FitOptions`.
         keypoint_names: names of the K keypoints of the array, if not the model's order.
         progress: called as ``progress("shape", 0)`` and ``progress("batch", n_frames)`` as
-            stages finish (from worker threads).
+            stages finish (from worker threads). An exception it raises, or Ctrl-C, stops the
+            fit at the next iteration of every running batch and is raised here.
 
     Raises:
         ShapeError: observations that do not agree with the model or the cameras.

@@ -35,6 +35,9 @@ pub enum ArmoError {
     /// An optimisation whose loss stopped being finite.
     #[error("{0}")]
     Diverged(String),
+    /// A long job stopped because its caller asked it to.
+    #[error("cancelled: {0}")]
+    Cancelled(String),
 }
 
 /// Result alias used throughout the core.

@@ -13,6 +13,7 @@ pub fn to_py_err(error: ArmoError) -> PyErr {
         ArmoError::Shape(_) => "ShapeError",
         ArmoError::Value(_) => "InvalidValueError",
         ArmoError::Diverged(_) => "FitDivergedError",
+        ArmoError::Cancelled(_) => "CancelledError",
     };
     let message = error.to_string();
     Python::attach(|py| {

@@ -248,27 +248,39 @@ pub fn fit<'py>(
     let m = model.inner.clone();
     let (keypoints, points) = session_from(&m, &cameras, &keypoints, points)?;
     let (options, n_threads) = fit_options_from(options)?;
-    let report = |event: Progress| {
-        if let Some(callback) = &progress {
-            Python::attach(|py| {
-                let (kind, frames) = match event {
-                    Progress::ShapeDone => ("shape", 0),
-                    Progress::BatchDone { frames } => ("batch", frames),
-                };
-                // A failing progress callback must not abort the fit; its error is shown.
-                if let Err(e) = callback.call1(py, (kind, frames)) {
-                    e.print(py);
-                }
+    // An exception in the callback (or Ctrl-C, seen when it runs) cancels the fit and is
+    // raised once the fit has stopped.
+    let callback_error: Mutex<Option<PyErr>> = Mutex::new(None);
+    let report = |event: Progress| -> bool {
+        Python::attach(|py| {
+            let (kind, frames) = match event {
+                Progress::ShapeDone => ("shape", 0),
+                Progress::BatchDone { frames } => ("batch", frames),
+            };
+            let outcome = py.check_signals().and_then(|()| match &progress {
+                Some(callback) => callback.call1(py, (kind, frames)).map(drop),
+                None => Ok(()),
             });
-        }
+            match outcome {
+                Ok(()) => true,
+                Err(e) => {
+                    if let Ok(mut slot) = callback_error.lock() {
+                        slot.get_or_insert(e);
+                    }
+                    false
+                }
+            }
+        })
     };
-    let result = py
-        .detach(|| {
-            run_with_threads(n_threads, || {
-                core_fit(&m, &cameras, &Session { keypoints_px: &keypoints, points: &points }, &options, &report)
-            })
-        })?
-        .into_py_result()?;
+    let result = py.detach(|| {
+        run_with_threads(n_threads, || {
+            core_fit(&m, &cameras, &Session { keypoints_px: &keypoints, points: &points }, &options, &report)
+        })
+    })?;
+    if let Some(e) = callback_error.lock().ok().and_then(|mut slot| slot.take()) {
+        return Err(e);
+    }
+    let result = result.into_py_result()?;
     let d = PyDict::new(py);
     d.set_item("params", params_dict(py, &result.params)?)?;
     d.set_item("initial", params_dict(py, &result.initial)?)?;

@@ -32,6 +32,7 @@ use layout::{LearningRates, VariableKind};
 use nalgebra::Vector3;
 use phase::{run_phase, IterationRecord, PhaseLimits};
 use rayon::prelude::*;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// Every setting of [`fit`].
 #[derive(Clone, Debug, PartialEq)]
@@ -139,7 +140,8 @@ pub struct FitResult {
     pub stage_seconds: [f64; 3],
 }
 
-/// Progress events, for a progress bar.
+/// Progress events, for a progress bar. The callback returns whether the fit should go on:
+/// `false` cancels it ([`ArmoError::Cancelled`]) at the next iteration of every running phase.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Progress {
     /// The shape stage finished.
@@ -275,8 +277,14 @@ pub fn fit(
     cameras: &[Camera],
     session: &Session<'_>,
     options: &FitOptions,
-    progress: &(dyn Fn(Progress) + Sync),
+    progress: &(dyn Fn(Progress) -> bool + Sync),
 ) -> Result<FitResult> {
+    let cancelled = AtomicBool::new(false);
+    let report = |event: Progress| {
+        if !progress(event) {
+            cancelled.store(true, Ordering::Relaxed);
+        }
+    };
     options.validate()?;
     let t_frames = session.points.len();
     let per_frame = cameras.len() * model.n_keypoints() * 3;
@@ -316,11 +324,11 @@ pub fn fit(
         for (phase, kinds) in phase_kinds.iter().enumerate() {
             let label = format!("the shape stage, round {}, phase {}", round + 1, phase + 1);
             let iterations =
-                run_phase(model, &objective, &mut shape, kinds, &options.learning_rates, &options.shape_phases[phase], &label, &mut cache)?;
+                run_phase(model, &objective, &mut shape, kinds, &options.learning_rates, &options.shape_phases[phase], &label, &mut cache, &cancelled)?;
             history.push(StageHistory { stage: "shape", batch: round, phase: phase + 1, iterations });
         }
     }
-    progress(Progress::ShapeDone);
+    report(Progress::ShapeDone);
     let shape_seconds = clock.elapsed().as_secs_f64() - init_seconds;
     // The warm start of every non-root joint: the mean pose of the shape stage.
     let mut mean_pose = vec![Vector3::zeros(); model.n_joints()];
@@ -356,10 +364,10 @@ pub fn fit(
             for (phase, kinds) in pose_kinds.iter().enumerate() {
                 let label = format!("pose batch {b} (frames {start}..{end}), phase {}", phase + 1);
                 let iterations =
-                    run_phase(model, &objective, &mut params, kinds, &options.learning_rates, &options.pose_phases[phase], &label, &mut cache)?;
+                    run_phase(model, &objective, &mut params, kinds, &options.learning_rates, &options.pose_phases[phase], &label, &mut cache, &cancelled)?;
                 batch_history.push(StageHistory { stage: "pose", batch: b, phase: phase + 1, iterations });
             }
-            progress(Progress::BatchDone { frames: core_end - core_start });
+            report(Progress::BatchDone { frames: core_end - core_start });
             Ok((params, batch_history))
         })
         .collect();

@@ -7,6 +7,7 @@ use crate::objective::point_cloud_term::NearestTriangles;
 use crate::objective::{Evaluation, Objective};
 use crate::adam::Adam;
 use crate::params::Params;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// How long a phase runs.
 #[derive(Clone, Debug, PartialEq)]
@@ -53,7 +54,8 @@ impl IterationRecord {
 
 /// Runs Adam on the variables of `kinds`, starting from `params`; returns the history.
 /// `label` names the phase in the error raised if the loss stops being finite; `cache` (from
-/// [`Objective::new_cache`]) carries the nearest triangles from one phase to the next.
+/// [`Objective::new_cache`]) carries the nearest triangles from one phase to the next; the
+/// phase stops with [`ArmoError::Cancelled`] as soon as `cancelled` is set.
 pub fn run_phase(
     model: &BodyModel,
     objective: &Objective<'_>,
@@ -63,6 +65,7 @@ pub fn run_phase(
     limits: &PhaseLimits,
     label: &str,
     cache: &mut [NearestTriangles],
+    cancelled: &AtomicBool,
 ) -> Result<Vec<IterationRecord>> {
     let layout = Layout::new(model, params.n_frames(), kinds);
     let mut history = Vec::new();
@@ -73,6 +76,9 @@ pub fn run_phase(
     let mut x = layout.pack(params);
     let refresh_every = limits.nearest_refresh_every.max(1);
     for iteration in 0..limits.max_iterations {
+        if cancelled.load(Ordering::Relaxed) {
+            return Err(ArmoError::Cancelled(format!("the fit was stopped in {label} at iteration {iteration}")));
+        }
         let refresh = iteration % refresh_every == 0;
         let evaluation = objective.evaluate_cached(params, cache, refresh).map_err(|e| match e {
             ArmoError::Value(m) => ArmoError::Diverged(format!(
