@@ -1,0 +1,483 @@
+"""Playback of RealSense recordings (``.bag``, written by librealsense ≤ 2.57, or ``.db3``, ≥ 2.58).
+
+A :class:`Recording` reads what the file holds about the device (serial number, streams,
+intrinsics, extrinsics, depth scale) when it is opened, and decodes frames only while it is
+iterated. Frames are delivered by librealsense's playback in non-real-time mode
+(``set_real_time(False)``): playback waits for armo instead of dropping frames, so every frame of
+the file is seen exactly once, in file order. Frames of one capture (same timestamp) are grouped
+into a :class:`Frameset`; armo does not use librealsense's syncer, which may repeat or skip frames.
+
+Units and frames:
+
+- ``Frameset.timestamp_s`` is librealsense's frame timestamp in seconds (it reports milliseconds),
+  in the domain given by ``timestamp_domain`` (``"global_time"``, ``"hardware_clock"`` or
+  ``"system_time"``).
+- ``Frameset.depth_m``: (H, W) float64, metres, ``raw * depth_scale``; 0 where the sensor has no depth.
+- ``Recording.extrinsics[(a, b)]`` maps points from stream ``a``'s frame to stream ``b``'s:
+  ``p_b = rotation @ p_a + translation_m`` (metres). librealsense stores these (and intrinsics and
+  the depth scale) as float32; armo returns those float32 values widened to float64, unrounded.
+"""
+
+from __future__ import annotations
+
+import queue
+import sqlite3
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterator, Mapping, Optional, Union
+
+import numpy as np
+
+from armo.realsense._import import import_pyrealsense2
+from armo.realsense.errors import RecordingFileError, RecordingNotFoundError, StreamNotFoundError
+
+__all__ = ["Recording", "Frameset", "Frame", "StreamInfo", "Intrinsics", "Extrinsics", "stream_name"]
+
+#: Stream kinds armo reads from a recording (motion and pose streams are skipped).
+_VIDEO_KINDS = ("depth", "infrared", "color")
+#: Frames decoded ahead of the consumer; playback waits when the queue is full.
+_QUEUE_FRAMES = 32
+
+
+def stream_name(kind: str, index: int) -> str:
+    """armo's name of a stream: ``"depth"``, ``"color"``, ``"infrared_1"``, ``"infrared_2"``...
+
+    Infrared streams always carry their index (librealsense numbers the left imager 1 and the
+    right 2); other kinds carry it only when it is not 0.
+    """
+    if kind == "infrared" or index != 0:
+        return f"{kind}_{index}"
+    return kind
+
+
+@dataclass(frozen=True)
+class StreamInfo:
+    """One video stream of a recording: ``width`` × ``height`` pixels at ``fps`` frames per second."""
+
+    name: str
+    kind: str
+    index: int
+    width: int
+    height: int
+    fps: int
+    format: str
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """A stream's pinhole intrinsics as librealsense stores them (pixels).
+
+    ``model`` is librealsense's distortion model (``"brown_conrady"``, ``"inverse_brown_conrady"``,
+    ``"modified_brown_conrady"``, ``"none"``...) and ``coeffs`` its five coefficients; for
+    ``brown_conrady`` they are OpenCV's ``k1, k2, p1, p2, k3``.
+    """
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    ppx: float
+    ppy: float
+    model: str
+    coeffs: tuple[float, ...]
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """(3, 3) float64 ``[[fx, 0, ppx], [0, fy, ppy], [0, 0, 1]]``, pixels."""
+        return np.array([[self.fx, 0.0, self.ppx], [0.0, self.fy, self.ppy], [0.0, 0.0, 1.0]])
+
+    @property
+    def distortion(self) -> np.ndarray:
+        """(5,) float64 OpenCV ``k1, k2, p1, p2, k3``, for :class:`armo.Camera`.
+
+        Raises :class:`RecordingFileError` for a model OpenCV's cannot express (an inverse or
+        modified Brown–Conrady model with non-zero coefficients).
+        """
+        coeffs = np.array(self.coeffs, dtype=np.float64)
+        if self.model in ("brown_conrady", "none") or not np.any(coeffs):
+            return coeffs if self.model == "brown_conrady" else np.zeros(5)
+        raise RecordingFileError(
+            f"distortion model {self.model!r} with coefficients {list(self.coeffs)} has no OpenCV equivalent; "
+            "armo.Camera needs brown_conrady (OpenCV's k1, k2, p1, p2, k3) or zero coefficients"
+        )
+
+
+@dataclass(frozen=True)
+class Extrinsics:
+    """A rigid transform between two streams' frames: ``p_to = rotation @ p_from + translation_m``.
+
+    Attributes:
+        rotation: (3, 3) float64 rotation matrix.
+        translation_m: (3,) float64, metres.
+    """
+
+    rotation: np.ndarray
+    translation_m: np.ndarray
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        """(..., 3) points in the ``from`` frame → (..., 3) in the ``to`` frame, metres."""
+        return np.asarray(points, dtype=np.float64) @ self.rotation.T + self.translation_m
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One image of one stream. ``data``: (H, W) uint16 raw depth units, or (H, W) uint8 infrared."""
+
+    stream: str
+    frame_number: int
+    timestamp_s: float
+    timestamp_domain: str
+    data: np.ndarray = field(repr=False)
+
+
+@dataclass(frozen=True)
+class Frameset:
+    """The frames of one capture of one device (the streams that share a timestamp).
+
+    A stream whose frame was dropped is absent from ``frames``; asking for it raises
+    :class:`StreamNotFoundError`.
+    """
+
+    frames: Mapping[str, Frame]
+    depth_scale: Optional[float] = None
+
+    @property
+    def _first(self) -> Frame:
+        return self.frames["depth"] if "depth" in self.frames else next(iter(self.frames.values()))
+
+    @property
+    def frame_number(self) -> int:
+        """The depth frame's number (the first stream's when depth is absent)."""
+        return self._first.frame_number
+
+    @property
+    def timestamp_s(self) -> float:
+        """Seconds, in :attr:`timestamp_domain`."""
+        return self._first.timestamp_s
+
+    @property
+    def timestamp_domain(self) -> str:
+        """``"global_time"``, ``"hardware_clock"`` or ``"system_time"``."""
+        return self._first.timestamp_domain
+
+    @property
+    def streams(self) -> tuple[str, ...]:
+        """Names of the streams present in this frame set."""
+        return tuple(self.frames)
+
+    def __contains__(self, stream: object) -> bool:
+        return stream in self.frames
+
+    def __getitem__(self, stream: str) -> np.ndarray:
+        """The image of ``stream``, as recorded (depth in raw units)."""
+        try:
+            return self.frames[stream].data
+        except KeyError:
+            raise StreamNotFoundError(
+                f"frame {self.frame_number} at {self.timestamp_s:.6f} s has no {stream!r} frame "
+                f"(dropped or not recorded); it holds {list(self.frames)}"
+            ) from None
+
+    @property
+    def depth_raw(self) -> np.ndarray:
+        """(H, W) uint16 depth in the sensor's units (see :attr:`Recording.depth_scale`)."""
+        return self["depth"]
+
+    @property
+    def depth_m(self) -> np.ndarray:
+        """(H, W) float64 depth, metres; 0 where the sensor measured nothing."""
+        raw = self.depth_raw
+        if self.depth_scale is None:
+            raise RecordingFileError("the recording has no depth scale; use depth_raw")
+        return raw.astype(np.float64) * self.depth_scale
+
+    def infrared(self, index: int = 1) -> np.ndarray:
+        """(H, W) uint8 image of infrared imager ``index`` (1: left, 2: right)."""
+        return self[stream_name("infrared", int(index))]
+
+
+def _enum_name(value: Any) -> str:
+    return str(value).rsplit(".", 1)[-1]
+
+
+def _db3_frame_counts(path: Path) -> Optional[dict[str, int]]:
+    """Images per stream of a ``.db3`` recording, counted from its message index without decoding."""
+    try:
+        with sqlite3.connect(f"file:{path}?mode=ro", uri=True) as connection:
+            rows = connection.execute(
+                "SELECT t.name, COUNT(m.id) FROM topics t JOIN messages m ON m.topic_id = t.id "
+                "WHERE t.name LIKE '/device_0/sensor_%/%/image/data%' GROUP BY t.name"
+            ).fetchall()
+    except sqlite3.Error:
+        return None
+    counts: dict[str, int] = {}
+    for topic, count in rows:
+        # /device_0/sensor_0/Infrared_1/image/data/compressed
+        label = topic.split("/")[3]
+        kind, _, index = label.rpartition("_")
+        if not index.isdigit():
+            continue
+        counts[stream_name(kind.lower(), int(index))] = int(count)
+    return counts
+
+
+class Recording:
+    """A RealSense recording opened for playback.
+
+    Attributes:
+        path: the file.
+        serial: the device's serial number ('' if the file does not say).
+        device_name: e.g. ``"Intel RealSense D435"`` ('' if the file does not say).
+        streams: stream name → :class:`StreamInfo`, for the depth, infrared and color streams.
+        intrinsics: stream name → :class:`Intrinsics`.
+        extrinsics: ``(from, to)`` → :class:`Extrinsics`, for every ordered pair of streams.
+        depth_scale: metres per depth unit (``None`` without a depth sensor).
+        frame_counts: stream name → frames in the file, where the file's index tells it without
+            decoding (``.db3``); ``None`` otherwise (``.bag``).
+
+    Iterating yields :class:`Frameset` objects in file order; each ``for`` starts from the
+    beginning. Use it as a context manager or call :meth:`close`.
+
+    Example::
+
+        with armo.realsense.Recording("1234567890.db3") as recording:
+            cameras = recording.camera_group()
+            for frames in recording:
+                depth = frames.depth_m          # (H, W) float64, metres
+                left = frames.infrared(1)        # (H, W) uint8
+    """
+
+    def __init__(self, path: Union[str, Path]) -> None:
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise RecordingNotFoundError(f"RealSense recording {str(self.path)!r} does not exist")
+        self._rs = import_pyrealsense2()
+        device, context = self._load()
+        rs = self._rs
+        self.serial = device.get_info(rs.camera_info.serial_number) if device.supports(rs.camera_info.serial_number) else ""
+        self.device_name = device.get_info(rs.camera_info.name) if device.supports(rs.camera_info.name) else ""
+        self.duration_s = device.as_playback().get_duration().total_seconds()
+        self.depth_scale: Optional[float] = None
+        streams: dict[str, StreamInfo] = {}
+        intrinsics: dict[str, Intrinsics] = {}
+        profiles: dict[str, Any] = {}
+        for sensor in device.query_sensors():
+            if sensor.is_depth_sensor() and self.depth_scale is None:
+                self.depth_scale = float(sensor.as_depth_sensor().get_depth_scale())
+            for profile in sensor.get_stream_profiles():
+                kind = _enum_name(profile.stream_type())
+                if kind not in _VIDEO_KINDS or not profile.is_video_stream_profile():
+                    continue
+                name = stream_name(kind, profile.stream_index())
+                video = profile.as_video_stream_profile()
+                intr = video.get_intrinsics()
+                streams[name] = StreamInfo(name, kind, profile.stream_index(), video.width(), video.height(), profile.fps(), _enum_name(profile.format()))
+                intrinsics[name] = Intrinsics(
+                    intr.width, intr.height, float(intr.fx), float(intr.fy), float(intr.ppx), float(intr.ppy),
+                    _enum_name(intr.model), tuple(float(c) for c in intr.coeffs),
+                )
+                profiles[name] = profile
+        if not streams:
+            raise RecordingFileError(f"RealSense recording {str(self.path)!r} holds no depth, infrared or color stream")
+        extrinsics: dict[tuple[str, str], Extrinsics] = {}
+        for a, profile_a in profiles.items():
+            for b, profile_b in profiles.items():
+                try:
+                    e = profile_a.get_extrinsics_to(profile_b)
+                except RuntimeError:
+                    continue  # the file does not relate these two streams
+                rotation = np.array(e.rotation, dtype=np.float64).reshape(3, 3).T  # librealsense: column-major
+                extrinsics[(a, b)] = Extrinsics(rotation, np.array(e.translation, dtype=np.float64))
+        self.streams: Mapping[str, StreamInfo] = streams
+        self.intrinsics: Mapping[str, Intrinsics] = intrinsics
+        self.extrinsics: Mapping[tuple[str, str], Extrinsics] = extrinsics
+        self.frame_counts = _db3_frame_counts(self.path) if self.path.suffix == ".db3" else None
+        del device, context
+        self._closed = False
+        self._active: Optional[_Pass] = None
+
+    def _load(self) -> tuple[Any, Any]:
+        context = self._rs.context()
+        try:
+            device = context.load_device(str(self.path))
+        except RuntimeError as error:
+            raise RecordingFileError(
+                f"{str(self.path)!r} is not a RealSense recording librealsense {self._rs.__version__} can read "
+                f"(.bag or .db3): {error}"
+            ) from None
+        device.as_playback().set_real_time(False)
+        return device, context
+
+    def __len__(self) -> int:
+        """Frames of the stream with the most frames; only for files that index them (``.db3``)."""
+        if not self.frame_counts:
+            raise TypeError(f"{str(self.path)!r}: the frame count of a {self.path.suffix} recording is not known without reading it")
+        return max(self.frame_counts.values())
+
+    @property
+    def period_s(self) -> float:
+        """Seconds between frames at the recording's highest frame rate."""
+        return 1.0 / max(info.fps for info in self.streams.values())
+
+    def camera_group(self) -> Any:
+        """The infrared imagers as an :class:`armo.CameraGroup`; world = this device's depth frame.
+
+        Cameras are named ``"<serial>_infrared_<index>"``. Needs the depth stream and the
+        depth-to-infrared extrinsics in the file.
+        """
+        from armo.cameras import Camera, CameraGroup, _rotvec_from_rotation
+
+        cameras = []
+        for name, info in self.streams.items():
+            if info.kind != "infrared":
+                continue
+            transform = self.extrinsics.get(("depth", name))
+            if transform is None:
+                raise RecordingFileError(f"{str(self.path)!r}: no extrinsics from 'depth' to {name!r}; streams {list(self.streams)}")
+            camera_name = f"{self.serial}_{name}" if self.serial else name
+            intr = self.intrinsics[name]
+            cameras.append(
+                Camera(
+                    name=camera_name,
+                    image_size_px=(intr.width, intr.height),
+                    matrix=intr.matrix,
+                    distortion=intr.distortion,
+                    rotvec_camera_from_world=_rotvec_from_rotation(transform.rotation, camera_name),
+                    translation_camera_from_world_m=transform.translation_m,
+                )
+            )
+        if not cameras:
+            raise RecordingFileError(f"{str(self.path)!r} holds no infrared stream; streams {list(self.streams)}")
+        return CameraGroup(cameras, metadata={"serial": self.serial, "world": "depth sensor frame"})
+
+    def __iter__(self) -> Iterator[Frameset]:
+        if self._closed:
+            raise RecordingFileError(f"RealSense recording {str(self.path)!r} is closed")
+        if self._active is not None:
+            self._active.stop()
+        playback = _Pass(self)
+        self._active = playback
+        try:
+            yield from playback.framesets()
+        finally:
+            playback.stop()
+            if self._active is playback:
+                self._active = None
+
+    def close(self) -> None:
+        """Stops any playback in progress; the metadata stays readable."""
+        if self._active is not None:
+            self._active.stop()
+            self._active = None
+        self._closed = True
+
+    def __enter__(self) -> "Recording":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"Recording({str(self.path)!r}, serial={self.serial!r}, streams={list(self.streams)})"
+
+
+_END = object()
+
+
+class _Pass:
+    """One playback of the file from its start: sensor callbacks feed a bounded queue."""
+
+    def __init__(self, recording: Recording) -> None:
+        self._recording = recording
+        self._rs = recording._rs
+        self._device, self._context = recording._load()
+        self._queue: "queue.Queue[Any]" = queue.Queue(maxsize=_QUEUE_FRAMES)
+        self._stopping = threading.Event()
+        self._sensors: list[Any] = []
+        self._started = False
+
+    def _put(self, item: Any) -> None:
+        while not self._stopping.is_set():
+            try:
+                self._queue.put(item, timeout=0.05)
+                return
+            except queue.Full:
+                continue
+
+    def _on_frame(self, frame: Any) -> None:
+        if self._stopping.is_set():
+            return
+        profile = frame.get_profile()
+        kind = _enum_name(profile.stream_type())
+        if kind not in _VIDEO_KINDS:
+            return
+        item = Frame(
+            stream=stream_name(kind, profile.stream_index()),
+            frame_number=int(frame.get_frame_number()),
+            timestamp_s=float(frame.get_timestamp()) / 1000.0,
+            timestamp_domain=_enum_name(frame.get_frame_timestamp_domain()),
+            data=np.array(frame.get_data(), copy=True),
+        )
+        item.data.setflags(write=False)
+        self._put(item)
+
+    def _on_status(self, status: Any) -> None:
+        if status == self._rs.playback_status.stopped and self._started:
+            self._put(_END)
+
+    def framesets(self) -> Iterator[Frameset]:
+        playback = self._device.as_playback()
+        playback.set_status_changed_callback(self._on_status)
+        for sensor in self._device.query_sensors():
+            profiles = [p for p in sensor.get_stream_profiles() if _enum_name(p.stream_type()) in _VIDEO_KINDS]
+            if profiles:
+                sensor.open(profiles)
+                self._sensors.append(sensor)
+        self._started = True
+        for sensor in self._sensors:
+            sensor.start(self._on_frame)
+        scale = self._recording.depth_scale
+        group: dict[str, Frame] = {}
+        while True:
+            item = self._queue.get()
+            if item is _END:
+                # frames delivered on another thread just before the end
+                while True:
+                    try:
+                        item = self._queue.get(timeout=0.02)
+                    except queue.Empty:
+                        break
+                    if item is not _END:
+                        group = yield from self._add(group, item, scale)
+                break
+            group = yield from self._add(group, item, scale)
+        if group:
+            yield Frameset(group, scale)
+
+    @staticmethod
+    def _add(group: dict[str, Frame], item: Frame, scale: Optional[float]) -> Iterator[Frameset]:
+        if group:
+            first = next(iter(group.values()))
+            if item.stream in group or item.timestamp_s != first.timestamp_s or item.timestamp_domain != first.timestamp_domain:
+                yield Frameset(group, scale)
+                group = {}
+        group[item.stream] = item
+        return group  # type: ignore[return-value]
+
+    def stop(self) -> None:
+        if self._stopping.is_set():
+            return
+        self._stopping.set()
+        for sensor in self._sensors:
+            try:
+                sensor.stop()
+            except RuntimeError:
+                pass
+            try:
+                sensor.close()
+            except RuntimeError:
+                pass
+        self._sensors = []
+        self._device = None
+        self._context = None
