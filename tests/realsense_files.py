@@ -132,9 +132,9 @@ def write_recording(path: Path, spec: RecordingSpec = RecordingSpec()) -> Path:
 
 def recording_suffix() -> str:
     """The suffix the installed recorder writes: ``.db3`` from librealsense 2.58, ``.bag`` before."""
-    import pyrealsense2 as rs
+    from importlib.metadata import version
 
-    major, minor = (int(p) for p in rs.__version__.split(".")[:2])
+    major, minor = (int(p) for p in version("pyrealsense2").split(".")[:2])
     return ".db3" if (major, minor) >= (2, 58) else ".bag"
 
 

@@ -6,7 +6,7 @@ from types import ModuleType
 
 from armo.realsense.errors import RealSenseUnavailableError
 
-__all__ = ["import_pyrealsense2"]
+__all__ = ["import_pyrealsense2", "pyrealsense2_version"]
 
 #: The command that installs the system library pyrealsense2 needs (Debian, Ubuntu).
 LIBUSB_INSTALL_COMMAND = "sudo apt-get update && sudo apt-get install -y libusb-1.0-0"
@@ -33,3 +33,17 @@ def import_pyrealsense2() -> ModuleType:
         ) from error
     # the wheel's package re-exports the compiled module's names
     return pyrealsense2
+
+
+def pyrealsense2_version() -> str:
+    """The installed pyrealsense2's version, e.g. ``"2.59.1.11053"`` (older wheels lack ``__version__``)."""
+    rs = import_pyrealsense2()
+    version = getattr(rs, "__version__", None)
+    if version:
+        return str(version)
+    from importlib.metadata import PackageNotFoundError, version as distribution_version
+
+    try:
+        return distribution_version("pyrealsense2")
+    except PackageNotFoundError:
+        return "unknown"

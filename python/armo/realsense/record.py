@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Optional, Sequence, Union
 
-from armo.realsense._import import import_pyrealsense2
+from armo.realsense._import import import_pyrealsense2, pyrealsense2_version
 from armo.realsense.errors import NoDeviceError
 
 __all__ = ["DeviceSettings", "list_devices", "plan_recording", "record", "recording_suffix", "SYNC_MASTER", "SYNC_SLAVE"]
@@ -59,7 +59,7 @@ class DeviceSettings:
 def recording_suffix(version: Optional[str] = None) -> str:
     """The suffix librealsense's recorder writes: ``".db3"`` from 2.58, ``".bag"`` before."""
     if version is None:
-        version = import_pyrealsense2().__version__
+        version = pyrealsense2_version()
     major, minor = (int(part) for part in version.split(".")[:2])
     return ".db3" if (major, minor) >= (2, 58) else ".bag"
 
@@ -153,7 +153,7 @@ def record(
             raise NoDeviceError(f"RealSense device(s) {unknown} not found; connected: {sorted(connected) or 'none'}")
     chosen = list(serials) if serials is not None else list(connected)
     plans = plan_recording(
-        chosen, directory, suffix=recording_suffix(rs.__version__), width=width, height=height, fps=fps,
+        chosen, directory, suffix=recording_suffix(), width=width, height=height, fps=fps,
         emitter=emitter, hardware_sync=hardware_sync,
     )
     if duration_s is not None and not duration_s > 0:

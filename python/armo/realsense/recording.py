@@ -29,7 +29,7 @@ from typing import Any, Iterator, Mapping, Optional, Union
 
 import numpy as np
 
-from armo.realsense._import import import_pyrealsense2
+from armo.realsense._import import import_pyrealsense2, pyrealsense2_version
 from armo.realsense.errors import RecordingFileError, RecordingNotFoundError, StreamNotFoundError
 
 __all__ = ["Recording", "Frameset", "Frame", "StreamInfo", "Intrinsics", "Extrinsics", "stream_name"]
@@ -303,7 +303,7 @@ class Recording:
             device = context.load_device(str(self.path))
         except RuntimeError as error:
             raise RecordingFileError(
-                f"{str(self.path)!r} is not a RealSense recording librealsense {self._rs.__version__} can read "
+                f"{str(self.path)!r} is not a RealSense recording librealsense {pyrealsense2_version()} can read "
                 f"(.bag or .db3): {error}"
             ) from None
         device.as_playback().set_real_time(False)
