@@ -248,3 +248,14 @@ def test_no_device_error_says_to_connect_one(tmp_path):
     if len(rs.context().query_devices()) == 0:
         with pytest.raises(NoDeviceError, match="no RealSense device found"):
             armo.realsense.record(tmp_path, duration_s=0.1, progress=False)
+
+
+def test_cli_record_without_devices_exits_2_with_the_connect_message(tmp_path, capsys):
+    import pyrealsense2 as rs
+
+    from armo.cli import main
+
+    if len(rs.context().query_devices()) != 0:
+        pytest.skip("a RealSense device is connected")
+    assert main(["record", "--duration", "0.1", "--output", str(tmp_path / "rec")]) == 2
+    assert "no RealSense device found; connect" in capsys.readouterr().err

@@ -27,6 +27,18 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _record(args: argparse.Namespace) -> int:
+    from armo.realsense import record
+
+    paths = record(
+        Path(args.output), duration_s=args.duration, serials=args.serial or None, fps=args.fps,
+        emitter=not args.no_emitter, hardware_sync=not args.no_sync,
+    )
+    for path in paths:
+        print(path)
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="armo-fit", description=__doc__.splitlines()[0] if __doc__ else None)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -36,6 +48,14 @@ def _parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, default=0, help="seed of the session and the fit (default: %(default)s)")
     demo.add_argument("--threads", type=int, default=None, help="worker threads (default: one per core)")
     demo.set_defaults(run=_demo)
+    rec = sub.add_parser("record", help="record connected RealSense D435s (IR 1, IR 2, depth; one file per serial)")
+    rec.add_argument("--output", default="recordings", help="folder for the recordings (default: %(default)s)")
+    rec.add_argument("--duration", type=float, default=None, help="seconds to record (default: until Ctrl-C)")
+    rec.add_argument("--serial", action="append", help="record only this camera (repeatable; default: all)")
+    rec.add_argument("--fps", type=int, default=60, help="frames per second at 640x480 (default: %(default)s)")
+    rec.add_argument("--no-emitter", action="store_true", help="turn the IR emitter off")
+    rec.add_argument("--no-sync", action="store_true", help="leave the cameras' hardware sync mode alone")
+    rec.set_defaults(run=_record)
     return parser
 
 
