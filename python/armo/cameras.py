@@ -16,8 +16,10 @@ Extrinsics are world-to-camera (OpenCV's convention). ``CameraGroup.to_dict`` an
 from __future__ import annotations
 
 import math
+import os
 import re
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import Any, Iterator, Mapping, NamedTuple, Optional, Sequence, Union, overload
 
 import numpy as np
@@ -234,7 +236,7 @@ _CAM_KEY = re.compile(r"^cam_(\d+)$")
 class CameraGroup(Sequence[Camera]):
     """The C cameras of a rig, in a fixed order (immutable). Index by position or by name."""
 
-    def __init__(self, cameras: Sequence[Camera]) -> None:
+    def __init__(self, cameras: Sequence[Camera], *, metadata: Optional[Mapping[str, Any]] = None) -> None:
         cameras = tuple(cameras)
         if not cameras:
             raise InvalidValueError("a CameraGroup needs at least one camera, got none")
@@ -247,6 +249,34 @@ class CameraGroup(Sequence[Camera]):
             raise InvalidValueError(f"camera names must be unique, repeated: {duplicates}")
         self._cameras = cameras
         self._names = tuple(names)
+        self._metadata = MappingProxyType(dict(metadata or {}))
+
+    @property
+    def metadata(self) -> Mapping[str, Any]:
+        """What the source of the group recorded (read-only), e.g. ``source_unit`` and ``source_path``
+        of a loaded calibration file. Not part of equality."""
+        return self._metadata
+
+    @property
+    def source_unit(self) -> Optional[str]:
+        """The length unit of the file the group was loaded from ("m" or "mm"), else ``None``."""
+        return self._metadata.get("source_unit")
+
+    @classmethod
+    def load(cls, path: Union[str, "os.PathLike[str]"], **options: Any) -> "CameraGroup":
+        """Reads a calibration file: Anipose ``.toml``, OpenCV FileStorage ``.yml``/``.yaml``/``.xml``
+        (a stereo pair) or DANNCE/Label3D ``.mat``; see :func:`armo.calibration.load_calibration`
+        for ``options`` (``unit=``, ``image_size_px=``...). Everything comes back in metres."""
+        from armo.calibration import load_calibration
+
+        return load_calibration(path, **options)
+
+    def save(self, path: Union[str, "os.PathLike[str]"], **options: Any) -> None:
+        """Writes the group as Anipose's ``calibration.toml`` (see
+        :func:`armo.calibration.save_calibration`; ``unit="mm"`` writes millimetres)."""
+        from armo.calibration import save_calibration
+
+        save_calibration(self, path, **options)
 
     @classmethod
     def from_cameras(cls, cameras: Sequence[Camera]) -> "CameraGroup":
