@@ -259,3 +259,29 @@ def test_cli_record_without_devices_exits_2_with_the_connect_message(tmp_path, c
         pytest.skip("a RealSense device is connected")
     assert main(["record", "--duration", "0.1", "--output", str(tmp_path / "rec")]) == 2
     assert "no RealSense device found; connect" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("message", "expected"),
+    [
+        ("libusb-1.0.so.0: cannot open shared object file: No such file or directory", "apt-get install -y libusb-1.0-0"),
+        ("No module named 'pyrealsense2'", "pip install pyrealsense2"),
+    ],
+)
+def test_a_failed_import_says_which_command_installs_what_is_missing(monkeypatch, message, expected):
+    import builtins
+
+    from armo.realsense import RealSenseUnavailableError
+    from armo.realsense._import import import_pyrealsense2
+
+    real_import = builtins.__import__
+
+    def failing_import(name, *args, **kwargs):
+        if name == "pyrealsense2":
+            raise ImportError(message)
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", failing_import)
+    with pytest.raises(RealSenseUnavailableError, match=expected) as raised:
+        import_pyrealsense2()
+    assert isinstance(raised.value, ImportError) and isinstance(raised.value, armo.ArmoError)
