@@ -6,6 +6,7 @@ mod camera;
 mod error;
 mod fitting;
 mod model;
+mod point_cloud;
 mod rasterizer;
 mod threads;
 
@@ -20,6 +21,11 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<fitting::Objective>()?;
     m.add_function(wrap_pyfunction!(fitting::fit, m)?)?;
     m.add_function(wrap_pyfunction!(rasterizer::rasterize, m)?)?;
+    m.add_function(wrap_pyfunction!(point_cloud::knn, m)?)?;
+    m.add_function(wrap_pyfunction!(point_cloud::mean_neighbour_distances, m)?)?;
+    m.add_function(wrap_pyfunction!(point_cloud::statistical_outlier_inliers, m)?)?;
+    m.add_function(wrap_pyfunction!(point_cloud::crop_box, m)?)?;
+    m.add_function(wrap_pyfunction!(point_cloud::voxel_downsample, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }
