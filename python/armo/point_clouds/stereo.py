@@ -184,7 +184,7 @@ def rectify_stereo(left_camera: Camera, right_camera: Camera) -> StereoRectifica
     size = left_camera.image_size_px
     r1, r2, p1, p2, q, _, _ = cv2.stereoRectify(
         left_camera.matrix, left_camera.distortion, right_camera.matrix, right_camera.distortion, size,
-        rotation, translation, flags=cv2.CALIB_ZERO_DISPARITY, alpha=0,
+        rotation, translation.reshape(3, 1), flags=cv2.CALIB_ZERO_DISPARITY, alpha=0,
     )
     if p2[0, 3] >= 0:
         raise InvalidValueError(
