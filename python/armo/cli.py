@@ -39,6 +39,12 @@ def _record(args: argparse.Namespace) -> int:
     return 0
 
 
+def _calibrate(args: argparse.Namespace) -> int:
+    from armo.calibration.calibrate import run_calibrate
+
+    return run_calibrate(args)
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="armo-fit", description=__doc__.splitlines()[0] if __doc__ else None)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -56,6 +62,18 @@ def _parser() -> argparse.ArgumentParser:
     rec.add_argument("--no-emitter", action="store_true", help="turn the IR emitter off")
     rec.add_argument("--no-sync", action="store_true", help="leave the cameras' hardware sync mode alone")
     rec.set_defaults(run=_record)
+    cal = sub.add_parser("calibrate", help="calibrate a rig from chessboard or ChArUco images/videos; writes calibration.toml")
+    cal.add_argument("--camera", action="append", required=True, metavar="NAME=SOURCE",
+                     help="a camera's images: a folder, a glob pattern or a video (repeat per camera; frames match by index)")
+    cal.add_argument("--board", choices=["chessboard", "charuco"], required=True, help="the board type")
+    cal.add_argument("--board-size", required=True, metavar="COLSxROWS",
+                     help="chessboard: inner corners (e.g. 9x6); charuco: squares (e.g. 7x5)")
+    cal.add_argument("--square-mm", type=float, required=True, help="square side, millimetres")
+    cal.add_argument("--marker-mm", type=float, default=None, help="ChArUco marker side, millimetres")
+    cal.add_argument("--dictionary", default="DICT_4X4_50", help="ChArUco ArUco dictionary (default: %(default)s)")
+    cal.add_argument("--every", type=int, default=1, help="use every n-th frame (default: %(default)s)")
+    cal.add_argument("--output", default="calibration.toml", help="the calibration to write (default: %(default)s)")
+    cal.set_defaults(run=_calibrate)
     return parser
 
 
