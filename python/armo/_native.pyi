@@ -1,6 +1,6 @@
 """Type stub of the private native module (crates/armo-py). Users import ``armo``."""
 
-from typing import Any, Callable, Optional
+from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
 
@@ -90,3 +90,19 @@ def rasterize(
     near_m: float = 1e-3,
     cull_back_faces: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+def knn(
+    points: np.ndarray, queries: np.ndarray, k: int, *, n_threads: Optional[int] = None
+) -> tuple[np.ndarray, np.ndarray]: ...
+def mean_neighbour_distances(points: np.ndarray, k: int, *, n_threads: Optional[int] = None) -> np.ndarray: ...
+def statistical_outlier_inliers(
+    points: np.ndarray,
+    *,
+    k: int = 20,
+    std_ratio: Optional[float] = 2.0,
+    max_mean_distance_m: Optional[float] = None,
+    n_threads: Optional[int] = None,
+) -> np.ndarray: ...
+def crop_box(points: np.ndarray, min_m: Sequence[float], max_m: Sequence[float]) -> np.ndarray: ...
+def voxel_downsample(
+    points: np.ndarray, voxel_m: float, *, max_points: Optional[int] = None, n_threads: Optional[int] = None
+) -> tuple[np.ndarray, np.ndarray, float]: ...
