@@ -127,7 +127,8 @@ pub fn pose(model: &BodyModel, params: &Params, request: PoseRequest) -> Result<
             values.chunks_mut(per_frame * 3).collect()
         }
     }
-    let frames: Vec<((&mut [f64], &mut [f64]), &mut [f64])> = rows(&mut out.vertices, n, t_frames)
+    type FrameRows<'a> = ((&'a mut [f64], &'a mut [f64]), &'a mut [f64]);
+    let frames: Vec<FrameRows<'_>> = rows(&mut out.vertices, n, t_frames)
         .into_iter()
         .zip(rows(&mut out.joints, j, t_frames))
         .zip(rows(&mut out.keypoints, k, t_frames))

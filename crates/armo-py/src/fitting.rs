@@ -106,13 +106,16 @@ fn fit_options_from(dict: &Bound<'_, PyDict>) -> PyResult<(FitOptions, Option<i6
     Ok((options, n_threads))
 }
 
+/// Keypoints `(T, C, K, 3)` flat and T clouds.
+type SessionData = (Vec<f64>, Vec<Vec<Vector3<f64>>>);
+
 /// The observations: keypoints `(T, C, K, 3)` and a list of T clouds `(P, 3)`.
 fn session_from(
     model: &BodyModel,
     cameras: &[Camera],
     keypoints: &PyReadonlyArrayDyn<'_, f64>,
     points: &Bound<'_, PyList>,
-) -> PyResult<(Vec<f64>, Vec<Vec<Vector3<f64>>>)> {
+) -> PyResult<SessionData> {
     let (shape, kp) = flat("keypoints", keypoints, &[None, Some(cameras.len()), Some(model.n_keypoints()), Some(3)])?;
     if points.len() != shape[0] {
         return Err(to_py_err(ArmoError::Shape(format!(

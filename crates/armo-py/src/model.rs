@@ -12,6 +12,12 @@ use pyo3::types::PyDict;
 use std::path::PathBuf;
 use std::sync::Arc;
 
+/// `(vertices, joints, keypoints)`, each a NumPy array or None when not asked for.
+type PosedArrays<'py> = (Option<Bound<'py, PyAny>>, Option<Bound<'py, PyAny>>, Option<Bound<'py, PyAny>>);
+
+/// `(d_bone_scales, d_rotvecs, d_translations, d_scale)`.
+type ParamGradients<'py> = (Bound<'py, PyAny>, Bound<'py, PyAny>, Bound<'py, PyAny>, f64);
+
 /// A validated body model (immutable).
 #[pyclass(frozen, module = "armo._native", name = "Model")]
 pub struct Model {
@@ -127,7 +133,7 @@ impl Model {
         joints: bool,
         keypoints: bool,
         n_threads: Option<i64>,
-    ) -> PyResult<(Option<Bound<'py, PyAny>>, Option<Bound<'py, PyAny>>, Option<Bound<'py, PyAny>>)> {
+    ) -> PyResult<PosedArrays<'py>> {
         let m = self.inner.clone();
         let p = params_from_arrays(&m, &bone_scales, &rotvecs, &translations, scale)?;
         let t = p.n_frames();
@@ -158,7 +164,7 @@ impl Model {
         d_joints: Option<PyReadonlyArrayDyn<'py, f64>>,
         d_keypoints: Option<PyReadonlyArrayDyn<'py, f64>>,
         n_threads: Option<i64>,
-    ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>, Bound<'py, PyAny>, f64)> {
+    ) -> PyResult<ParamGradients<'py>> {
         let m = self.inner.clone();
         let p = params_from_arrays(&m, &bone_scales, &rotvecs, &translations, scale)?;
         let t = p.n_frames();

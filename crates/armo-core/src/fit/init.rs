@@ -92,8 +92,11 @@ pub fn align_trimmed(source: &[Vector3<f64>], target: &[Vector3<f64>], weights: 
     }
 }
 
-/// The root parameters `(θ_root, σ, γ)` that place the rest model by a similarity.
-pub fn root_params_from_similarity(model: &BodyModel, similarity: &Similarity) -> (Vector3<f64>, f64, Vector3<f64>) {
+/// `(θ_root, σ, γ)`: root rotation vector (radians), overall scale, root translation (metres).
+pub type RootParams = (Vector3<f64>, f64, Vector3<f64>);
+
+/// The root parameters that place the rest model by a similarity.
+pub fn root_params_from_similarity(model: &BodyModel, similarity: &Similarity) -> RootParams {
     let p = model.rest_joint_positions()[0];
     let theta = log_so3(&similarity.rotation);
     let gamma = similarity.translation - (Matrix3::identity() - similarity.rotation) * p * similarity.scale;

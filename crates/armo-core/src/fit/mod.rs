@@ -186,7 +186,7 @@ pub fn initial_params(model: &BodyModel, cameras: &[Camera], session: &Session<'
     let tri = triangulate_frames(cameras, session.keypoints_px, t_frames, k, &options.triangulation)?;
     let rest = crate::pose::pose(model, &Params::rest(model.n_joints(), 1), crate::pose::PoseRequest::KEYPOINTS)?;
     let source: Vec<Vector3<f64>> = rest.keypoints.chunks_exact(3).map(|c| Vector3::new(c[0], c[1], c[2])).collect();
-    let per_frame: Vec<Option<(Vector3<f64>, f64, Vector3<f64>)>> = (0..t_frames)
+    let per_frame: Vec<Option<init::RootParams>> = (0..t_frames)
         .into_par_iter()
         .map(|t| {
             let target: Vec<Vector3<f64>> = (0..k)

@@ -56,6 +56,7 @@ impl IterationRecord {
 /// `label` names the phase in the error raised if the loss stops being finite; `cache` (from
 /// [`Objective::new_cache`]) carries the nearest triangles from one phase to the next; the
 /// phase stops with [`ArmoError::Cancelled`] as soon as `cancelled` is set.
+#[allow(clippy::too_many_arguments)] // the phase's inputs, each used once; a struct would only rename them
 pub fn run_phase(
     model: &BodyModel,
     objective: &Objective<'_>,

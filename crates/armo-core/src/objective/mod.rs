@@ -126,6 +126,10 @@ pub struct Evaluation {
     pub bone_scale_bounds: f64,
 }
 
+/// What one frame contributes: its terms and its gradient pieces `(∂θ (J,), ∂α per joint (J,),
+/// ∂γ, ∂σ)`, already weighted.
+type FrameContribution = (FrameTerms, Vec<Vector3<f64>>, Vec<f64>, Vector3<f64>, f64);
+
 /// The objective over a run of frames (contiguous for the temporal term to mean anything).
 pub struct Objective<'a> {
     model: &'a BodyModel,
@@ -207,7 +211,7 @@ impl<'a> Objective<'a> {
             return Err(ArmoError::Shape(format!("the cache holds {} frames, expected {t_frames}", cache.len())));
         }
         let inv_t = if t_frames > 0 { 1.0 / t_frames as f64 } else { 0.0 };
-        let per_frame: Vec<(FrameTerms, Vec<Vector3<f64>>, Vec<f64>, Vector3<f64>, f64)> = cache
+        let per_frame: Vec<FrameContribution> = cache
             .par_iter_mut()
             .enumerate()
             .map(|(t, frame_cache)| self.frame(params, t, inv_t, frame_cache, refresh))
@@ -272,7 +276,7 @@ impl<'a> Objective<'a> {
         inv_t: f64,
         cache: &mut NearestTriangles,
         refresh: bool,
-    ) -> Result<(FrameTerms, Vec<Vector3<f64>>, Vec<f64>, Vector3<f64>, f64)> {
+    ) -> Result<FrameContribution> {
         let model = self.model;
         let w = &self.weights;
         let data = &self.frames[t];
