@@ -172,20 +172,29 @@ impl KdTree {
             return Err(ArmoError::Shape(format!("a point needs other points to have neighbours; the cloud has {}", self.len())));
         }
         let k = k.min(self.len() - 1);
-        // position in tree order of each original index
-        let mut position = vec![0usize; self.len()];
-        for (t, &o) in self.original.iter().enumerate() {
-            position[o as usize] = t;
-        }
-        let rows: Vec<Vec<(f64, u32)>> = position
+        // queries in tree order: consecutive queries are spatial neighbours (warm caches);
+        // rows are scattered back to the original order afterwards
+        let rows: Vec<Vec<(f64, u32)>> = self
+            .points
             .par_chunks(QUERIES_PER_TASK)
             .enumerate()
             .flat_map_iter(|(c, chunk)| {
-                chunk.iter().enumerate().map(move |(j, &t)| (c * QUERIES_PER_TASK + j, t))
+                let mut stack = Vec::with_capacity(64);
+                chunk
+                    .iter()
+                    .enumerate()
+                    .map(|(j, p)| {
+                        let t = c * QUERIES_PER_TASK + j;
+                        self.search_with(p, k, Some(self.original[t]), &mut stack)
+                    })
+                    .collect::<Vec<_>>()
             })
-            .map(|(i, t)| self.search(&self.points[t], k, Some(i as u32)))
             .collect();
-        Ok(self.to_neighbours(rows, k))
+        let mut ordered: Vec<Vec<(f64, u32)>> = vec![Vec::new(); rows.len()];
+        for (t, row) in rows.into_iter().enumerate() {
+            ordered[self.original[t] as usize] = row;
+        }
+        Ok(self.to_neighbours(ordered, k))
     }
 
     fn check_k(&self, k: usize, n_queries: usize) -> Result<()> {
@@ -212,9 +221,13 @@ impl KdTree {
 
     /// Exact search; `exclude` is an original index to skip.
     fn search(&self, q: &[f64; 3], k: usize, exclude: Option<u32>) -> Vec<(f64, u32)> {
+        self.search_with(q, k, exclude, &mut Vec::with_capacity(64))
+    }
+
+    /// [`Self::search`] with a caller's stack of (node, lower bound) (reused between queries).
+    fn search_with(&self, q: &[f64; 3], k: usize, exclude: Option<u32>, stack: &mut Vec<(u32, f64)>) -> Vec<(f64, u32)> {
         let mut best = Best { k, items: Vec::with_capacity(k + 1) };
-        // explicit stack of (node, lower bound)
-        let mut stack: Vec<(u32, f64)> = Vec::with_capacity(64);
+        stack.clear();
         stack.push((0, box_sq_dist(q, &self.nodes[0].lo, &self.nodes[0].hi)));
         while let Some((id, bound)) = stack.pop() {
             if bound > best.worst() {
