@@ -67,9 +67,10 @@ def clean_cloud(
     outlier_max_mean_distance_m: Optional[float] = None,
     voxel_m: float = 0.002,
     max_points: Optional[int] = 5000,
+    pre_voxel_m: Optional[float] = 0.001,
     n_threads: Optional[int] = None,
 ) -> CleanCloud:
-    """Cleans one frame: mask → world → merge → crop → outliers → voxel grid.
+    """Cleans one frame: mask → world → merge → crop → (fine voxel grid) → outliers → voxel grid.
 
     Args:
         per_camera: one entry per camera, in the order of ``cameras``: either (P_c, 3) points in
@@ -84,6 +85,10 @@ def clean_cloud(
             this (None: no absolute test).
         voxel_m: voxel edge, metres (grown if needed to meet ``max_points``).
         max_points: bound on the output size; None for no bound.
+        pre_voxel_m: before the outlier test, points are merged on a grid this fine (metres;
+            None skips it). Depth pixels of four cameras overlap densely on a mouse; merging
+            those closer than 1 mm changes no outlier decision that matters at the 2 mm output
+            grid and makes the k-NN test several times cheaper.
         n_threads: rayon threads for the core steps (None: all cores).
 
     Returns:
@@ -99,6 +104,8 @@ def clean_cloud(
         lo, hi = crop_box_m
         merged = merged[core.crop_box(merged, lo, hi)]
     n_cropped = len(merged)
+    if pre_voxel_m is not None and len(merged):
+        merged, _, _ = core.voxel_downsample(merged, pre_voxel_m, max_points=None, n_threads=n_threads)
     inliers = merged[
         core.statistical_outlier_inliers(
             merged, k=outlier_k, std_ratio=outlier_std_ratio, max_mean_distance_m=outlier_max_mean_distance_m, n_threads=n_threads
