@@ -68,8 +68,8 @@ class RecordingSpec:
         return [i for i in range(self.n_frames) if i not in self.dropped.get(stream, frozenset())]
 
 
-def write_recording(path: Path, spec: RecordingSpec = RecordingSpec()) -> Path:
-    """Writes ``spec`` as a recording at ``path`` (``.db3`` or ``.bag``, as the library demands)."""
+def software_device(spec: RecordingSpec = RecordingSpec()):
+    """A live ``rs.software_device`` with ``spec``'s streams and extrinsics: ``(device, sensor, profiles)``."""
     import pyrealsense2 as rs
 
     device = rs.software_device()
@@ -104,7 +104,14 @@ def write_recording(path: Path, spec: RecordingSpec = RecordingSpec()) -> Path:
     to_depth.rotation = [float(v) for v in np.asarray(spec.rotation_depth_from_infrared_2).flatten(order="F")]  # column-major
     to_depth.translation = list(spec.translation_depth_from_infrared_2_m)
     profiles["infrared_2"].register_extrinsics_to(profiles["depth"], to_depth)
+    return device, sensor, profiles
 
+
+def write_recording(path: Path, spec: RecordingSpec = RecordingSpec()) -> Path:
+    """Writes ``spec`` as a recording at ``path`` (``.db3`` or ``.bag``, as the library demands)."""
+    import pyrealsense2 as rs
+
+    device, sensor, profiles = software_device(spec)
     recorder = rs.recorder(str(path), device)
     sensor.open(list(profiles.values()))
     sensor.start(lambda frame: None)

@@ -156,6 +156,27 @@ def test_camera_group_has_both_imagers_in_the_depth_frame(recordings):
     np.testing.assert_allclose(rotation / angle, [0, -1, 0], atol=1e-6)  # inverse of +0.1 rad about y
 
 
+def test_a_live_device_is_described_like_its_recording(recordings):
+    """describe_device reads a live device (here a software device) the way Recording reads a file."""
+    import pyrealsense2 as rs
+
+    from armo.realsense import describe_device
+
+    spec = rf.RecordingSpec()
+    device, _, _ = rf.software_device(spec)
+    live = describe_device(rs, device, width=rf.WIDTH, height=rf.HEIGHT, fps=spec.fps)
+    with Recording(recordings["full"]) as recording:
+        assert live.serial == recording.serial
+        assert dict(live.streams) == dict(recording.streams)
+        assert dict(live.intrinsics) == dict(recording.intrinsics)
+        for key, transform in recording.extrinsics.items():
+            np.testing.assert_allclose(live.extrinsics[key].rotation, transform.rotation, atol=1e-6)
+            np.testing.assert_allclose(live.extrinsics[key].translation_m, transform.translation_m, atol=1e-6)
+        assert live.camera_group().names == recording.camera_group().names
+    # A profile filter that matches nothing describes no stream.
+    assert not describe_device(rs, device, width=rf.WIDTH + 1).streams
+
+
 def test_bag_written_by_librealsense_2_57_reads_back():
     spec = rf.RecordingSpec(n_frames=5)
     with Recording(BAG_V2_57) as recording:

@@ -222,6 +222,122 @@ def _db3_frame_counts(path: Path) -> Optional[dict[str, int]]:
     return counts
 
 
+@dataclass(frozen=True)
+class DeviceDescription:
+    """What a RealSense device (live or played back) says about itself and its streams.
+
+    Attributes:
+        serial, device_name: from the device's camera info ("" when absent).
+        depth_scale: metres per depth unit, or None without a depth sensor.
+        streams, intrinsics: by stream name ("depth", "infrared_1", ...).
+        extrinsics: ``(from, to)`` → transform with ``p_to = rotation @ p_from + translation_m``.
+    """
+
+    serial: str
+    device_name: str
+    depth_scale: Optional[float]
+    streams: Mapping[str, StreamInfo]
+    intrinsics: Mapping[str, Intrinsics]
+    extrinsics: Mapping[tuple[str, str], Extrinsics]
+
+    def camera_group(self, *, where: str = "the device") -> Any:
+        """The infrared imagers as an :class:`armo.CameraGroup`; world = the depth sensor's frame.
+
+        Cameras are named ``"<serial>_infrared_<index>"``.
+        """
+        from armo.cameras import Camera, CameraGroup, _rotvec_from_rotation
+
+        cameras = []
+        for name, info in self.streams.items():
+            if info.kind != "infrared":
+                continue
+            transform = self.extrinsics.get(("depth", name))
+            if transform is None:
+                raise RecordingFileError(f"{where}: no extrinsics from 'depth' to {name!r}; streams {list(self.streams)}")
+            camera_name = f"{self.serial}_{name}" if self.serial else name
+            intr = self.intrinsics[name]
+            cameras.append(
+                Camera(
+                    name=camera_name,
+                    image_size_px=(intr.width, intr.height),
+                    matrix=intr.matrix,
+                    distortion=intr.distortion,
+                    rotvec_camera_from_world=_rotvec_from_rotation(transform.rotation, camera_name),
+                    translation_camera_from_world_m=transform.translation_m,
+                )
+            )
+        if not cameras:
+            raise RecordingFileError(f"{where} has no infrared stream; streams {list(self.streams)}")
+        return CameraGroup(cameras, metadata={"serial": self.serial, "world": "depth sensor frame"})
+
+
+def describe_device(
+    rs: Any, device: Any, *, width: Optional[int] = None, height: Optional[int] = None, fps: Optional[int] = None
+) -> DeviceDescription:
+    """Streams, intrinsics, depth scale and sensor-to-sensor extrinsics of a ``rs.device``.
+
+    A recording has one profile per stream; a connected device offers many, so ``width``,
+    ``height`` and ``fps`` pick the ones to describe (the first match per stream wins).
+    """
+    serial = device.get_info(rs.camera_info.serial_number) if device.supports(rs.camera_info.serial_number) else ""
+    device_name = device.get_info(rs.camera_info.name) if device.supports(rs.camera_info.name) else ""
+    depth_scale: Optional[float] = None
+    streams: dict[str, StreamInfo] = {}
+    intrinsics: dict[str, Intrinsics] = {}
+    profiles: dict[str, Any] = {}
+    for sensor in device.query_sensors():
+        if sensor.is_depth_sensor() and depth_scale is None:
+            depth_scale = float(sensor.as_depth_sensor().get_depth_scale())
+        for profile in sensor.get_stream_profiles():
+            kind = _enum_name(profile.stream_type())
+            if kind not in _VIDEO_KINDS or not profile.is_video_stream_profile():
+                continue
+            video = profile.as_video_stream_profile()
+            if (width, height, fps) != (None, None, None) and (
+                (width is not None and video.width() != width)
+                or (height is not None and video.height() != height)
+                or (fps is not None and profile.fps() != fps)
+            ):
+                continue
+            name = stream_name(kind, profile.stream_index())
+            if name in streams and (width, height, fps) != (None, None, None):
+                continue
+            intr = video.get_intrinsics()
+            streams[name] = StreamInfo(name, kind, profile.stream_index(), video.width(), video.height(), profile.fps(), _enum_name(profile.format()))
+            intrinsics[name] = Intrinsics(
+                intr.width, intr.height, float(intr.fx), float(intr.fy), float(intr.ppx), float(intr.ppy),
+                _enum_name(intr.model), tuple(float(c) for c in intr.coeffs),
+            )
+            profiles[name] = profile
+    extrinsics: dict[tuple[str, str], Extrinsics] = {}
+    for a, profile_a in profiles.items():
+        for b, profile_b in profiles.items():
+            try:
+                e = profile_a.get_extrinsics_to(profile_b)
+            except RuntimeError:
+                continue  # the device does not relate these two streams
+            rotation = np.array(e.rotation, dtype=np.float64).reshape(3, 3).T  # librealsense: column-major
+            extrinsics[(a, b)] = Extrinsics(rotation, np.array(e.translation, dtype=np.float64))
+    return DeviceDescription(serial, device_name, depth_scale, streams, intrinsics, extrinsics)
+
+
+def connected_device_description(serial: Optional[str] = None, *, width: int = 640, height: int = 480, fps: int = 60) -> DeviceDescription:
+    """The :class:`DeviceDescription` of a connected device (the first one, or ``serial``),
+    for its streams at ``width`` × ``height`` and ``fps``; ``.camera_group()`` gives its IR
+    imagers as an :class:`armo.CameraGroup`.
+
+    Raises:
+        NoDeviceError: no (matching) device is connected.
+    """
+    from armo.realsense.errors import NoDeviceError
+
+    rs = import_pyrealsense2()
+    for device in rs.context().query_devices():
+        if serial is None or device.get_info(rs.camera_info.serial_number) == serial:
+            return describe_device(rs, device, width=width, height=height, fps=fps)
+    raise NoDeviceError("no RealSense device found" + (f" with serial {serial}" if serial else "") + "; connect a D435 by USB 3")
+
+
 class Recording:
     """A RealSense recording opened for playback.
 
@@ -255,43 +371,17 @@ class Recording:
         self._rs = import_pyrealsense2()
         device, context = self._load()
         rs = self._rs
-        self.serial = device.get_info(rs.camera_info.serial_number) if device.supports(rs.camera_info.serial_number) else ""
-        self.device_name = device.get_info(rs.camera_info.name) if device.supports(rs.camera_info.name) else ""
         self.duration_s = device.as_playback().get_duration().total_seconds()
-        self.depth_scale: Optional[float] = None
-        streams: dict[str, StreamInfo] = {}
-        intrinsics: dict[str, Intrinsics] = {}
-        profiles: dict[str, Any] = {}
-        for sensor in device.query_sensors():
-            if sensor.is_depth_sensor() and self.depth_scale is None:
-                self.depth_scale = float(sensor.as_depth_sensor().get_depth_scale())
-            for profile in sensor.get_stream_profiles():
-                kind = _enum_name(profile.stream_type())
-                if kind not in _VIDEO_KINDS or not profile.is_video_stream_profile():
-                    continue
-                name = stream_name(kind, profile.stream_index())
-                video = profile.as_video_stream_profile()
-                intr = video.get_intrinsics()
-                streams[name] = StreamInfo(name, kind, profile.stream_index(), video.width(), video.height(), profile.fps(), _enum_name(profile.format()))
-                intrinsics[name] = Intrinsics(
-                    intr.width, intr.height, float(intr.fx), float(intr.fy), float(intr.ppx), float(intr.ppy),
-                    _enum_name(intr.model), tuple(float(c) for c in intr.coeffs),
-                )
-                profiles[name] = profile
-        if not streams:
+        description = describe_device(rs, device)
+        if not description.streams:
             raise RecordingFileError(f"RealSense recording {str(self.path)!r} holds no depth, infrared or color stream")
-        extrinsics: dict[tuple[str, str], Extrinsics] = {}
-        for a, profile_a in profiles.items():
-            for b, profile_b in profiles.items():
-                try:
-                    e = profile_a.get_extrinsics_to(profile_b)
-                except RuntimeError:
-                    continue  # the file does not relate these two streams
-                rotation = np.array(e.rotation, dtype=np.float64).reshape(3, 3).T  # librealsense: column-major
-                extrinsics[(a, b)] = Extrinsics(rotation, np.array(e.translation, dtype=np.float64))
-        self.streams: Mapping[str, StreamInfo] = streams
-        self.intrinsics: Mapping[str, Intrinsics] = intrinsics
-        self.extrinsics: Mapping[tuple[str, str], Extrinsics] = extrinsics
+        self.serial = description.serial
+        self.device_name = description.device_name
+        self.depth_scale: Optional[float] = description.depth_scale
+        self.streams: Mapping[str, StreamInfo] = description.streams
+        self.intrinsics: Mapping[str, Intrinsics] = description.intrinsics
+        self.extrinsics: Mapping[tuple[str, str], Extrinsics] = description.extrinsics
+        self._description = description
         self.frame_counts = _db3_frame_counts(self.path) if self.path.suffix == ".db3" else None
         del device, context
         self._closed = False
@@ -326,30 +416,7 @@ class Recording:
         Cameras are named ``"<serial>_infrared_<index>"``. Needs the depth stream and the
         depth-to-infrared extrinsics in the file.
         """
-        from armo.cameras import Camera, CameraGroup, _rotvec_from_rotation
-
-        cameras = []
-        for name, info in self.streams.items():
-            if info.kind != "infrared":
-                continue
-            transform = self.extrinsics.get(("depth", name))
-            if transform is None:
-                raise RecordingFileError(f"{str(self.path)!r}: no extrinsics from 'depth' to {name!r}; streams {list(self.streams)}")
-            camera_name = f"{self.serial}_{name}" if self.serial else name
-            intr = self.intrinsics[name]
-            cameras.append(
-                Camera(
-                    name=camera_name,
-                    image_size_px=(intr.width, intr.height),
-                    matrix=intr.matrix,
-                    distortion=intr.distortion,
-                    rotvec_camera_from_world=_rotvec_from_rotation(transform.rotation, camera_name),
-                    translation_camera_from_world_m=transform.translation_m,
-                )
-            )
-        if not cameras:
-            raise RecordingFileError(f"{str(self.path)!r} holds no infrared stream; streams {list(self.streams)}")
-        return CameraGroup(cameras, metadata={"serial": self.serial, "world": "depth sensor frame"})
+        return self._description.camera_group(where=repr(str(self.path)))
 
     def __iter__(self) -> Iterator[Frameset]:
         if self._closed:
