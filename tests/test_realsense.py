@@ -177,6 +177,12 @@ def test_a_live_device_is_described_like_its_recording(recordings):
     assert not describe_device(rs, device, width=rf.WIDTH + 1).streams
 
 
+def test_camera_group_load_reads_a_recording_like_recording_camera_group(recordings):
+    with Recording(recordings["full"]) as recording:
+        expected = recording.camera_group()
+    assert armo.CameraGroup.load(recordings["full"]) == expected
+
+
 def test_bag_written_by_librealsense_2_57_reads_back():
     spec = rf.RecordingSpec(n_frames=5)
     with Recording(BAG_V2_57) as recording:

@@ -42,7 +42,8 @@ __all__ = [
 def load_calibration(path: PathLike, **options: Any) -> CameraGroup:
     """Reads a calibration by its extension: ``.toml`` (Anipose), ``.yml``/``.yaml``/``.xml``
     (OpenCV stereo pair, or one camera's intrinsics if the file has ``camera_matrix``), ``.mat``
-    (DANNCE/Label3D). ``options`` go to the reader (``unit=``, ``image_size_px=``...)."""
+    (DANNCE/Label3D), ``.bag``/``.db3`` (a RealSense recording: its IR imagers, world = the
+    depth sensor's frame). ``options`` go to the reader (``unit=``, ``image_size_px=``...)."""
     file = existing_file(path)
     suffix = file.suffix.lower()
     if suffix == ".toml":
@@ -55,7 +56,14 @@ def load_calibration(path: PathLike, **options: Any) -> CameraGroup:
         return read_opencv_stereo(file, **options)
     if suffix == ".mat":
         return read_label3d_mat(file, **options)
-    raise CalibrationFileError(f"{file}: unknown calibration format {suffix!r}; expected .toml, .yml, .yaml, .xml or .mat")
+    if suffix in (".bag", ".db3"):
+        from armo.realsense import Recording
+
+        with Recording(file) as recording:
+            return recording.camera_group()
+    raise CalibrationFileError(
+        f"{file}: unknown calibration format {suffix!r}; expected .toml, .yml, .yaml, .xml, .mat, .bag or .db3"
+    )
 
 
 def save_calibration(group: CameraGroup, path: PathLike, **options: Any) -> None:
