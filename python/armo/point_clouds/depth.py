@@ -39,14 +39,18 @@ def points_in_camera_from_depth(depth_m: np.ndarray, matrix: np.ndarray, mask: O
         raise ShapeError(f"matrix has shape {k.shape}, expected (3, 3)")
     if not (k[0, 0] > 0 and k[1, 1] > 0):
         raise InvalidValueError(f"matrix focal lengths must be positive, got fx={k[0, 0]}, fy={k[1, 1]}")
-    keep = np.isfinite(depth) & (depth > 0)
     if mask is not None:
         mask = np.asarray(mask)
         if mask.shape != depth.shape:
             raise ShapeError(f"mask has shape {mask.shape}, expected the depth's {depth.shape}")
-        keep &= mask.astype(bool)
-    v, u = np.nonzero(keep)
-    z = depth[v, u].astype(np.float64)
+        # A segmentation keeps few pixels: look only at those.
+        v, u = np.nonzero(mask)
+        z = depth[v, u].astype(np.float64)
+        valid = np.isfinite(z) & (z > 0)
+        v, u, z = v[valid], u[valid], z[valid]
+    else:
+        v, u = np.nonzero(np.isfinite(depth) & (depth > 0))
+        z = depth[v, u].astype(np.float64)
     fx, skew, cx, fy, cy = k[0, 0], k[0, 1], k[0, 2], k[1, 1], k[1, 2]
     y = (v - cy) / fy
     x = (u - cx - skew * y) / fx

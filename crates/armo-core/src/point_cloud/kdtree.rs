@@ -235,23 +235,31 @@ impl KdTree {
             }
             let node = &self.nodes[id as usize];
             if node.left == LEAF {
+                let mut worst = best.worst();
                 for t in node.start as usize..node.end as usize {
+                    let d = sq_dist(q, &self.points[t]);
+                    // Farther than the k-th best cannot enter (equal may, by index).
+                    if d > worst {
+                        continue;
+                    }
                     let o = self.original[t];
                     if Some(o) != exclude {
-                        best.offer(sq_dist(q, &self.points[t]), o);
+                        best.offer(d, o);
+                        worst = best.worst();
                     }
                 }
                 continue;
             }
             let (l, r) = (&self.nodes[node.left as usize], &self.nodes[node.right as usize]);
             let (dl, dr) = (box_sq_dist(q, &l.lo, &l.hi), box_sq_dist(q, &r.lo, &r.hi));
-            // push the farther first so the nearer is visited first
-            if dl <= dr {
-                stack.push((node.right, dr));
-                stack.push((node.left, dl));
-            } else {
-                stack.push((node.left, dl));
-                stack.push((node.right, dr));
+            let worst = best.worst();
+            // Push the farther first so the nearer is visited first; skip boxes beyond the k-th best.
+            let (near, far) = if dl <= dr { ((node.left, dl), (node.right, dr)) } else { ((node.right, dr), (node.left, dl)) };
+            if far.1 <= worst {
+                stack.push(far);
+            }
+            if near.1 <= worst {
+                stack.push(near);
             }
         }
         best.items
