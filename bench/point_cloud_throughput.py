@@ -8,7 +8,7 @@ outside the timing) with RealSense-like noise σ_z = 0.004 · z² added. Two mas
   the mouse: the worst case of a missing or poor segmentation.
 
 Each frame runs ``armo.point_clouds.clean_cloud`` (back-projection and merge in NumPy, crop,
-outliers with k = 20 and std ratio 2, voxel 2 mm, at most 5000 points) on ``--threads`` rayon
+outliers with k = 10 after a 1 mm voxel merge and std ratio 2, voxel 2 mm, at most 5000 points) on ``--threads`` rayon
 threads. Usage::
 
     python bench/point_cloud_throughput.py [--threads 2] [--frames 8] [--repeats 5] [--json PATH]

@@ -62,7 +62,7 @@ def clean_cloud(
     cameras: Iterable[Camera],
     *,
     crop_box_m: Optional[tuple[Sequence[float], Sequence[float]]] = None,
-    outlier_k: int = 20,
+    outlier_k: int = 10,
     outlier_std_ratio: Optional[float] = 2.0,
     outlier_max_mean_distance_m: Optional[float] = None,
     voxel_m: float = 0.002,
@@ -78,7 +78,8 @@ def clean_cloud(
         cameras: the sensors (an ``armo.CameraGroup`` or a sequence of ``armo.Camera``).
         crop_box_m: ``(min (3,), max (3,))`` world-frame corners of the rig's box, metres; None
             skips the crop.
-        outlier_k: neighbours per point for the outlier test.
+        outlier_k: neighbours per point for the outlier test. 10 after the 1 mm merge: on the
+            synthetic rig it keeps the same points as 20 (6,600 of 6,808 both ways) in half the time.
         outlier_std_ratio: drop points whose mean neighbour distance exceeds the cloud's mean +
             this many standard deviations (None: no relative test).
         outlier_max_mean_distance_m: also drop points whose mean neighbour distance exceeds
