@@ -75,15 +75,7 @@ impl MeshBvh {
     /// [`ArmoError::Shape`] if `vertices` is not `(N, 3)` for this mesh's `N`;
     /// [`ArmoError::Value`] if a coordinate is not finite. The mesh is unchanged on error.
     pub fn update_vertices(&mut self, vertices: &[f64]) -> Result<()> {
-        if vertices.len() != self.vertices.len() * 3 {
-            return Err(ArmoError::Shape(format!(
-                "vertices has {} values, but this mesh has {} vertices and needs {} (N, 3)",
-                vertices.len(),
-                self.vertices.len(),
-                self.vertices.len() * 3
-            )));
-        }
-        self.vertices = check_vertices(vertices)?;
+        self.vertices = self.checked_same_shape(vertices)?;
         for (i, face) in self.faces.iter().enumerate() {
             self.bvh.insert_or_update_partially(triangle_aabb(&self.vertices, face), i as u32, 0.0);
         }
@@ -99,6 +91,13 @@ impl MeshBvh {
     /// # Errors
     /// As [`Self::update_vertices`].
     pub fn move_vertices(&mut self, vertices: &[f64]) -> Result<()> {
+        self.vertices = self.checked_same_shape(vertices)?;
+        self.tree_is_current = false;
+        Ok(())
+    }
+
+    /// `vertices` as points, if they are `(N, 3)` for this mesh's N and finite.
+    fn checked_same_shape(&self, vertices: &[f64]) -> Result<Vec<Vector3<f64>>> {
         if vertices.len() != self.vertices.len() * 3 {
             return Err(ArmoError::Shape(format!(
                 "vertices has {} values, but this mesh has {} vertices and needs {} (N, 3)",
@@ -107,9 +106,7 @@ impl MeshBvh {
                 self.vertices.len() * 3
             )));
         }
-        self.vertices = check_vertices(vertices)?;
-        self.tree_is_current = false;
-        Ok(())
+        check_vertices(vertices)
     }
 
     /// Rebuilds the tree from scratch for the current vertices (restores its quality after
