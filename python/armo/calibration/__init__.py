@@ -12,7 +12,9 @@ unit in ``CameraGroup.metadata["source_unit"]``):
 
 Calibrating (``armo-fit calibrate``): :mod:`armo.calibration.boards` (chessboard and ChArUco
 boards, corner detection) and :func:`armo.calibration.calibrate.calibrate_cameras` (per-camera
-intrinsics, then a bundle adjustment over all cameras and board poses).
+intrinsics, then a bundle adjustment over all cameras and board poses);
+:func:`refine_with_detections` (:mod:`armo.calibration.bundle_points`) refines a rig's extrinsics
+on keypoint detections.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from armo.calibration._common import PathLike, existing_file
+from armo.calibration.bundle_points import RefinementReport, refine_with_detections
 from armo.calibration.anipose_toml import read_anipose_toml, write_anipose_toml
 from armo.calibration.dannce_mat import read_label3d_mat
 from armo.calibration.opencv_storage import read_opencv_intrinsics, read_opencv_stereo, write_opencv_stereo
@@ -36,6 +39,8 @@ __all__ = [
     "read_opencv_stereo",
     "write_opencv_stereo",
     "read_label3d_mat",
+    "refine_with_detections",
+    "RefinementReport",
 ]
 
 
