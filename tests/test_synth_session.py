@@ -82,8 +82,6 @@ def test_truth_keypoints_are_the_posed_model_keypoints(session, model):
 
 def test_noiseless_visible_detections_are_the_camera_projections(clean_session):
     s = clean_session
-    if s.cameras is None:
-        pytest.skip("armo.cameras is not in this build")
     projected = np.moveaxis(np.asarray(s.cameras.project(s.truth_keypoints)), 0, 1)  # (T, C, K, 2)
     visible = s.detection_kinds == det.VISIBLE
     assert visible.mean() > 0.5

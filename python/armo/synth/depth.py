@@ -61,15 +61,12 @@ def rasterize(
         depth (H, W) float64, metres along the optical axis, +inf where empty;
         triangle_id (H, W) int64, face index or -1; object_id (H, W) int64, id or -1.
 
-    Uses ``armo._native.rasterize(vertices, faces, object_ids, fx, fy, cx, cy, width, height)``
-    (same arrays and return values, pixel centres at integer coordinates) when the native module
-    has it, else the NumPy reference :func:`rasterize_numpy` (about 0.1 s per 640×480 view).
+    Uses ``armo._native.rasterize`` (pixel centres at integer coordinates); the NumPy
+    :func:`rasterize_numpy` is its slow reference, for tests.
     """
     from armo import _native
 
     width, height = image_size_px
-    if not hasattr(_native, "rasterize"):
-        return rasterize_numpy(vertices_in_camera_m, faces, object_ids, matrix, image_size_px)
     return _native.rasterize(
         np.ascontiguousarray(vertices_in_camera_m, dtype=np.float64),
         np.ascontiguousarray(faces, dtype=np.int64),

@@ -207,12 +207,8 @@ def make_views(rng: np.random.Generator, options: SynthOptions, target_m: np.nda
 
 
 def make_camera_group(views: list[View]):  # -> armo.CameraGroup
-    """The views as an ``armo.CameraGroup`` (zero distortion); ``None`` while this build of
-    armo has no ``armo.cameras``."""
-    try:
-        from armo.cameras import Camera, CameraGroup
-    except ImportError:
-        return None
+    """The views as an ``armo.CameraGroup`` (zero distortion)."""
+    from armo.cameras import Camera, CameraGroup
 
     cameras = [
         Camera(v.name, v.image_size_px, v.matrix, np.zeros(5), rotvec_from_matrix(v.rotation_camera_from_world),

@@ -9,6 +9,7 @@ from typing import Any, Optional, Sequence, Union
 import numpy as np
 
 from armo.body_model import BodyModel
+from armo.cameras import CameraGroup
 from armo.params import Params
 from armo.synth import depth as _depth
 from armo.synth import detections as _detections
@@ -57,7 +58,7 @@ class SyntheticSession:
     """
 
     model: BodyModel
-    cameras: Any
+    cameras: "CameraGroup"
     views: tuple[_rig.View, ...]
     scene: _rig.Scene
     keypoints: np.ndarray
