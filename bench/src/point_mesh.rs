@@ -6,6 +6,7 @@
 //! frame, and rendering a 640×480 depth image, all on a sphere-like mesh of 3,600 triangles
 //! (1,802 vertices, the size of the mouse) and a cloud of 500 points near its surface.
 
+use armo_core::shapes::uv_sphere;
 use armo_core::point_mesh::{MeshBvh, NearestSearch};
 use armo_core::rasterizer::{rasterize, rasterize_into, RasterCamera, RasterOptions};
 use rand::{Rng, SeedableRng};
@@ -16,32 +17,6 @@ const REPEATS: usize = 15;
 const POINTS: usize = 500;
 const RADIUS_M: f64 = 0.02;
 
-/// UV sphere: `2 + (rings − 1) · segments` vertices, `2 · segments · (rings − 1)` faces.
-fn sphere(rings: usize, segments: usize, r: f64) -> (Vec<f64>, Vec<[u32; 3]>) {
-    let mut vertices = vec![0.0, 0.0, r];
-    for i in 1..rings {
-        let theta = std::f64::consts::PI * i as f64 / rings as f64;
-        for j in 0..segments {
-            let phi = 2.0 * std::f64::consts::PI * j as f64 / segments as f64;
-            vertices.extend([r * theta.sin() * phi.cos(), r * theta.sin() * phi.sin(), r * theta.cos()]);
-        }
-    }
-    vertices.extend([0.0, 0.0, -r]);
-    let ring = |i: usize, j: usize| (1 + (i - 1) * segments + j % segments) as u32;
-    let south = (vertices.len() / 3 - 1) as u32;
-    let mut faces = Vec::new();
-    for j in 0..segments {
-        faces.push([0, ring(1, j), ring(1, j + 1)]);
-        faces.push([south, ring(rings - 1, j + 1), ring(rings - 1, j)]);
-    }
-    for i in 1..rings - 1 {
-        for j in 0..segments {
-            faces.push([ring(i, j), ring(i + 1, j), ring(i + 1, j + 1)]);
-            faces.push([ring(i, j), ring(i + 1, j + 1), ring(i, j + 1)]);
-        }
-    }
-    (vertices, faces)
-}
 
 /// Median wall time of `run`, µs, divided by `per`.
 fn median_us(per: usize, mut run: impl FnMut()) -> f64 {
@@ -58,7 +33,7 @@ fn median_us(per: usize, mut run: impl FnMut()) -> f64 {
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let (vertices, faces) = sphere(31, 60, RADIUS_M);
+    let (vertices, faces) = uv_sphere(nalgebra::Vector3::zeros(), RADIUS_M, 31, 60);
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     // Cloud: points within ±3 mm of the surface, on its +z half (a camera sees one side).
     let mut points = Vec::with_capacity(3 * POINTS);
@@ -79,7 +54,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     let camera = RasterCamera { fx: 600.0, fy: 600.0, cx: 319.5, cy: 239.5, width: 640, height: 480 };
     let in_camera: Vec<f64> = vertices.chunks(3).flat_map(|p| [p[0], p[1], p[2] + 0.1]).collect();
-    let (big_sphere, big_faces) = sphere(31, 60, 0.05);
+    let (big_sphere, big_faces) = uv_sphere(nalgebra::Vector3::zeros(), 0.05, 31, 60);
     let big_in_camera: Vec<f64> = big_sphere.chunks(3).flat_map(|p| [p[0], p[1], p[2] + 0.09]).collect();
     let options = RasterOptions::default();
     let silhouette_px = |v: &[f64], f: &[[u32; 3]]| -> Result<usize, armo_core::ArmoError> {

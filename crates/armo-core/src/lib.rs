@@ -31,6 +31,7 @@ pub mod point_mesh;
 pub mod pose;
 pub mod rasterizer;
 pub mod rotation;
+pub mod shapes;
 pub mod skinning;
 pub mod triangulation;
 

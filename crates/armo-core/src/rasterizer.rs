@@ -542,32 +542,6 @@ mod tests {
         (d * t).z
     }
 
-    /// UV sphere (outward counter-clockwise faces) of radius `r` centred at `centre`.
-    fn sphere(rings: usize, segments: usize, r: f64, centre: Vector3<f64>) -> (Vec<f64>, Vec<[u32; 3]>) {
-        let mut points = vec![centre + Vector3::new(0.0, 0.0, r)];
-        for i in 1..rings {
-            let theta = std::f64::consts::PI * i as f64 / rings as f64;
-            for j in 0..segments {
-                let phi = 2.0 * std::f64::consts::PI * j as f64 / segments as f64;
-                points.push(centre + Vector3::new(theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos()) * r);
-            }
-        }
-        points.push(centre - Vector3::new(0.0, 0.0, r));
-        let ring = |i: usize, j: usize| (1 + (i - 1) * segments + j % segments) as u32;
-        let south = (points.len() - 1) as u32;
-        let mut faces = Vec::new();
-        for j in 0..segments {
-            faces.push([0, ring(1, j), ring(1, j + 1)]);
-            faces.push([south, ring(rings - 1, j + 1), ring(rings - 1, j)]);
-        }
-        for i in 1..rings - 1 {
-            for j in 0..segments {
-                faces.push([ring(i, j), ring(i + 1, j), ring(i + 1, j + 1)]);
-                faces.push([ring(i, j), ring(i + 1, j + 1), ring(i, j + 1)]);
-            }
-        }
-        (flat(&points), faces)
-    }
 
     /// Unit cube `[−s, s]³ + centre`, outward counter-clockwise faces.
     fn cube(s: f64, centre: Vector3<f64>) -> (Vec<f64>, Vec<[u32; 3]>) {
@@ -705,7 +679,7 @@ mod tests {
     fn closed_sphere_renders_without_cracks_and_with_exact_depth() {
         let centre = Vector3::new(0.01, -0.005, 0.3);
         let r = 0.05;
-        let (vertices, faces) = sphere(30, 60, r, centre);
+        let (vertices, faces) = crate::shapes::uv_sphere(centre, r, 30, 60);
         let culled = RasterOptions { cull_back_faces: true, ..Default::default() };
         for options in [RasterOptions::default(), culled] {
             let out = render(&vertices, &faces, None, &VGA, &options);
@@ -852,7 +826,7 @@ mod tests {
 
     #[test]
     fn render_is_identical_for_one_and_two_threads() {
-        let (mut vertices, mut faces) = sphere(30, 60, 0.05, Vector3::new(0.0, 0.0, 0.3));
+        let (mut vertices, mut faces) = crate::shapes::uv_sphere(Vector3::new(0.0, 0.0, 0.3), 0.05, 30, 60);
         let (cube_vertices, cube_faces) = cube(0.05, Vector3::new(0.03, 0.02, 0.33));
         let offset = (vertices.len() / 3) as u32;
         vertices.extend(cube_vertices);
@@ -869,7 +843,7 @@ mod tests {
 
     #[test]
     fn rendering_into_reused_buffers_equals_a_fresh_render() {
-        let (sphere_vertices, sphere_faces) = sphere(12, 24, 0.05, Vector3::new(0.0, 0.0, 0.3));
+        let (sphere_vertices, sphere_faces) = crate::shapes::uv_sphere(Vector3::new(0.0, 0.0, 0.3), 0.05, 12, 24);
         let (cube_vertices, cube_faces) = cube(0.03, Vector3::new(0.02, 0.0, 0.25));
         let small = RasterCamera { width: 320, height: 200, ..VGA };
         let mut out = render(&cube_vertices, &cube_faces, None, &VGA, &RasterOptions::default());

@@ -1,4 +1,5 @@
 use super::*;
+use crate::shapes::uv_sphere;
 use crate::error::ArmoError;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -7,32 +8,6 @@ fn v(p: [f64; 3]) -> Vector3<f64> {
     Vector3::new(p[0], p[1], p[2])
 }
 
-/// A UV sphere of radius `r`, `rings × segments` quads split into triangles (plus poles).
-fn sphere(rings: usize, segments: usize, r: f64) -> (Vec<f64>, Vec<[u32; 3]>) {
-    let mut vertices = vec![0.0, 0.0, r];
-    for i in 1..rings {
-        let theta = std::f64::consts::PI * i as f64 / rings as f64;
-        for j in 0..segments {
-            let phi = 2.0 * std::f64::consts::PI * j as f64 / segments as f64;
-            vertices.extend([r * theta.sin() * phi.cos(), r * theta.sin() * phi.sin(), r * theta.cos()]);
-        }
-    }
-    vertices.extend([0.0, 0.0, -r]);
-    let ring = |i: usize, j: usize| (1 + (i - 1) * segments + j % segments) as u32;
-    let south = (vertices.len() / 3 - 1) as u32;
-    let mut faces = Vec::new();
-    for j in 0..segments {
-        faces.push([0, ring(1, j), ring(1, j + 1)]);
-        faces.push([south, ring(rings - 1, j + 1), ring(rings - 1, j)]);
-    }
-    for i in 1..rings - 1 {
-        for j in 0..segments {
-            faces.push([ring(i, j), ring(i + 1, j), ring(i + 1, j + 1)]);
-            faces.push([ring(i, j), ring(i + 1, j + 1), ring(i, j + 1)]);
-        }
-    }
-    (vertices, faces)
-}
 
 /// Random triangle soup in the unit cube, with degenerate faces mixed in: repeated indices,
 /// collinear corners, all corners equal.
@@ -376,4 +351,9 @@ fn exact_queries_are_refused_after_moving_vertices_without_a_refit() {
     assert!(mesh.requery_cached(&[0.0, 0.0, 3.0], &[0]).is_ok());
     mesh.update_vertices(&moved).unwrap();
     assert!(mesh.query(&[0.0, 0.0, 3.0]).is_ok());
+}
+
+/// A UV sphere of radius `r` at the origin.
+fn sphere(rings: usize, segments: usize, r: f64) -> (Vec<f64>, Vec<[u32; 3]>) {
+    uv_sphere(Vector3::zeros(), r, rings, segments)
 }
