@@ -96,6 +96,35 @@ impl MeshBvh {
         Ok(())
     }
 
+    /// Refuses exact queries on a tree left stale by [`Self::move_vertices`].
+    fn check_tree_is_current(&self) -> Result<()> {
+        if self.tree_is_current {
+            Ok(())
+        } else {
+            Err(ArmoError::Value(
+                "the tree is out of date after move_vertices; call update_vertices before an exact query".into(),
+            ))
+        }
+    }
+
+    /// One face index (a `what`: hint or cached triangle) per point, each below F.
+    fn check_one_face_per_point(&self, points: &[f64], faces: &[u32], what: &str) -> Result<()> {
+        if faces.len() * 3 != points.len() {
+            return Err(ArmoError::Shape(format!(
+                "{} {what}s for {} points; give one per point",
+                faces.len(),
+                points.len() / 3
+            )));
+        }
+        if let Some((i, t)) = faces.iter().enumerate().find(|(_, &t)| t as usize >= self.faces.len()) {
+            return Err(ArmoError::Shape(format!(
+                "{what} {t} of point {i} is out of range: the mesh has {} faces",
+                self.faces.len()
+            )));
+        }
+        Ok(())
+    }
+
     /// `vertices` as points, if they are `(N, 3)` for this mesh's N and finite.
     fn checked_same_shape(&self, vertices: &[f64]) -> Result<Vec<Vector3<f64>>> {
         if vertices.len() != self.vertices.len() * 3 {
@@ -191,17 +220,8 @@ impl MeshBvh {
     /// As [`Self::query`] and [`Self::requery_cached`].
     pub fn query_from_hints(&self, points: &[f64], hints: &[u32]) -> Result<Vec<NearestPoint>> {
         check_points(points)?;
-        if !self.tree_is_current {
-            return Err(ArmoError::Value(
-                "the tree is out of date after move_vertices; call update_vertices before an exact query".into(),
-            ));
-        }
-        if hints.len() * 3 != points.len() {
-            return Err(ArmoError::Shape(format!("{} hints for {} points; give one per point", hints.len(), points.len() / 3)));
-        }
-        if let Some((i, t)) = hints.iter().enumerate().find(|(_, &t)| t as usize >= self.faces.len()) {
-            return Err(ArmoError::Shape(format!("hint {t} of point {i} is out of range: the mesh has {} faces", self.faces.len())));
-        }
+        self.check_tree_is_current()?;
+        self.check_one_face_per_point(points, hints, "hint")?;
         Ok(points
             .par_chunks(3 * POINTS_PER_TASK)
             .zip(hints.par_chunks(POINTS_PER_TASK))
@@ -222,11 +242,7 @@ impl MeshBvh {
     /// faces; [`ArmoError::Value`] for a non-finite coordinate.
     pub fn query(&self, points: &[f64]) -> Result<Vec<NearestPoint>> {
         check_points(points)?;
-        if !self.tree_is_current {
-            return Err(ArmoError::Value(
-                "the tree is out of date after move_vertices; call update_vertices before an exact query".into(),
-            ));
-        }
+        self.check_tree_is_current()?;
         if self.faces.is_empty() && !points.is_empty() {
             return Err(ArmoError::Shape(
                 "the mesh has no faces, so points have no nearest surface point".into(),
@@ -259,19 +275,7 @@ impl MeshBvh {
     /// [`ArmoError::Value`] for a non-finite coordinate.
     pub fn requery_cached(&self, points: &[f64], triangles: &[u32]) -> Result<Vec<NearestPoint>> {
         check_points(points)?;
-        if triangles.len() * 3 != points.len() {
-            return Err(ArmoError::Shape(format!(
-                "{} cached triangles for {} points; give one triangle per point",
-                triangles.len(),
-                points.len() / 3
-            )));
-        }
-        if let Some((i, t)) = triangles.iter().enumerate().find(|(_, &t)| t as usize >= self.faces.len()) {
-            return Err(ArmoError::Shape(format!(
-                "cached triangle {t} of point {i} is out of range: the mesh has {} faces",
-                self.faces.len()
-            )));
-        }
+        self.check_one_face_per_point(points, triangles, "cached triangle")?;
         Ok(points
             .par_chunks(3 * POINTS_PER_TASK)
             .zip(triangles.par_chunks(POINTS_PER_TASK))
