@@ -27,59 +27,17 @@ sys.path.insert(0, str(Path(__file__).parent))
 from mesh_distance import point_to_mesh_distances_m  # noqa: E402
 from synthetic_session import CachedSession, load_session  # noqa: E402
 
+from armo.synth.scoring import joint_errors_mm, keypoint_reprojection_errors_px, vertex_error_mean_mm  # noqa: E402
+
 RESULTS_JSON = Path(__file__).parent / "results" / "fit_accuracy.json"
-VISIBLE = armo.synth.DETECTION_KINDS.index("visible")
 FRAME_CHUNK = 50
 
 
 def timed_fit(session: CachedSession, options: armo.FitOptions) -> tuple[armo.FitResult, float, float]:
-    """The fit, its wall time (s) and the wall time of its pose stage (s, after the shape stage)."""
-    shape_done_at: list[float] = []
-
-    def progress(stage: str, _n: int) -> None:
-        if stage == "shape" and not shape_done_at:
-            shape_done_at.append(time.perf_counter())
-
+    """The fit, its wall time (s) and the core's wall time of its pose stage (s)."""
     start = time.perf_counter()
-    result = armo.fit(session.model, session.cameras, keypoints=session.keypoints, points=session.points,
-                      options=options, progress=progress)
-    end = time.perf_counter()
-    stage_seconds = getattr(result, "stage_seconds", None)  # the core's own stage timing, where it has one
-    if stage_seconds and "pose" in stage_seconds:
-        return result, end - start, float(stage_seconds["pose"])
-    return result, end - start, end - (shape_done_at[0] if shape_done_at else start)
-
-
-def joint_errors_mm(session: CachedSession, result: armo.FitResult) -> dict[str, float]:
-    error_mm = np.linalg.norm(result.joints - session.truth_joints, axis=-1) * 1e3  # (T, J)
-    body = [j for j, name in enumerate(session.model.joint_names) if not name.startswith("tail")]
-    return {
-        "joint_error_non_tail_mean_mm": float(error_mm[:, body].mean()),
-        "joint_error_non_tail_median_mm": float(np.median(error_mm[:, body])),
-        "joint_error_all_mean_mm": float(error_mm.mean()),
-        "joint_error_all_median_mm": float(np.median(error_mm)),
-    }
-
-
-def vertex_error_mean_mm(session: CachedSession, result: armo.FitResult) -> float:
-    """Mean distance between fitted and true vertices, posed a chunk of frames at a time."""
-    total, count = 0.0, 0
-    for start in range(0, session.n_frames, FRAME_CHUNK):
-        frames = slice(start, min(session.n_frames, start + FRAME_CHUNK))
-        error = np.linalg.norm(result.vertices(frames) - session.truth_vertices(frames), axis=-1)
-        total, count = total + error.sum(), count + error.size
-    return float(total / count * 1e3)
-
-
-def keypoint_reprojection_errors_px(session: CachedSession, result: armo.FitResult) -> dict[str, float]:
-    """Medians over visible, correct detections: to the detection, and to the true keypoint's pixel."""
-    fitted = np.moveaxis(session.cameras.project(result.keypoints), 0, 1)  # (T, C, K, 2)
-    truth = np.moveaxis(session.cameras.project(session.truth_keypoints), 0, 1)
-    visible = session.detection_kinds == VISIBLE
-    to_detection = np.linalg.norm(fitted - session.keypoints[..., :2], axis=-1)[visible]
-    to_truth = np.linalg.norm(fitted - truth, axis=-1)[visible]
-    return {"keypoint_error_to_detection_median_px": float(np.median(to_detection)),
-            "keypoint_error_to_truth_median_px": float(np.median(to_truth))}
+    result = armo.fit(session.model, session.cameras, keypoints=session.keypoints, points=session.points, options=options)
+    return result, time.perf_counter() - start, float(result.stage_seconds["pose"])
 
 
 def cloud_to_mesh_mm(session: CachedSession, params: armo.Params) -> dict[str, float]:

@@ -26,6 +26,7 @@ def joint_errors_mm(session: "SyntheticSession", result: "FitResult") -> dict[st
         "joint_error_non_tail_mean_mm": float(error_mm[:, body].mean()),
         "joint_error_non_tail_median_mm": float(np.median(error_mm[:, body])),
         "joint_error_all_mean_mm": float(error_mm.mean()),
+        "joint_error_all_median_mm": float(np.median(error_mm)),
     }
 
 
