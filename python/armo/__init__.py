@@ -23,6 +23,7 @@ from armo.errors import (
     ShapeError,
 )
 from armo.fitting import FitOptions, FitResult, LossHistory, Objective, ObjectiveValue, fit
+from armo.keypoint_files import KeypointTable, read_keypoints
 from armo.params import Params
 
 __version__ = "0.1.0"
@@ -42,9 +43,11 @@ __all__ = [
     "InvalidModelError",
     "InvalidValueError",
     "KeypointDefinition",
+    "KeypointTable",
     "ModelFileError",
     "ModelNotFoundError",
     "Params",
     "PosedModel",
+    "read_keypoints",
     "ShapeError",
 ]

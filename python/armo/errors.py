@@ -13,6 +13,9 @@ __all__ = [
     "CalibrationFileError",
     "CalibrationFileNotFoundError",
     "CalibrationError",
+    "KeypointFileError",
+    "KeypointFileNotFoundError",
+    "KeypointMapError",
 ]
 
 
@@ -59,3 +62,17 @@ class CalibrationError(ArmoError):
 
 class CancelledError(ArmoError):
     """A long job stopped because its progress callback raised (or Ctrl-C was pressed)."""
+
+
+class KeypointFileError(ArmoError, ValueError):
+    """A 2D keypoint file (DeepLabCut, SLEAP, Lightning Pose, NWB, NumPy) that cannot be read, or
+    files of several cameras that do not align; the message names the file and what was wrong."""
+
+
+class KeypointFileNotFoundError(KeypointFileError, FileNotFoundError):
+    """A keypoint file does not exist."""
+
+
+class KeypointMapError(ArmoError, ValueError):
+    """A keypoint map (tool's body-part names to the model's keypoints) that is malformed or does
+    not fit the file or the model; the message lists the valid names."""

@@ -76,7 +76,7 @@ fn phase(fields: &mut Fields<'_, '_>, iterations: usize) -> PyResult<PhaseLimits
     })
 }
 
-fn fit_options_from(dict: &Bound<'_, PyDict>) -> PyResult<(FitOptions, Option<i64>)> {
+pub(crate) fn fit_options_from(dict: &Bound<'_, PyDict>) -> PyResult<(FitOptions, Option<i64>)> {
     let mut f = Fields::new(dict);
     let weights = weights_from(&mut f)?;
     let learning_rates = LearningRates {
@@ -124,6 +124,11 @@ fn session_from(
             shape[0]
         ))));
     }
+    Ok((kp, clouds_from(points)?))
+}
+
+/// A list of clouds `(P, 3)` float64.
+pub(crate) fn clouds_from(points: &Bound<'_, PyList>) -> PyResult<Vec<Vec<Vector3<f64>>>> {
     let mut clouds = Vec::with_capacity(points.len());
     for (t, cloud) in points.iter().enumerate() {
         let array: PyReadonlyArrayDyn<'_, f64> = cloud.extract().map_err(|_| {
@@ -132,16 +137,36 @@ fn session_from(
         let (_, values) = flat(&format!("points[{t}]"), &array, &[None, Some(3)])?;
         clouds.push(vectors(&values));
     }
-    Ok((kp, clouds))
+    Ok(clouds)
 }
 
-fn frame_terms_array<'py>(py: Python<'py>, terms: &[FrameTerms]) -> PyResult<Bound<'py, PyAny>> {
+/// Loss histories as a list of dicts: `stage`, `batch`, `phase`, `values` (I, 7): L then the
+/// unweighted term means (keypoints, point cloud, rotvec bounds, rest pose, temporal, bone-scale bounds).
+pub(crate) fn history_list<'py>(py: Python<'py>, histories: &[armo_core::fit::StageHistory]) -> PyResult<Bound<'py, PyList>> {
+    let history = PyList::empty(py);
+    for h in histories {
+        let entry = PyDict::new(py);
+        entry.set_item("stage", h.stage)?;
+        entry.set_item("batch", h.batch)?;
+        entry.set_item("phase", h.phase)?;
+        let n = h.iterations.len();
+        let mut terms = Vec::with_capacity(n * 7);
+        for r in &h.iterations {
+            terms.extend_from_slice(&[r.value, r.frame_term_means[0], r.frame_term_means[1], r.frame_term_means[2], r.frame_term_means[3], r.temporal, r.bone_scale_bounds]);
+        }
+        entry.set_item("values", to_numpy(py, terms, &[n, 7])?)?;
+        history.append(entry)?;
+    }
+    Ok(history)
+}
+
+pub(crate) fn frame_terms_array<'py>(py: Python<'py>, terms: &[FrameTerms]) -> PyResult<Bound<'py, PyAny>> {
     let values: Vec<f64> =
         terms.iter().flat_map(|f| [f.keypoints, f.point_cloud, f.rotvec_bounds, f.rest_pose]).collect();
     crate::arrays::to_numpy(py, values, &[terms.len(), 4])
 }
 
-fn params_dict<'py>(py: Python<'py>, p: &Params) -> PyResult<Bound<'py, PyDict>> {
+pub(crate) fn params_dict<'py>(py: Python<'py>, p: &Params) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     let (t, j) = (p.n_frames(), p.bone_scales.len());
     d.set_item("bone_scales", to_numpy(py, p.bone_scales.clone(), &[j])?)?;
@@ -291,21 +316,7 @@ pub fn fit<'py>(
     d.set_item("frame_terms", frame_terms_array(py, &result.frame_terms)?)?;
     let t = result.temporal.len();
     d.set_item("temporal", to_numpy(py, result.temporal, &[t])?)?;
-    let history = PyList::empty(py);
-    for h in &result.history {
-        let entry = PyDict::new(py);
-        entry.set_item("stage", h.stage)?;
-        entry.set_item("batch", h.batch)?;
-        entry.set_item("phase", h.phase)?;
-        let n = h.iterations.len();
-        let mut terms = Vec::with_capacity(n * 7);
-        for r in &h.iterations {
-            terms.extend_from_slice(&[r.value, r.frame_term_means[0], r.frame_term_means[1], r.frame_term_means[2], r.frame_term_means[3], r.temporal, r.bone_scale_bounds]);
-        }
-        entry.set_item("values", to_numpy(py, terms, &[n, 7])?)?;
-        history.append(entry)?;
-    }
-    d.set_item("history", history)?;
+    d.set_item("history", history_list(py, &result.history)?)?;
     d.set_item("stage_seconds", result.stage_seconds.to_vec())?;
     Ok(d)
 }

@@ -4,6 +4,7 @@
 mod arrays;
 mod camera;
 mod error;
+mod fit_steps;
 mod fitting;
 mod model;
 mod point_cloud;
@@ -20,6 +21,13 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(camera::triangulate, m)?)?;
     m.add_class::<fitting::Objective>()?;
     m.add_function(wrap_pyfunction!(fitting::fit, m)?)?;
+    m.add_class::<fit_steps::CancelToken>()?;
+    m.add_function(wrap_pyfunction!(fit_steps::shape_frame_subset, m)?)?;
+    m.add_function(wrap_pyfunction!(fit_steps::pose_batches, m)?)?;
+    m.add_function(wrap_pyfunction!(fit_steps::fit_shape, m)?)?;
+    m.add_function(wrap_pyfunction!(fit_steps::fit_pose_batch, m)?)?;
+    m.add_function(wrap_pyfunction!(fit_steps::pose_warm_start, m)?)?;
+    m.add_function(wrap_pyfunction!(fit_steps::join_frames, m)?)?;
     m.add_function(wrap_pyfunction!(rasterizer::rasterize, m)?)?;
     m.add_function(wrap_pyfunction!(point_cloud::knn, m)?)?;
     m.add_function(wrap_pyfunction!(point_cloud::mean_neighbour_distances, m)?)?;

@@ -5,11 +5,12 @@
 //! batches takes their cross-fade: each batch's weight is 1 inside its core and ramps linearly
 //! to 0 across the `2 · overlap` frames around its boundary, and the weights are normalised.
 
+use crate::error::{ArmoError, Result};
 use crate::params::Params;
 use nalgebra::Vector3;
 
 /// The contiguous batches `(core_start, core_end, extended_start, extended_end)`.
-pub(super) fn batches(n_frames: usize, batch_size: usize, overlap: usize) -> Vec<(usize, usize, usize, usize)> {
+pub fn batches(n_frames: usize, batch_size: usize, overlap: usize) -> Vec<(usize, usize, usize, usize)> {
     (0..n_frames)
         .step_by(batch_size)
         .map(|s| {
@@ -23,20 +24,54 @@ pub(super) fn batches(n_frames: usize, batch_size: usize, overlap: usize) -> Vec
 /// with the neighbour over the frames both fitted.
 pub(super) fn join_batches(ranges: &[(usize, usize, usize, usize)], fitted: &[Params], shape: &Params) -> Params {
     let t_frames = ranges.last().map_or(0, |r| r.1);
+    let fitted: Vec<Option<&Params>> = fitted.iter().map(Some).collect();
+    // Every batch is present, so no frame can lack one.
+    join_frames(ranges, &fitted, 0, t_frames, &shape.bone_scales, shape.scale).unwrap_or_else(|_| unreachable!())
+}
+
+/// The joined parameters of frames `start..end` (see the module docs), from the batches whose
+/// extended ranges hold them; `fitted[b]` is batch b's solution over its extended range, or
+/// `None` where it is not needed (or not known yet: then asking for its frames is an error).
+pub fn join_frames(
+    ranges: &[(usize, usize, usize, usize)],
+    fitted: &[Option<&Params>],
+    start: usize,
+    end: usize,
+    bone_scales: &[f64],
+    scale: f64,
+) -> Result<Params> {
+    if fitted.len() != ranges.len() {
+        return Err(ArmoError::Shape(format!("{} batch solutions for {} batches", fitted.len(), ranges.len())));
+    }
+    let t_frames = ranges.last().map_or(0, |r| r.1);
+    if start > end || end > t_frames {
+        return Err(ArmoError::Shape(format!("frames {start}..{end} outside the {t_frames} frames of the batches")));
+    }
+    let n_joints = bone_scales.len();
     let mut out = Params {
-        bone_scales: shape.bone_scales.clone(),
-        rotvecs: Vec::with_capacity(t_frames),
-        translations: Vec::with_capacity(t_frames),
-        scale: shape.scale,
+        bone_scales: bone_scales.to_vec(),
+        rotvecs: Vec::with_capacity(end - start),
+        translations: Vec::with_capacity(end - start),
+        scale,
     };
-    for t in 0..t_frames {
+    for t in start..end {
         // Batches whose extended range holds t, with their blend weights.
-        let mut rot = vec![Vector3::zeros(); shape.bone_scales.len()];
+        let mut rot = vec![Vector3::zeros(); n_joints];
         let mut trans = Vector3::zeros();
         let mut total = 0.0;
-        for (b, &(core_start, core_end, start, end)) in ranges.iter().enumerate() {
-            if t < start || t >= end {
+        for (b, &(core_start, core_end, ext_start, ext_end)) in ranges.iter().enumerate() {
+            if t < ext_start || t >= ext_end {
                 continue;
+            }
+            let Some(batch) = fitted[b] else {
+                return Err(ArmoError::Value(format!("frame {t} needs pose batch {b}, which is not given")));
+            };
+            if batch.n_frames() != ext_end - ext_start || batch.rotvecs.first().is_some_and(|r| r.len() != n_joints) {
+                return Err(ArmoError::Shape(format!(
+                    "pose batch {b} has {} frames; its range {ext_start}..{ext_end} needs {} with {n_joints} joints",
+                    batch.n_frames(),
+                    ext_end - ext_start
+                )));
             }
             // Weight 1 inside the core, ramping to 0 across the overlap on either side.
             // Without overlap (width 0) the ramp is a step at the core's edge.
@@ -47,7 +82,7 @@ pub(super) fn join_batches(ranges: &[(usize, usize, usize, usize)], fitted: &[Pa
                     (0.5 + d / width).clamp(0.0, 1.0)
                 }
             };
-            let width = 2.0 * (core_start - start).max(end - core_end) as f64;
+            let width = 2.0 * (core_start - ext_start).max(ext_end - core_end) as f64;
             let tf = t as f64 + 0.5;
             let w = if t < core_start {
                 ramp(tf - core_start as f64, width)
@@ -61,17 +96,17 @@ pub(super) fn join_batches(ranges: &[(usize, usize, usize, usize)], fitted: &[Pa
             if w <= 0.0 {
                 continue;
             }
-            let local = t - start;
-            for (r, x) in rot.iter_mut().zip(&fitted[b].rotvecs[local]) {
+            let local = t - ext_start;
+            for (r, x) in rot.iter_mut().zip(&batch.rotvecs[local]) {
                 *r += x * w;
             }
-            trans += fitted[b].translations[local] * w;
+            trans += batch.translations[local] * w;
             total += w;
         }
         out.rotvecs.push(rot.iter().map(|r| r / total).collect());
         out.translations.push(trans / total);
     }
-    out
+    Ok(out)
 }
 
 #[cfg(test)]
@@ -113,5 +148,26 @@ mod tests {
         assert!(xs[..16].iter().all(|&x| x == 0.0) && xs[24..].iter().all(|&x| x == 1.0), "{xs:?}");
         assert!(xs[16..24].windows(2).all(|w| w[1] > w[0]), "{xs:?}");
         assert!((xs[19] + xs[20] - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn joining_a_range_equals_the_same_frames_of_the_whole_join() {
+        let ranges = batches(70, 20, 5);
+        let fitted: Vec<Params> = ranges
+            .iter()
+            .map(|&(_, _, s, e)| Params {
+                bone_scales: vec![1.0],
+                rotvecs: (s..e).map(|t| vec![Vector3::new(t as f64 * 0.01 + s as f64, 0.0, 0.0)]).collect(),
+                translations: (s..e).map(|t| Vector3::new(t as f64, s as f64, 0.0)).collect(),
+                scale: 1.0,
+            })
+            .collect();
+        let whole = join_batches(&ranges, &fitted, &fitted[0]);
+        // Frames 22..38 lie in batch 1's core; batch 3 is not needed and not given.
+        let some: Vec<Option<&Params>> = fitted.iter().enumerate().map(|(b, p)| (b < 3).then_some(p)).collect();
+        let part = join_frames(&ranges, &some, 22, 38, &[1.0], 1.0).expect("batches 0-2 cover frames 22..38");
+        assert_eq!(part.rotvecs[..], whole.rotvecs[22..38]);
+        assert_eq!(part.translations[..], whole.translations[22..38]);
+        assert!(join_frames(&ranges, &some, 50, 60, &[1.0], 1.0).is_err(), "batch 3 is missing");
     }
 }

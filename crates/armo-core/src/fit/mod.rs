@@ -17,11 +17,22 @@
 //!
 //! Every random choice comes from `seed`; with rayon's deterministic collection order the result
 //! is identical for any number of threads.
+//!
+//! [`fit`] runs the steps in one call. They are public on their own too — [`fit_shape`],
+//! [`fit_pose_batch`] (with [`pose_warm_start`]), [`batches`] and [`join_frames`] — so that a
+//! caller can commit each batch as it finishes (the results store), resume, or ship batches to
+//! other machines, and get the same numbers as [`fit`].
 
-mod batches;
+pub mod batches;
 pub mod init;
 pub mod layout;
 pub mod phase;
+pub mod pose_stage;
+pub mod shape_stage;
+
+pub use batches::{batches, join_frames};
+pub use pose_stage::{fit_pose_batch, pose_warm_start};
+pub use shape_stage::{fit_shape, shape_frame_subset, ShapeStage};
 
 use crate::body_model::BodyModel;
 use crate::camera::Camera;
@@ -29,10 +40,10 @@ use crate::error::{ArmoError, Result};
 use crate::objective::{FrameData, FrameTerms, Objective, ObjectiveWeights};
 use crate::params::Params;
 use crate::triangulation::{triangulate_frames, TriangulationOptions};
-use layout::{LearningRates, VariableKind};
+use layout::LearningRates;
 use nalgebra::Vector3;
-use batches::{batches, join_batches};
-use phase::{run_phase, IterationRecord, PhaseLimits};
+use batches::join_batches;
+use phase::{IterationRecord, PhaseLimits};
 use rayon::prelude::*;
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -182,10 +193,12 @@ pub fn subsample_cloud(points: &[Vector3<f64>], max: usize) -> Vec<Vector3<f64>>
 }
 
 /// Initial parameters from triangulated keypoints (see [`init`]): root per frame, σ the median.
-pub fn initial_params(model: &BodyModel, cameras: &[Camera], session: &Session<'_>, options: &FitOptions) -> Result<Params> {
-    let t_frames = session.points.len();
+///
+/// # Shapes
+/// - `keypoints_px`: `(T, C, K, 3)` flat with `T = t_frames`
+pub fn initial_params(model: &BodyModel, cameras: &[Camera], keypoints_px: &[f64], t_frames: usize, options: &FitOptions) -> Result<Params> {
     let k = model.n_keypoints();
-    let tri = triangulate_frames(cameras, session.keypoints_px, t_frames, k, &options.triangulation)?;
+    let tri = triangulate_frames(cameras, keypoints_px, t_frames, k, &options.triangulation)?;
     let rest = crate::pose::pose(model, &Params::rest(model.n_joints(), 1), crate::pose::PoseRequest::KEYPOINTS)?;
     let source: Vec<Vector3<f64>> = rest.keypoints.chunks_exact(3).map(|c| Vector3::new(c[0], c[1], c[2])).collect();
     let per_frame: Vec<Option<init::RootParams>> = (0..t_frames)
@@ -237,28 +250,6 @@ pub fn initial_params(model: &BodyModel, cameras: &[Camera], session: &Session<'
     Ok(params)
 }
 
-/// Picks `count` distinct frames of `0..n` at random (seeded), sorted.
-fn random_subset(n: usize, count: usize, seed: u64) -> Vec<usize> {
-    // SplitMix64: small, seedable, and the same everywhere.
-    let mut state = seed ^ 0x9E37_79B9_7F4A_7C15;
-    let mut next = move || {
-        state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    };
-    let mut frames: Vec<usize> = (0..n).collect();
-    let count = count.min(n);
-    for i in 0..count {
-        let j = i + (next() % (n - i) as u64) as usize;
-        frames.swap(i, j);
-    }
-    let mut subset = frames[..count].to_vec();
-    subset.sort_unstable();
-    subset
-}
-
 /// Fits shape and pose to a session. See the module docs for the procedure.
 ///
 /// # Shapes
@@ -290,86 +281,50 @@ pub fn fit(
             model.n_keypoints()
         )));
     }
-    let clock = std::time::Instant::now();
-    let initial = initial_params(model, cameras, session, options)?;
-    let init_seconds = clock.elapsed().as_secs_f64();
-    let clouds: Vec<Vec<Vector3<f64>>> =
-        session.points.par_iter().map(|p| subsample_cloud(p, options.max_points_per_frame)).collect();
-    let mut history = Vec::new();
-
-    // Shape stage.
-    let shape_frames = random_subset(t_frames, options.shape_frames, options.seed);
-    let shape_weights = ObjectiveWeights { temporal: 0.0, ..options.weights.clone() };
-    let frames: Vec<FrameData<'_>> = shape_frames.iter().map(|&t| session.frame(t, per_frame, &clouds)).collect();
-    let objective = Objective::new(model, cameras, frames, shape_weights)?.skipping_zero_weight_terms();
-    let mut shape = Params {
-        bone_scales: initial.bone_scales.clone(),
-        rotvecs: shape_frames.iter().map(|&t| initial.rotvecs[t].clone()).collect(),
-        translations: shape_frames.iter().map(|&t| initial.translations[t]).collect(),
-        scale: initial.scale,
-    };
-    use VariableKind::*;
-    let phase_kinds: [&[VariableKind]; 2] = [&[Scale, Translations, RootRotation], &[BoneScales, Translations, RootRotation, JointRotations]];
-    let mut cache = objective.new_cache();
-    for round in 0..options.shape_rounds.max(1) {
-        for (phase, kinds) in phase_kinds.iter().enumerate() {
-            let label = format!("the shape stage, round {}, phase {}", round + 1, phase + 1);
-            let iterations =
-                run_phase(model, &objective, &mut shape, kinds, &options.learning_rates, &options.shape_phases[phase], &label, &mut cache, &cancelled)?;
-            history.push(StageHistory { stage: "shape", batch: round, phase: phase + 1, iterations });
-        }
-    }
+    let shape_frames = shape_frame_subset(t_frames, options.shape_frames, options.seed);
+    let shape_clouds: Vec<Vec<Vector3<f64>>> = shape_frames.iter().map(|&t| session.points[t].clone()).collect();
+    let stage = fit_shape(model, cameras, session.keypoints_px, t_frames, &shape_clouds, options, &cancelled)?;
     report(Progress::ShapeDone);
-    let shape_seconds = clock.elapsed().as_secs_f64() - init_seconds;
-    // The warm start of every non-root joint: the mean pose of the shape stage.
-    let mut mean_pose = vec![Vector3::zeros(); model.n_joints()];
-    for frame in &shape.rotvecs {
-        for (m, r) in mean_pose.iter_mut().zip(frame) {
-            *m += r / shape.rotvecs.len() as f64;
-        }
-    }
+    let clock = std::time::Instant::now();
 
     // Pose stage, batches in parallel.
     let batch_ranges = batches(t_frames, options.batch_size, options.batch_overlap);
-    let pose_kinds: [&[VariableKind]; 2] = [&[Translations, RootRotation], &[Translations, RootRotation, JointRotations]];
+    let initial_roots: Vec<Vector3<f64>> = stage.initial.rotvecs.iter().map(|r| r[0]).collect();
     let results: Vec<Result<(Params, Vec<StageHistory>)>> = batch_ranges
         .par_iter()
         .enumerate()
         .map(|(b, &(core_start, core_end, start, end))| {
-            let frames: Vec<FrameData<'_>> = (start..end).map(|t| session.frame(t, per_frame, &clouds)).collect();
-            let objective = Objective::new(model, cameras, frames, options.weights.clone())?.skipping_zero_weight_terms();
-            let mut params = Params {
-                bone_scales: shape.bone_scales.clone(),
-                rotvecs: (start..end)
-                    .map(|t| {
-                        let mut r = mean_pose.clone();
-                        r[0] = initial.rotvecs[t][0];
-                        r
-                    })
-                    .collect(),
-                translations: (start..end).map(|t| initial.translations[t]).collect(),
-                scale: shape.scale,
-            };
-            let mut batch_history = Vec::new();
-            let mut cache = objective.new_cache();
-            for (phase, kinds) in pose_kinds.iter().enumerate() {
-                let label = format!("pose batch {b} (frames {start}..{end}), phase {}", phase + 1);
-                let iterations =
-                    run_phase(model, &objective, &mut params, kinds, &options.learning_rates, &options.pose_phases[phase], &label, &mut cache, &cancelled)?;
-                batch_history.push(StageHistory { stage: "pose", batch: b, phase: phase + 1, iterations });
-            }
+            let warm_start = pose_warm_start(
+                &stage.shape.bone_scales,
+                stage.shape.scale,
+                &stage.mean_pose,
+                &initial_roots[start..end],
+                &stage.initial.translations[start..end],
+            );
+            let fitted = fit_pose_batch(
+                model,
+                cameras,
+                &session.keypoints_px[start * per_frame..end * per_frame],
+                &session.points[start..end],
+                warm_start,
+                options,
+                b,
+                start,
+                &cancelled,
+            )?;
             report(Progress::BatchDone { frames: core_end - core_start });
-            Ok((params, batch_history))
+            Ok(fitted)
         })
         .collect();
+    let mut history = stage.history;
     let mut fitted = Vec::with_capacity(results.len());
     for r in results {
         let (params, h) = r?;
         history.extend(h);
         fitted.push(params);
     }
-    let params = join_batches(&batch_ranges, &fitted, &shape);
-    let pose_seconds = clock.elapsed().as_secs_f64() - init_seconds - shape_seconds;
+    let params = join_batches(&batch_ranges, &fitted, &stage.shape);
+    let pose_seconds = clock.elapsed().as_secs_f64();
 
     // Exact per-frame terms at the result.
     let frames: Vec<FrameData<'_>> = (0..t_frames).map(|t| session.frame(t, per_frame, session.points)).collect();
@@ -377,25 +332,11 @@ pub fn fit(
     let evaluation = final_objective.evaluate(&params)?;
     Ok(FitResult {
         params,
-        shape_frames,
+        shape_frames: stage.shape_frames,
         history,
         frame_terms: evaluation.frame_terms,
         temporal: evaluation.temporal,
-        initial,
-        stage_seconds: [init_seconds, shape_seconds, pose_seconds],
+        initial: stage.initial,
+        stage_seconds: [stage.seconds[0], stage.seconds[1], pose_seconds],
     })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn random_subset_is_seeded_sorted_and_distinct() {
-        let a = random_subset(600, 50, 3);
-        assert_eq!(a, random_subset(600, 50, 3));
-        assert_ne!(a, random_subset(600, 50, 4));
-        assert!(a.windows(2).all(|w| w[0] < w[1]) && a.len() == 50);
-        assert_eq!(random_subset(5, 50, 1), vec![0, 1, 2, 3, 4]);
-    }
 }
