@@ -1,0 +1,353 @@
+"""The results store: one HDF5 file per session, written batch by batch, safe to interrupt.
+
+The layout is in docs/results-store.md. How it stays whole when the process dies at any moment
+(Ctrl-C, SIGTERM, SIGKILL, a full disk):
+
+1. Every dataset, with its final size, is created when the file is created (contiguous, space
+   allocated at once, NaN-filled) and the file is flushed. After that only raw values are
+   written in place: no HDF5 metadata (object headers, B-trees, free space, attributes) ever
+   changes again, so a write cut short can tear only the values being written, never the file.
+2. A unit of work — the shape stage, a pose batch, the final values of a run of frames — is
+   written, flushed and fsynced, and only then is its flag (``shape/done``,
+   ``pose/committed[b]``, ``frames/done[t]``) set, flushed and fsynced. A unit whose flag is not
+   set is redone on resume; one whose flag is set is never redone.
+3. Every unit is a pure function of the stored inputs (the shape stage's outcome, stored to the
+   bit), so a resumed run writes the same bits as an uninterrupted one.
+
+A store records a fingerprint of everything its numbers depend on (model, calibration,
+keypoints, clouds, options, frame range); resuming with other inputs is refused with a message
+naming what differs.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Mapping, Optional, Sequence
+
+import numpy as np
+
+from armo.errors import ArmoError
+
+if TYPE_CHECKING:
+    import h5py
+
+__all__ = ["ResultsStore", "ResultsStoreError", "StoreLayout", "FORMAT_VERSION"]
+
+#: Version of the layout written here; readers refuse newer ones.
+FORMAT_VERSION = 1
+
+#: Columns of a stored loss history: L, then the unweighted term means.
+HISTORY_COLUMNS = ("total", "keypoints", "point_cloud", "rotvec_bounds", "rest_pose", "temporal", "bone_scale_bounds")
+
+
+class ResultsStoreError(ArmoError):
+    """A results store that cannot be written, read or resumed (the message says why)."""
+
+
+@dataclass(frozen=True)
+class StoreLayout:
+    """The sizes every dataset of a store is created with.
+
+    Attributes:
+        n_frames: T. n_joints: J. n_keypoints: K. n_cameras: C.
+        batches: (B, 4) pose batches (core_start, core_end, extended_start, extended_end).
+        n_shape_frames: frames of the shape stage. shape_phases: rounds × 2.
+        max_shape_iterations, max_pose_iterations: longest phase of each stage.
+        frame_terms: names of the per-frame loss terms.
+    """
+
+    n_frames: int
+    n_joints: int
+    n_keypoints: int
+    n_cameras: int
+    batches: tuple[tuple[int, int, int, int], ...]
+    n_shape_frames: int
+    shape_phases: int
+    max_shape_iterations: int
+    max_pose_iterations: int
+    frame_terms: tuple[str, ...]
+
+    @property
+    def longest_batch(self) -> int:
+        """Frames in the longest extended batch."""
+        return max((e - s for _, _, s, e in self.batches), default=0)
+
+
+def _early_dcpl() -> Any:
+    """Dataset creation properties: space allocated and filled when the dataset is created."""
+    from h5py import h5d, h5p
+
+    dcpl = h5p.create(h5p.DATASET_CREATE)
+    dcpl.set_alloc_time(h5d.ALLOC_TIME_EARLY)
+    return dcpl
+
+
+def fingerprint(parts: Mapping[str, str]) -> str:
+    """SHA-256 over the named parts (their names and values, in sorted order)."""
+    h = hashlib.sha256()
+    for key in sorted(parts):
+        h.update(key.encode() + b"\0" + parts[key].encode() + b"\0")
+    return h.hexdigest()
+
+
+class ResultsStore:
+    """An open results store (see the module docs). Create with :meth:`create` or reopen with
+    :meth:`open_for_resume`; one process writes it."""
+
+    def __init__(self, path: Path, file: "h5py.File") -> None:
+        self.path = path
+        self.file = file
+
+    # ------------------------------------------------------------------ creation and resuming
+    @classmethod
+    def create(
+        cls,
+        path: Path,
+        layout: StoreLayout,
+        *,
+        inputs: Mapping[str, str],
+        attributes: Mapping[str, Any],
+        blobs: Mapping[str, bytes],
+        frame_indices: np.ndarray,
+        keypoints_2d: Optional[np.ndarray],
+    ) -> "ResultsStore":
+        """Creates every dataset of ``layout`` at its final size and flushes the file.
+
+        ``inputs``: what the numbers depend on (name → description or hash), fingerprinted;
+        ``attributes``: root attributes (version, fps, ...); ``blobs``: byte strings stored as
+        uint8 datasets (the model's glb, the calibration and options as JSON);
+        ``keypoints_2d``: (T, C, K, 3) inputs copied for reports and exports, or None.
+        """
+        import h5py
+
+        path = Path(path)
+        tmp = path.with_name(path.name + ".creating")
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with h5py.File(tmp, "w") as f:
+                cls._write_layout(f, layout, inputs, attributes, blobs, frame_indices, keypoints_2d)
+            _fsync(tmp)
+            os.replace(tmp, path)
+        except OSError as error:
+            tmp.unlink(missing_ok=True)
+            raise ResultsStoreError(f"cannot create the results store {path}: {error}") from error
+        return cls(path, h5py.File(path, "r+"))
+
+    @staticmethod
+    def _write_layout(
+        f: "h5py.File",
+        layout: StoreLayout,
+        inputs: Mapping[str, str],
+        attributes: Mapping[str, Any],
+        blobs: Mapping[str, bytes],
+        frame_indices: np.ndarray,
+        keypoints_2d: Optional[np.ndarray],
+    ) -> None:
+        t, j, k = layout.n_frames, layout.n_joints, layout.n_keypoints
+        n_batches = len(layout.batches)
+
+        def empty(name: str, shape: tuple[int, ...], dtype: Any = np.float64, fill: Any = np.nan) -> None:
+            f.create_dataset(name, shape=shape, dtype=dtype, fillvalue=fill, dcpl=_early_dcpl())
+
+        f.attrs["armo_results_version"] = FORMAT_VERSION
+        for key, value in attributes.items():
+            f.attrs[key] = value
+        f.attrs["fingerprint"] = fingerprint(inputs)
+        f.create_dataset("inputs/description", data=np.frombuffer(json.dumps(dict(inputs), indent=1).encode(), np.uint8))
+        for name, data in blobs.items():
+            f.create_dataset(name, data=np.frombuffer(data, dtype=np.uint8))
+        f.create_dataset("frames/frame_indices", data=np.asarray(frame_indices, dtype=np.int64))
+        if keypoints_2d is not None:
+            f.create_dataset("inputs/keypoints_2d", data=np.asarray(keypoints_2d, dtype=np.float32))
+        # The shape stage.
+        empty("shape/done", (), np.uint8, 0)
+        empty("shape/bone_scales", (j,))
+        empty("shape/scale", ())
+        empty("shape/frames", (layout.n_shape_frames,), np.int64, -1)
+        empty("shape/rotvecs", (layout.n_shape_frames, j, 3))
+        empty("shape/translations", (layout.n_shape_frames, 3))
+        empty("shape/mean_pose", (j, 3))
+        empty("shape/initial_root_rotvecs", (t, 3))
+        empty("shape/initial_translations", (t, 3))
+        empty("shape/initial_scale", ())
+        empty("shape/history", (layout.shape_phases, layout.max_shape_iterations, len(HISTORY_COLUMNS)))
+        empty("shape/history_lengths", (layout.shape_phases,), np.int64, 0)
+        empty("shape/seconds", (2,))
+        # The pose batches, as fitted (their overlaps included).
+        f.create_dataset("pose/batches", data=np.asarray(layout.batches, dtype=np.int64).reshape(n_batches, 4))
+        empty("pose/committed", (n_batches,), np.uint8, 0)
+        empty("pose/rotvecs", (n_batches, layout.longest_batch, j, 3))
+        empty("pose/translations", (n_batches, layout.longest_batch, 3))
+        empty("pose/history", (n_batches, 2, layout.max_pose_iterations, len(HISTORY_COLUMNS)))
+        empty("pose/history_lengths", (n_batches, 2), np.int64, 0)
+        empty("pose/seconds", (n_batches,))
+        # The final values per frame.
+        empty("frames/done", (t,), np.uint8, 0)
+        empty("frames/rotvecs", (t, j, 3))
+        empty("frames/translations", (t, 3))
+        empty("frames/joints", (t, j, 3))
+        empty("frames/keypoints", (t, k, 3))
+        for term in layout.frame_terms:
+            empty(f"frames/losses/{term}", (t,))
+        empty("frames/temporal", (max(t - 1, 0),))
+        f.attrs["frame_terms"] = json.dumps(list(layout.frame_terms))
+        f.attrs["history_columns"] = json.dumps(list(HISTORY_COLUMNS))
+
+    @classmethod
+    def open_for_resume(cls, path: Path, inputs: Mapping[str, str]) -> "ResultsStore":
+        """Reopens a store written by the same inputs; refuses one written by others."""
+        import h5py
+
+        try:
+            f = h5py.File(path, "r+")
+        except OSError as error:
+            raise ResultsStoreError(
+                f"cannot open the results store {path} to resume it ({error}); move it away to start afresh"
+            ) from error
+        try:
+            version = int(f.attrs.get("armo_results_version", -1))
+            if version != FORMAT_VERSION:
+                raise ResultsStoreError(f"{path} is not an armo results store of version {FORMAT_VERSION} (found {version})")
+            if f.attrs["fingerprint"] != fingerprint(inputs):
+                stored = json.loads(bytes(f["inputs/description"][()]).decode())
+                changed = sorted(k for k in set(stored) | set(inputs) if stored.get(k) != inputs.get(k))
+                details = "; ".join(f"{k}: stored {_short(stored.get(k))}, now {_short(inputs.get(k))}" for k in changed)
+                raise ResultsStoreError(
+                    f"{path} was written by other inputs or options, so it cannot be resumed: {details}. "
+                    "Give another output path, or pass --overwrite to start afresh."
+                )
+        except BaseException:
+            f.close()
+            raise
+        return cls(Path(path), f)
+
+    # ------------------------------------------------------------------ committing
+    def _sync(self) -> None:
+        self.file.flush()
+        _fsync(self.path)
+
+    def _commit(self, flag: str, index: Any = ()) -> None:
+        """Makes what was written durable, then sets its flag durably."""
+        self._sync()
+        self.file[flag][index] = 1
+        self._sync()
+
+    @property
+    def shape_done(self) -> bool:
+        return bool(self.file["shape/done"][()])
+
+    def write_shape(self, stage: Mapping[str, Any], history: Sequence[Mapping[str, Any]]) -> None:
+        """Commits the shape stage: ``stage`` as returned by ``_native.fit_shape``."""
+        f = self.file
+        shape = stage["shape"]
+        n = len(stage["shape_frames"])
+        f["shape/bone_scales"][...] = shape["bone_scales"]
+        f["shape/scale"][()] = shape["scale"]
+        f["shape/frames"][:n] = stage["shape_frames"]
+        f["shape/rotvecs"][:n] = shape["rotvecs"]
+        f["shape/translations"][:n] = shape["translations"]
+        f["shape/mean_pose"][...] = stage["mean_pose"]
+        f["shape/initial_root_rotvecs"][...] = stage["initial"]["rotvecs"][:, 0]
+        f["shape/initial_translations"][...] = stage["initial"]["translations"]
+        f["shape/initial_scale"][()] = stage["initial"]["scale"]
+        f["shape/seconds"][...] = stage["seconds"]
+        _write_history(f["shape/history"], f["shape/history_lengths"], history, lambda h, i: i)
+        self._commit("shape/done")
+
+    def read_shape(self) -> dict[str, Any]:
+        """What the pose batches need from the shape stage, to the bit."""
+        f = self.file
+        n = int((f["shape/frames"][:] >= 0).sum())
+        return {
+            "bone_scales": f["shape/bone_scales"][:],
+            "scale": float(f["shape/scale"][()]),
+            "mean_pose": f["shape/mean_pose"][:],
+            "initial_root_rotvecs": f["shape/initial_root_rotvecs"][:],
+            "initial_translations": f["shape/initial_translations"][:],
+            "shape_frames": f["shape/frames"][:n],
+        }
+
+    def committed_batches(self) -> np.ndarray:
+        """(B,) bool: pose batches already committed."""
+        return self.file["pose/committed"][:].astype(bool)
+
+    def write_batch(self, b: int, rotvecs: np.ndarray, translations: np.ndarray, history: Sequence[Mapping[str, Any]], seconds: float) -> None:
+        """Commits pose batch ``b``: its solution over its extended range and its histories."""
+        f = self.file
+        n = rotvecs.shape[0]
+        f["pose/rotvecs"][b, :n] = rotvecs
+        f["pose/translations"][b, :n] = translations
+        f["pose/seconds"][b] = seconds
+        _write_history(f["pose/history"], f["pose/history_lengths"], history, lambda h, i: (b, int(h["phase"]) - 1))
+        self._commit("pose/committed", b)
+
+    def read_batch(self, b: int) -> tuple[np.ndarray, np.ndarray]:
+        """Batch ``b``'s committed solution (rotvecs (T', J, 3), translations (T', 3))."""
+        _, _, s, e = (int(x) for x in self.file["pose/batches"][b])
+        return self.file["pose/rotvecs"][b, : e - s], self.file["pose/translations"][b, : e - s]
+
+    def frames_done(self) -> np.ndarray:
+        """(T,) bool: frames whose final values are committed."""
+        return self.file["frames/done"][:].astype(bool)
+
+    def read_frames(self, start: int, stop: int) -> tuple[np.ndarray, np.ndarray]:
+        """Final rotvecs and translations of frames ``start:stop``."""
+        return self.file["frames/rotvecs"][start:stop], self.file["frames/translations"][start:stop]
+
+    def write_frames(
+        self,
+        start: int,
+        rotvecs: np.ndarray,
+        translations: np.ndarray,
+        joints: np.ndarray,
+        keypoints: np.ndarray,
+        losses: Mapping[str, np.ndarray],
+        temporal_start: int,
+        temporal: np.ndarray,
+    ) -> None:
+        """Commits the final values of frames ``start:start + len(rotvecs)`` and the temporal
+        terms of transitions ``temporal_start:temporal_start + len(temporal)``."""
+        f = self.file
+        stop = start + rotvecs.shape[0]
+        f["frames/rotvecs"][start:stop] = rotvecs
+        f["frames/translations"][start:stop] = translations
+        f["frames/joints"][start:stop] = joints
+        f["frames/keypoints"][start:stop] = keypoints
+        for name, values in losses.items():
+            f[f"frames/losses/{name}"][start:stop] = values
+        if len(temporal):
+            f["frames/temporal"][temporal_start : temporal_start + len(temporal)] = temporal
+        self._commit("frames/done", slice(start, stop))
+
+    def close(self) -> None:
+        """Flushes and closes the file."""
+        if self.file.id.valid:
+            self.file.close()
+
+
+def _write_history(dataset: Any, lengths: Any, history: Sequence[Mapping[str, Any]], slot: Any) -> None:
+    for i, h in enumerate(history):
+        values = np.asarray(h["values"])
+        where = slot(h, i)
+        n = min(values.shape[0], dataset.shape[-2])
+        dataset[where + (slice(0, n),) if isinstance(where, tuple) else (where, slice(0, n))] = values[:n]
+        lengths[where] = n
+
+
+def _fsync(path: Path) -> None:
+    """Asks the OS to put the file's written bytes on the disk (power-loss safety)."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _short(value: Optional[str]) -> str:
+    if value is None:
+        return "(none)"
+    return value if len(value) <= 80 else value[:77] + "..."

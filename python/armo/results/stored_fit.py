@@ -1,0 +1,348 @@
+"""A fit that writes its results store as it goes and resumes where it stopped: :func:`fit_to_store`.
+
+The steps are those of :func:`armo.fit` (the same core functions, so the numbers are the same):
+shape stage, then pose batches in parallel worker threads, each committed to the store the
+moment it finishes; the final values of a batch's frames (joined across overlaps, posed joints
+and keypoints, exact per-frame losses on every cloud point) are committed as soon as every batch
+they depend on is. Observations are read batch by batch from an :class:`Observations` source.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as futures
+import hashlib
+import json
+import os
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Callable, Mapping, Optional, Protocol, Sequence
+
+import numpy as np
+
+from armo import _native
+from armo.errors import CancelledError, ShapeError
+from armo.results.store import ResultsStore, ResultsStoreError, StoreLayout
+
+if TYPE_CHECKING:
+    from armo.body_model import BodyModel
+    from armo.cameras import CameraGroup
+    from armo.fitting import FitOptions
+    from armo.results.results import Results
+
+__all__ = ["Observations", "ArrayObservations", "fit_to_store", "FitProgress"]
+
+
+class Observations(Protocol):
+    """Where a stored fit reads its observations, range by range.
+
+    ``keypoints`` (T, C, K, 3) in the model's keypoint order are read whole (the initialisation
+    triangulates every frame); clouds are read only for the frames being fitted.
+    """
+
+    n_frames: int
+
+    def keypoints(self) -> np.ndarray: ...
+
+    def clouds(self, positions: Sequence[int]) -> list[np.ndarray]: ...
+
+    def fingerprint(self) -> str: ...
+
+
+class ArrayObservations:
+    """Observations held in memory: keypoints (T, C, K, 3) and T clouds (P, 3) (or None)."""
+
+    def __init__(self, keypoints: np.ndarray, points: Optional[Sequence[np.ndarray]] = None) -> None:
+        self._keypoints = np.ascontiguousarray(keypoints, dtype=np.float64)
+        self.n_frames = int(self._keypoints.shape[0])
+        if points is not None and len(points) != self.n_frames:
+            raise ShapeError(f"points holds {len(points)} clouds but keypoints has {self.n_frames} frames")
+        self._points = None if points is None else [np.ascontiguousarray(p, dtype=np.float64).reshape(-1, 3) for p in points]
+
+    def keypoints(self) -> np.ndarray:
+        return self._keypoints
+
+    def clouds(self, positions: Sequence[int]) -> list[np.ndarray]:
+        if self._points is None:
+            return [np.zeros((0, 3)) for _ in positions]
+        return [self._points[int(t)] for t in positions]
+
+    def fingerprint(self) -> str:
+        h = hashlib.sha256(self._keypoints.tobytes())
+        for p in self._points or []:
+            h.update(len(p).to_bytes(8, "little") + p.tobytes())
+        return h.hexdigest()
+
+
+#: Called as ``progress(stage, done, total)``: stage "shape" (0 or 1 of 1) or "pose" (frames).
+FitProgress = Callable[[str, int, int], None]
+
+
+def _layout(model: "BodyModel", n_cameras: int, n_frames: int, options: "FitOptions") -> StoreLayout:
+    from armo.fitting import FRAME_TERMS
+
+    return StoreLayout(
+        n_frames=n_frames,
+        n_joints=model.n_joints,
+        n_keypoints=model.n_keypoints,
+        n_cameras=n_cameras,
+        batches=tuple(tuple(b) for b in _native.pose_batches(n_frames, options.batch_size, options.batch_overlap)),
+        n_shape_frames=len(_native.shape_frame_subset(n_frames, options.shape_frames, options.seed)),
+        shape_phases=2 * max(1, options.shape_rounds),
+        max_shape_iterations=max(1, *options.shape_iterations),
+        max_pose_iterations=max(1, *options.pose_iterations),
+        frame_terms=FRAME_TERMS,
+    )
+
+
+def model_bytes(model: "BodyModel") -> bytes:
+    """The model as the bytes of a .glb file."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "model.glb"
+        model.save(path)
+        return path.read_bytes()
+
+
+def _fit_options_json(options: "FitOptions") -> str:
+    # n_threads does not change the numbers (the fit is deterministic), so it is not an input.
+    values = asdict(options)
+    values.pop("n_threads")
+    return json.dumps(values, sort_keys=True)
+
+
+def fit_to_store(
+    model: "BodyModel",
+    cameras: "CameraGroup",
+    observations: Observations,
+    path: "os.PathLike[str] | str",
+    *,
+    options: "FitOptions",
+    frame_indices: Optional[np.ndarray] = None,
+    fps: Optional[float] = None,
+    inputs: Optional[Mapping[str, str]] = None,
+    metadata: Optional[Mapping[str, str]] = None,
+    overwrite: bool = False,
+    store_keypoints_2d: bool = True,
+    progress: Optional[FitProgress] = None,
+    max_workers: Optional[int] = None,
+) -> "Results":
+    """Fits ``model`` to ``observations`` and writes the results store at ``path`` as it goes.
+
+    An existing store at ``path`` is resumed when it was written by the same inputs (model,
+    cameras, observations, options, frames; ``inputs`` adds the session's own, e.g. file
+    hashes), and refused otherwise; ``overwrite=True`` starts afresh. Ctrl-C (or an exception
+    in ``progress``) stops every running batch at its next iteration; what was committed stays.
+
+    Returns:
+        the store read back (:func:`armo.load_results`).
+
+    Raises:
+        ResultsStoreError: the store cannot be written, or was written by other inputs.
+        KeyboardInterrupt: the fit was interrupted (the store holds every finished batch).
+    """
+    from armo import __version__
+    from armo.fitting import FRAME_TERMS
+    from armo.results.reader import load_results
+
+    path = Path(path)
+    n_frames = observations.n_frames
+    keypoints = observations.keypoints()
+    if keypoints.ndim != 4 or keypoints.shape[1:] != (len(cameras), model.n_keypoints, 3):
+        raise ShapeError(
+            f"keypoints must be (T, C={len(cameras)}, K={model.n_keypoints}, 3) in the model's keypoint order; got {keypoints.shape}"
+        )
+    frame_indices = np.arange(n_frames, dtype=np.int64) if frame_indices is None else np.asarray(frame_indices, dtype=np.int64)
+    if frame_indices.shape != (n_frames,):
+        raise ShapeError(f"frame_indices has shape {frame_indices.shape}, expected ({n_frames},)")
+    glb = model_bytes(model)
+    calibration = json.dumps(cameras.to_dict(), sort_keys=True)
+    options_json = _fit_options_json(options)
+    fingerprinted = {
+        "software_version": __version__,
+        "model_sha256": hashlib.sha256(glb).hexdigest(),
+        "calibration": calibration,
+        "observations_sha256": observations.fingerprint(),
+        "options": options_json,
+        "frame_indices_sha256": hashlib.sha256(frame_indices.tobytes()).hexdigest(),
+        **(inputs or {}),
+    }
+    layout = _layout(model, len(cameras), n_frames, options)
+    if path.exists() and overwrite:
+        path.unlink()
+    if path.exists():
+        store = ResultsStore.open_for_resume(path, fingerprinted)
+    else:
+        attributes = {
+            "software_version": __version__,
+            "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "fps": float("nan") if fps is None else float(fps),
+            "metadata": json.dumps(dict(metadata or {}), sort_keys=True),
+        }
+        blobs = {"model/glb": glb, "calibration/json": calibration.encode(), "options/json": options_json.encode()}
+        store = ResultsStore.create(
+            path, layout, inputs=fingerprinted, attributes=attributes, blobs=blobs, frame_indices=frame_indices,
+            keypoints_2d=keypoints if store_keypoints_2d else None,
+        )
+    try:
+        _run(model, cameras, observations, keypoints, store, layout, options, progress, max_workers, FRAME_TERMS)
+    finally:
+        store.close()
+    return load_results(path)
+
+
+def _call_cancellable(token: Any, work: Callable[[], Any]) -> Any:
+    """Runs ``work`` on a worker thread so that Ctrl-C reaches this (the main) thread."""
+    with futures.ThreadPoolExecutor(max_workers=1) as pool:
+        future = pool.submit(work)
+        try:
+            while True:
+                try:
+                    return future.result(timeout=0.2)
+                except futures.TimeoutError:
+                    continue
+        except KeyboardInterrupt:
+            token.cancel()
+            futures.wait([future])
+            raise
+
+
+def _run(
+    model: "BodyModel",
+    cameras: "CameraGroup",
+    observations: Observations,
+    keypoints: np.ndarray,
+    store: ResultsStore,
+    layout: StoreLayout,
+    options: "FitOptions",
+    progress: Optional[FitProgress],
+    max_workers: Optional[int],
+    frame_terms: Sequence[str],
+) -> None:
+    report = progress or (lambda stage, done, total: None)
+    native_options = options._native()
+    camera_arrays = cameras._arrays()
+    token = _native.CancelToken()
+    n_frames = layout.n_frames
+
+    # Shape stage.
+    if not store.shape_done:
+        report("shape", 0, 1)
+        shape_frames = _native.shape_frame_subset(n_frames, options.shape_frames, options.seed)
+        shape_clouds = observations.clouds(shape_frames)
+        stage = _call_cancellable(
+            token,
+            lambda: _native.fit_shape(model._native, camera_arrays, keypoints, shape_clouds, native_options, token),
+        )
+        store.write_shape(stage, stage["history"])
+    report("shape", 1, 1)
+    shape = store.read_shape()
+
+    batches = [tuple(int(x) for x in b) for b in layout.batches]
+    committed = store.committed_batches()
+    done = store.frames_done()
+    # Which batches each batch's core depends on (their extended ranges overlap the core).
+    needs = [[d for d, (_, _, s, e) in enumerate(batches) if s < ce and e > cs] for cs, ce, _, _ in batches]
+
+    def finalise(core: int) -> None:
+        cs, ce, _, _ = batches[core]
+        fitted = [store.read_batch(d) if d in needs[core] else None for d in range(len(batches))]
+        rotvecs, translations = _native.join_frames(batches, fitted, cs, ce, shape["bone_scales"], shape["scale"])
+        _write_final_frames(model, cameras, observations, keypoints, store, options, shape, cs, ce, rotvecs, translations, frame_terms)
+        done[cs:ce] = True
+
+    def finalise_ready() -> None:
+        for core, (cs, ce, _, _) in enumerate(batches):
+            if not done[cs:ce].all() and all(committed[d] for d in needs[core]):
+                finalise(core)
+                report("pose", int(done.sum()), n_frames)
+
+    finalise_ready()  # a run stopped between a batch's commit and its frames'
+    report("pose", int(done.sum()), n_frames)
+    pending = [b for b in range(len(batches)) if not committed[b]]
+    if not pending:
+        return
+
+    def fit_batch(b: int) -> tuple[int, dict[str, Any], float]:
+        _, _, s, e = batches[b]
+        start_clock = time.perf_counter()
+        warm = _native.pose_warm_start(
+            shape["bone_scales"], shape["scale"], shape["mean_pose"],
+            shape["initial_root_rotvecs"][s:e], shape["initial_translations"][s:e],
+        )
+        out = _native.fit_pose_batch(
+            model._native, camera_arrays, keypoints[s:e], observations.clouds(range(s, e)), warm, native_options, b, s, token
+        )
+        return b, out, time.perf_counter() - start_clock
+
+    workers = max_workers or options.n_threads or os.cpu_count() or 1
+    in_flight: set[futures.Future] = set()
+    queue = list(pending)
+    with futures.ThreadPoolExecutor(max_workers=workers) as pool:
+        try:
+            while queue or in_flight:
+                # At most one batch waiting per worker: memory is bounded by the batches in flight.
+                while queue and len(in_flight) < 2 * workers:
+                    in_flight.add(pool.submit(fit_batch, queue.pop(0)))
+                finished, in_flight = futures.wait(in_flight, timeout=0.2, return_when=futures.FIRST_COMPLETED)
+                for future in sorted(finished, key=lambda f: f.result()[0] if f.exception() is None else -1):
+                    b, out, seconds = future.result()
+                    params = out["params"]
+                    store.write_batch(b, params["rotvecs"], params["translations"], out["history"], seconds)
+                    committed[b] = True
+                    finalise_ready()
+        except BaseException:
+            token.cancel()
+            futures.wait(in_flight)
+            raise
+
+
+def _write_final_frames(
+    model: "BodyModel",
+    cameras: "CameraGroup",
+    observations: Observations,
+    keypoints: np.ndarray,
+    store: ResultsStore,
+    options: "FitOptions",
+    shape: Mapping[str, Any],
+    cs: int,
+    ce: int,
+    rotvecs: np.ndarray,
+    translations: np.ndarray,
+    frame_terms: Sequence[str],
+) -> None:
+    """Poses frames ``cs:ce``, evaluates their exact per-frame losses (and the temporal terms
+    to final neighbours) and commits them."""
+    from armo.fitting import Objective
+    from armo.params import Params
+
+    done = store.frames_done()
+    first = cs - 1 if cs > 0 and done[cs - 1] else cs
+    last = ce + 1 if ce < len(done) and done[ce] else ce
+    rot, trans = [rotvecs], [translations]
+    if first < cs:
+        r, t = store.read_frames(first, cs)
+        rot.insert(0, r)
+        trans.insert(0, t)
+    if last > ce:
+        r, t = store.read_frames(ce, last)
+        rot.append(r)
+        trans.append(t)
+    params = Params(shape["bone_scales"], np.concatenate(rot), np.concatenate(trans), shape["scale"])
+    objective = Objective(
+        model, cameras, keypoints=keypoints[first:last], points=observations.clouds(range(first, last)), options=options
+    )
+    evaluation = objective.evaluate(params)
+    own = slice(cs - first, ce - first)
+    posed = model.pose(params.frames(cs - first, ce - first), vertices=False, n_threads=options.n_threads)
+    store.write_frames(
+        cs,
+        rotvecs,
+        translations,
+        posed.joints,
+        posed.keypoints,
+        {name: evaluation.frame_losses[name][own] for name in frame_terms},
+        first,
+        evaluation.temporal,
+    )
