@@ -133,7 +133,10 @@ class ResultsStore:
             _fsync(tmp)
             os.replace(tmp, path)
         except OSError as error:
-            tmp.unlink(missing_ok=True)
+            try:
+                tmp.unlink(missing_ok=True)
+            except OSError:
+                pass  # the folder itself is the problem; nothing was written
             raise ResultsStoreError(f"cannot create the results store {path}: {error}") from error
         return cls(path, h5py.File(path, "r+"))
 
