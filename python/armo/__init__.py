@@ -25,6 +25,8 @@ from armo.errors import (
 from armo.fitting import FitOptions, FitResult, LossHistory, Objective, ObjectiveValue, fit
 from armo.keypoint_files import KeypointTable, read_keypoints
 from armo.params import Params
+from armo.results import Results, load_results
+from armo.session import Session
 
 __version__ = "0.1.0"
 
@@ -49,5 +51,8 @@ __all__ = [
     "Params",
     "PosedModel",
     "read_keypoints",
+    "load_results",
+    "Results",
+    "Session",
     "ShapeError",
 ]

@@ -1,19 +1,102 @@
-"""The ``armo-fit`` command.
+"""The ``armo-fit`` command: fit mouse meshes to multi-camera keypoints and depth.
 
-``armo-fit demo`` runs the main job on built-in data: it makes a synthetic session of the
-treadmill rig (four stereo depth cameras, noisy and occluded keypoints, depth point clouds),
-fits shape and pose, prints the accuracy against the truth and the frame rate, and writes
-pictures of the fitted meshes beside the truth.
+Commands:
+  demo        make a synthetic session, write it as a lab's files, fit it and show the accuracy
+  fit         fit a session (session.toml) into its results store; resumes an interrupted run
+  pointcloud  turn depth recordings into a cloud file for a session
+  export      export a results store (NWB, movement netCDF, CSV, animated glTF, OBJ)
+  calibrate   calibrate a rig from chessboard or ChArUco images or videos
+  record      record connected RealSense D435s
+
+Exit status: 0 done, 1 the fit failed (e.g. it diverged), 2 bad input (a wrong session file,
+a missing or unreadable file, an unwritable output), 130 interrupted (Ctrl-C or SIGTERM; the
+results store keeps every finished batch and the same command resumes it).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
 import sys
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import Iterator, Optional, Sequence
 
-__all__ = ["main"]
+__all__ = ["main", "fit_progress_bars", "EXIT_OK", "EXIT_FIT_FAILED", "EXIT_BAD_INPUT", "EXIT_INTERRUPTED"]
+
+EXIT_OK, EXIT_FIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+@contextlib.contextmanager
+def fit_progress_bars(enabled: bool = True) -> Iterator[object]:
+    """A ``progress(stage, done, total)`` callback drawing one tqdm bar per stage."""
+    from tqdm import tqdm
+
+    bars: dict[str, tqdm] = {}
+    labels = {"shape": ("shape stage", "stage"), "pose": ("pose batches", "frame")}
+
+    def progress(stage: str, done: int, total: int) -> None:
+        if not enabled:
+            return
+        if stage not in bars:
+            desc, unit = labels.get(stage, (stage, "it"))
+            bars[stage] = tqdm(total=total, desc=desc, unit=unit, leave=True, file=sys.stderr)
+        bar = bars[stage]
+        bar.update(done - bar.n)
+        if done >= total:
+            bar.close()
+
+    try:
+        yield progress
+    finally:
+        for bar in bars.values():
+            bar.close()
+
+
+def _frame_range(text: Optional[str]) -> Optional[tuple[Optional[int], Optional[int]]]:
+    if text is None:
+        return None
+    parts = text.split(":")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        start, stop = (int(p) if p.strip() else None for p in parts)
+    except ValueError:
+        raise ValueError(f"--frames must be START:STOP (recording frame numbers, either may be empty), got {text!r}") from None
+    if start is not None and stop is not None and stop <= start:
+        raise ValueError(f"--frames {text}: STOP must be greater than START")
+    return start, stop
+
+
+def _fit(args: argparse.Namespace) -> int:
+    import armo
+
+    if args.threads is not None and args.threads < 1:
+        raise ValueError(f"--threads must be at least 1, got {args.threads}")
+    session = armo.Session.load(args.session)
+    output = Path(args.output) if args.output else session.output
+    with fit_progress_bars(not args.no_progress) as progress:
+        results = session.fit(frames=_frame_range(args.frames), output=output, overwrite=args.overwrite,
+                              n_threads=args.threads, progress=progress)
+    print(f"fitted {results.n_frames} frames; results store: {output}")
+    return EXIT_OK
+
+
+def _export(args: argparse.Namespace) -> int:
+    import armo
+    from armo.exports import export
+
+    results = armo.load_results(args.results)
+    options: dict[str, object] = {}
+    if args.frames:
+        start, stop = _frame_range(args.frames) or (None, None)
+        keep = [i for i, f in enumerate(results.frame_indices) if (start is None or f >= start) and (stop is None or f < stop)]
+        options["frames"] = keep
+    if args.include_2d:
+        options["include_2d"] = True
+    written = export(results, args.output, args.format, **options)
+    print(f"exported {args.format or 'by suffix'}: {written if not isinstance(written, list) else args.output}")
+    return EXIT_OK
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -24,7 +107,7 @@ def _demo(args: argparse.Namespace) -> int:
     if args.threads is not None and args.threads < 1:
         raise ValueError(f"--threads must be at least 1, got {args.threads}")
     run_demo(Path(args.output), n_frames=args.frames, seed=args.seed, n_threads=args.threads)
-    return 0
+    return EXIT_OK
 
 
 def _record(args: argparse.Namespace) -> int:
@@ -36,7 +119,7 @@ def _record(args: argparse.Namespace) -> int:
     )
     for path in paths:
         print(path)
-    return 0
+    return EXIT_OK
 
 
 def _calibrate(args: argparse.Namespace) -> int:
@@ -46,14 +129,58 @@ def _calibrate(args: argparse.Namespace) -> int:
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="armo-fit", description=__doc__.splitlines()[0] if __doc__ else None)
+    from armo import __version__
+
+    lines = (__doc__ or "").split("\n\n")
+    parser = argparse.ArgumentParser(
+        prog="armo-fit", description=lines[0], epilog="\n\n".join(lines[1:]),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"armo {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
-    demo = sub.add_parser("demo", help="fit a built-in synthetic session end to end and write pictures")
-    demo.add_argument("--output", default="armo-demo-output", help="folder for the pictures (default: %(default)s)")
+
+    demo = sub.add_parser("demo", help="make a synthetic session, write it as a lab's files, fit it, show the accuracy",
+                          description="Makes a synthetic session of the treadmill rig with known truth, writes it as a lab would "
+                                      "have it (calibration.toml, DeepLabCut tables, clouds.h5, session.toml) into --output, runs "
+                                      "`armo-fit fit` on it and prints the accuracy against the truth, with pictures.")
+    demo.add_argument("--output", default="armo-demo-output", help="folder for the session, results and pictures (default: %(default)s)")
     demo.add_argument("--frames", type=int, default=240, help="frames in the synthetic session (default: %(default)s)")
     demo.add_argument("--seed", type=int, default=0, help="seed of the session and the fit (default: %(default)s)")
     demo.add_argument("--threads", type=int, default=None, help="worker threads (default: one per core)")
     demo.set_defaults(run=_demo)
+
+    fit = sub.add_parser("fit", help="fit a session (session.toml) into its results store",
+                         description="Fits shape and pose to a session (see docs/session-file.md) and writes the results store "
+                                     "(HDF5) batch by batch. Run the same command again after an interruption to resume; a "
+                                     "store written by other inputs or options is refused (use --overwrite or --output).",
+                         epilog="Exit status: 0 done, 1 the fit failed, 2 bad input, 130 interrupted.")
+    fit.add_argument("session", help="the session file (session.toml)")
+    fit.add_argument("--frames", metavar="START:STOP", help="fit only recording frames START <= f < STOP (either may be empty)")
+    fit.add_argument("--output", help="the results store (default: the session's `output`)")
+    fit.add_argument("--overwrite", action="store_true", help="start afresh, replacing an existing results store")
+    fit.add_argument("--threads", type=int, default=None, help="worker threads (default: the session's, else one per core)")
+    fit.add_argument("--no-progress", action="store_true", help="no progress bars")
+    fit.set_defaults(run=_fit)
+
+    from armo.point_clouds.from_recordings import add_pointcloud_arguments
+
+    pc = sub.add_parser("pointcloud", help="turn depth recordings into a cloud file (clouds.h5) for a session",
+                        description="Reads RealSense recordings (one per depth camera), matches their frames, cleans each "
+                                    "frame's cloud (crop, outliers, voxel grid) and writes a cloud file (docs/cloud-file.md).")
+    add_pointcloud_arguments(pc)
+
+    exp = sub.add_parser("export", help="export a results store: nwb, movement, csv, gltf, obj",
+                         description="Exports a results store (docs/exports.md): NWB with ndx-pose, movement's xarray layout "
+                                     "as netCDF, CSV of joint positions and angles, the posed mesh as an animated glTF, or one "
+                                     "OBJ per frame.")
+    exp.add_argument("results", help="the results store (.h5)")
+    exp.add_argument("--format", choices=["nwb", "movement", "csv", "gltf", "obj"], default=None,
+                     help="the format (default: from the output's suffix: .nwb, .nc, .csv, .glb; a folder for obj)")
+    exp.add_argument("--output", required=True, help="the file (or folder, for obj) to write")
+    exp.add_argument("--frames", metavar="START:STOP", help="only recording frames START <= f < STOP")
+    exp.add_argument("--include-2d", action="store_true", help="NWB: also the 2D keypoint inputs per camera")
+    exp.set_defaults(run=_export)
+
     rec = sub.add_parser("record", help="record connected RealSense D435s (IR 1, IR 2, depth; one file per serial)")
     rec.add_argument("--output", default="recordings", help="folder for the recordings (default: %(default)s)")
     rec.add_argument("--duration", type=float, default=None, help="seconds to record (default: until Ctrl-C)")
@@ -78,15 +205,32 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    """Entry point of ``armo-fit``; returns the exit status."""
-    from armo.errors import ArmoError
+    """Entry point of ``armo-fit``; returns the exit status (see the module docs)."""
+    from armo.errors import ArmoError, CancelledError, FitDivergedError
 
     args = _parser().parse_args(argv)
+    # SIGTERM (a cluster's scheduler, `kill`) stops the fit like Ctrl-C: committed work stays.
+    previous = signal.signal(signal.SIGTERM, signal.default_int_handler) if _on_main_thread() else None
     try:
         return int(args.run(args))
-    except (ArmoError, FileNotFoundError, ValueError) as error:
+    except (KeyboardInterrupt, CancelledError):
+        print("armo-fit: interrupted; finished batches are kept, run the same command to resume", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except FitDivergedError as error:
+        print(f"armo-fit: the fit failed: {error}", file=sys.stderr)
+        return EXIT_FIT_FAILED
+    except (ArmoError, OSError, ValueError) as error:
         print(f"armo-fit: error: {error}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _on_main_thread() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
 
 
 if __name__ == "__main__":

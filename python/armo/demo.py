@@ -1,30 +1,18 @@
 """The main job on built-in data (``armo-fit demo``): a synthetic session of the treadmill rig
-with known truth, fitted end to end, with its accuracy, its speed and pictures."""
+with known truth, written as a lab's files (calibration, DeepLabCut tables, clouds,
+``session.toml``), fitted by the same path as ``armo-fit fit``, with its accuracy, its speed and
+pictures."""
 
 from __future__ import annotations
 
 import time
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Optional
 
 import numpy as np
 
 __all__ = ["run_demo"]
-
-
-def _progress_bar(n_frames: int):  # -> callback, close
-    """A tqdm bar over frames fitted, advanced by the fit's progress events."""
-    from tqdm import tqdm
-
-    bar = tqdm(total=n_frames, unit="frame", desc="fitting pose", leave=True)
-
-    def on_progress(kind: str, frames: int) -> None:
-        if kind == "shape":
-            bar.set_description("fitting pose (shape done)")
-        else:
-            bar.update(frames)
-
-    return on_progress, bar.close
 
 
 def run_demo(output: Path, *, n_frames: int = 240, seed: int = 0, n_threads: Optional[int] = None) -> dict[str, float]:
@@ -51,20 +39,27 @@ def run_demo(output: Path, *, n_frames: int = 240, seed: int = 0, n_threads: Opt
         f"{np.mean([len(p) for p in session.points]):.0f} cloud points per frame "
         f"(made in {time.perf_counter() - start:.1f} s)"
     )
-    options = armo.FitOptions(n_threads=n_threads, seed=seed)
-    on_progress, close = _progress_bar(n_frames)
-    start = time.perf_counter()
-    try:
-        result = armo.fit(model, session.cameras, keypoints=session.keypoints, points=session.points, options=options, progress=on_progress)
-    finally:
-        close()
-    seconds = time.perf_counter() - start
-    scores = score_fit(session, result)
-    scores["frames_per_second"] = n_frames / seconds
-    scores["pose_stage_frames_per_second"] = n_frames / result.stage_seconds["pose"]
+    from armo.cli import main as armo_fit
+    from armo.demo_files import write_session_files
 
-    print(f"fitted {n_frames} frames in {seconds:.1f} s: {scores['frames_per_second']:.1f} frames/s "
-          f"(pose stage {scores['pose_stage_frames_per_second']:.1f} frames/s)")
+    session_path = write_session_files(output, session, fit_table={"seed": seed})
+    print(f"session files (calibration, DeepLabCut tables, clouds, keypoint map): {session_path}")
+    print(f"fitting it as `armo-fit fit {session_path}` does:")
+    start = time.perf_counter()
+    threads = [] if n_threads is None else ["--threads", str(n_threads)]
+    status = armo_fit(["fit", str(session_path), "--overwrite", *threads])
+    if status != 0:
+        raise RuntimeError(f"armo-fit fit {session_path} failed with exit status {status}")
+    seconds = time.perf_counter() - start
+    stored = armo.load_results(output / "results.h5")
+    result = SimpleNamespace(
+        joints=stored.joints(), keypoints=stored.keypoints(), frame_losses=stored.frame_losses(),
+        vertices=stored.vertices, history=stored.history,
+    )
+    scores = score_fit(session, result)  # type: ignore[arg-type]
+    scores["frames_per_second"] = n_frames / seconds
+    print(f"fitted {n_frames} frames in {seconds:.1f} s: {scores['frames_per_second']:.1f} frames/s, "
+          f"results store {output / 'results.h5'}")
     print("accuracy against the truth:")
     print(f"  joints (non-tail): mean {scores['joint_error_non_tail_mean_mm']:.2f} mm, median {scores['joint_error_non_tail_median_mm']:.2f} mm")
     print(f"  joints (all):      mean {scores['joint_error_all_mean_mm']:.2f} mm")
@@ -74,10 +69,9 @@ def run_demo(output: Path, *, n_frames: int = 240, seed: int = 0, n_threads: Opt
     print(f"  cloud to mesh:     RMS {scores['cloud_to_mesh_rms_mm']:.2f} mm (stray sphere and head-post points included)")
 
     frames = [int(f) for f in np.linspace(0, n_frames - 1, 3)]
-    render_fit_against_truth(output / "fit_vs_truth.png", result.vertices(frames), session.truth_vertices(frames), model.faces,
+    render_fit_against_truth(output / "fit_vs_truth.png", stored.vertices(frames), session.truth_vertices(frames), model.faces,
                              frames=frames, title="armo fit (left) and the truth (right)")
-    plot_loss_history(output / "loss_history.png", result.history)
-    np.savez(output / "fit_params.npz", bone_scales=result.params.bone_scales, rotvecs=result.params.rotvecs,
-             translations=result.params.translations, scale=result.params.scale, joints=result.joints, keypoints=result.keypoints)
-    print(f"pictures and fitted parameters are in {output.resolve()}")
+    plot_loss_history(output / "loss_history.png", stored.history)
+    print(f"pictures and the results store are in {output.resolve()}; re-run the fit with: armo-fit fit {session_path}")
     return scores
+

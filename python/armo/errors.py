@@ -16,6 +16,8 @@ __all__ = [
     "KeypointFileError",
     "KeypointFileNotFoundError",
     "KeypointMapError",
+    "CloudFileError",
+    "CloudFileNotFoundError",
 ]
 
 
@@ -76,3 +78,13 @@ class KeypointFileNotFoundError(KeypointFileError, FileNotFoundError):
 class KeypointMapError(ArmoError, ValueError):
     """A keypoint map (tool's body-part names to the model's keypoints) that is malformed or does
     not fit the file or the model; the message lists the valid names."""
+
+
+class CloudFileError(ArmoError, ValueError):
+    """A point-cloud file (``armo.point_clouds.cloud_file``) that cannot be written or read: bad
+    clouds or frame indices given to the writer, a file that is not an armo cloud file, is
+    inconsistent or cut short, or frames a session needs that it lacks; the message names the file."""
+
+
+class CloudFileNotFoundError(CloudFileError, FileNotFoundError):
+    """A point-cloud file does not exist."""

@@ -1,0 +1,64 @@
+"""The demo's synthetic session written as a lab would have it: a ``calibration.toml``, one
+DeepLabCut CSV of detections per camera (with the tool's own body-part names and a keypoint
+map onto the model), the clouds and a ``session.toml``, so that ``armo-fit demo`` takes the
+same path as ``armo-fit fit`` on a lab's files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from armo.synth.session import SyntheticSession
+
+__all__ = ["write_session_files", "TOOL_NAMES"]
+
+#: Body parts whose DeepLabCut names differ from the model's keypoints (the map says so).
+TOOL_NAMES = {"nose": "snout", "tail_base": "tailbase", "tail_tip": "tailtip"}
+
+
+def _write_deeplabcut_csv(path: Path, keypoints: np.ndarray, names: list[str]) -> None:
+    """A DeepLabCut predictions table: scorer / bodyparts / coords (x, y, likelihood) headers."""
+    import pandas as pd
+
+    columns = pd.MultiIndex.from_tuples(
+        [("armo-synth", name, coord) for name in names for coord in ("x", "y", "likelihood")],
+        names=["scorer", "bodyparts", "coords"],
+    )
+    table = pd.DataFrame(keypoints.reshape(len(keypoints), -1), columns=columns)
+    table.to_csv(path)
+
+
+def write_session_files(folder: Path, session: "SyntheticSession", *, fit_table: dict) -> Path:
+    """Writes the session's files into ``folder``; returns the path of its ``session.toml``."""
+    import tomli_w
+
+    from armo.point_clouds.cloud_file import write_clouds
+
+    folder.mkdir(parents=True, exist_ok=True)
+    session.cameras.save(folder / "calibration.toml")
+    names = [TOOL_NAMES.get(n, n) for n in session.model.keypoint_names]
+    files = {}
+    for c, camera in enumerate(session.cameras):
+        name = f"{camera.name}DLC_synthetic.csv"
+        kp = session.keypoints[:, c].copy()
+        kp[np.isnan(kp[..., 0]) | np.isnan(kp[..., 1]), :2] = np.nan
+        _write_deeplabcut_csv(folder / name, kp, names)
+        files[camera.name] = name
+    write_clouds(folder / "clouds.h5", session.points, np.arange(len(session.points)), source="armo.synth")
+    keymap = {"keypoints": {TOOL_NAMES.get(n, n): n for n in session.model.keypoint_names}}
+    (folder / "keypoint_map.toml").write_text(tomli_w.dumps(keymap))
+    table = {
+        "calibration": "calibration.toml",
+        "output": "results.h5",
+        "fps": float(session.fps),
+        "model": {"keypoint_map": "keypoint_map.toml"},
+        "keypoints": {"files": files},
+        "point_clouds": {"file": "clouds.h5"},
+        "fit": fit_table,
+    }
+    path = folder / "session.toml"
+    path.write_text("# The demo's synthetic session; re-run with: armo-fit fit " + str(path) + "\n" + tomli_w.dumps(table))
+    return path
