@@ -1,4 +1,5 @@
-"""``armo-fit demo`` fits a built-in synthetic session end to end and writes real pictures."""
+"""``armo-fit demo`` writes a synthetic session as a lab's files, fits it with ``armo-fit fit``
+and writes real pictures; the command line's steps, exit codes and errors."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import re
 import numpy as np
 import pytest
 
+import armo
 from armo import cli
 
 
@@ -36,8 +38,15 @@ def test_demo_fits_a_synthetic_session_reports_accuracy_and_writes_pictures(tmp_
     joint_error_mm = float(re.search(r"joints \(non-tail\): mean ([0-9.]+) mm", out).group(1))
     assert 0.0 < joint_error_mm < 5.0, out
     assert re.search(r"[0-9.]+ frames/s", out), out
-    fitted = np.load(output / "fit_params.npz")
-    assert fitted["rotvecs"].shape == (30, 30, 3) and fitted["joints"].shape == (30, 30, 3)
+    # The session a lab would have, and a results store that armo.load_results reads.
+    assert {"calibration.toml", "session.toml", "clouds.h5", "keypoint_map.toml", "results.h5"} <= {p.name for p in output.iterdir()}
+    assert len(list(output.glob("*DLC_synthetic.csv"))) == 8
+    results = armo.load_results(output / "results.h5")
+    assert results.complete and results.params().rotvecs.shape == (30, 30, 3) and results.joints().shape == (30, 30, 3)
+    # Re-running `armo-fit fit` on the demo's session resumes the finished store: same bits.
+    before = results.joints()
+    assert cli.main(["fit", str(output / "session.toml"), "--no-progress"]) == 0
+    assert np.array_equal(armo.load_results(output / "results.h5").joints(), before)
 
 
 @pytest.mark.parametrize("argv", [["demo", "--frames", "0"], ["demo", "--threads", "0"]])

@@ -1,0 +1,140 @@
+"""Session files (session.toml) and `armo-fit fit / export`: validation naming the key and the
+file, a lab's files read through the importers, --frames, exit codes, nothing stored lost."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import armo
+from armo import cli
+from armo.demo_files import write_session_files
+from armo.session import SessionError
+from armo.synth import make_session
+
+FIT = {"shape_frames": 8, "shape_iterations": [15, 20], "pose_iterations": [8, 15], "batch_size": 10, "batch_overlap": 2}
+
+
+@pytest.fixture(scope="module")
+def synthetic(model):
+    return make_session(n_frames=24, seed=5, model=model)
+
+
+@pytest.fixture(scope="module")
+def session_folder(synthetic, tmp_path_factory) -> Path:
+    return write_session_files(tmp_path_factory.mktemp("lab"), synthetic, fit_table=FIT).parent
+
+
+@pytest.fixture
+def lab(session_folder, tmp_path) -> Path:
+    """A fresh copy of the lab's files per test."""
+    folder = tmp_path / "lab"
+    shutil.copytree(session_folder, folder)
+    return folder
+
+
+def _edit(folder: Path, old: str, new: str) -> Path:
+    path = folder / "session.toml"
+    text = path.read_text()
+    assert old in text, old
+    path.write_text(text.replace(old, new))
+    return path
+
+
+def test_session_fit_reads_the_lab_files_and_equals_armo_fit_on_the_arrays(lab, synthetic, model) -> None:
+    session = armo.Session.load(lab / "session.toml")
+    results = session.fit(n_threads=2)
+    expected = armo.fit(model, synthetic.cameras, keypoints=synthetic.keypoints, points=synthetic.points,
+                        options=session.options.replace(n_threads=2))
+    # The DeepLabCut tables (through the keypoint map) and the cloud file give the same numbers.
+    assert results.params() == expected.params
+    assert np.array_equal(results.joints(), expected.joints)
+    assert results.fps == synthetic.fps
+    assert results.metadata["session"] == str(lab / "session.toml")
+    assert "file_sha256.keypoints." in results.metadata["inputs"]
+
+
+def test_frames_option_fits_a_part_by_recording_frame_number(lab) -> None:
+    assert cli.main(["fit", str(lab / "session.toml"), "--frames", "4:16", "--output", str(lab / "part.h5"), "--no-progress"]) == 0
+    part = armo.load_results(lab / "part.h5")
+    assert list(part.frame_indices) == list(range(4, 16)) and part.complete
+
+
+@pytest.mark.parametrize(
+    "old, new, message",
+    [
+        ('output = "results.h5"', 'output = "results.h5"\ncolour = "blue"', r"\(top level\): unknown key\(s\) \['colour'\]"),
+        ('batch_size = 10', 'batch_size = "ten"', r"fit.batch_size: expected int"),
+        ('batch_size = 10', 'batch_sise = 10', r"fit: unknown key\(s\) \['batch_sise'\]"),
+        ('file = "clouds.h5"', 'file = "nowhere.h5"', r"point_clouds.file: 'nowhere.h5' does not exist"),
+        ('fps = 60.0', 'fps = -1.0', r"fps: must be a positive number"),
+        ('[keypoints.files]', '[keypoints]\nalign = "sideways"\n[keypoints.files]', r"keypoints.align: must be exact"),
+    ],
+)
+def test_a_wrong_session_file_is_an_error_naming_the_key_and_the_file(lab, old, new, message) -> None:
+    path = _edit(lab, old, new)
+    with pytest.raises(SessionError, match=message) as error:
+        armo.Session.load(path)
+    assert str(path) in str(error.value)
+    assert cli.main(["fit", str(path), "--no-progress"]) == 2
+
+
+def test_a_camera_missing_from_the_calibration_is_an_error_listing_its_cameras(lab, synthetic) -> None:
+    name = synthetic.cameras.names[0]
+    path = _edit(lab, f"{name} =", "nonexistent_camera =")
+    with pytest.raises(SessionError, match=r"camera\(s\) \['nonexistent_camera'\].*its cameras are"):
+        armo.Session.load(path).fit()
+
+
+def test_truncated_and_mismatched_keypoint_files_are_errors_naming_the_file(lab, synthetic, capsys) -> None:
+    table = lab / f"{synthetic.cameras.names[1]}DLC_synthetic.csv"
+    lines = table.read_text().splitlines()
+    table.write_text("\n".join(lines[:-5]) + "\n")  # five frames fewer than the other cameras
+    assert cli.main(["fit", str(lab / "session.toml"), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "frame" in err and "DLC_synthetic.csv" in err, err
+    table.write_bytes(table.read_bytes()[: len(table.read_bytes()) // 2])  # cut mid-row
+    assert cli.main(["fit", str(lab / "session.toml"), "--no-progress"]) == 2
+    assert table.name in capsys.readouterr().err
+
+
+def test_an_unwritable_output_is_exit_2_and_a_finished_store_is_never_lost(lab, capsys) -> None:
+    assert cli.main(["fit", str(lab / "session.toml"), "--no-progress"]) == 0
+    store = lab / "results.h5"
+    stored = store.read_bytes()
+    (lab / "blocker").write_text("a file, not a folder")
+    assert cli.main(["fit", str(lab / "session.toml"), "--output", str(lab / "blocker" / "r.h5"), "--no-progress"]) == 2
+    assert "cannot create the results store" in capsys.readouterr().err
+    # Other options and the same output: refused, and the finished store is untouched.
+    _edit(lab, "batch_size = 10", "batch_size = 12")
+    assert cli.main(["fit", str(lab / "session.toml"), "--no-progress"]) == 2
+    assert "cannot be resumed" in capsys.readouterr().err
+    assert store.read_bytes() == stored
+
+
+def test_export_command_writes_each_format(lab, tmp_path) -> None:
+    assert cli.main(["fit", str(lab / "session.toml"), "--no-progress"]) == 0
+    store = str(lab / "results.h5")
+    assert cli.main(["export", store, "--output", str(tmp_path / "joints.csv")]) == 0
+    assert cli.main(["export", store, "--format", "gltf", "--output", str(tmp_path / "mouse.glb"), "--frames", "0:5"]) == 0
+    assert cli.main(["export", store, "--format", "obj", "--output", str(tmp_path / "obj"), "--frames", "3:5"]) == 0
+    assert sorted(p.name for p in (tmp_path / "obj").iterdir()) == ["frame_000003.obj", "frame_000004.obj"]
+    rows = [line for line in (tmp_path / "joints.csv").read_text().splitlines() if not line.startswith("#")]
+    assert len(rows) == 1 + 24
+    assert cli.main(["export", str(tmp_path / "missing.h5"), "--output", str(tmp_path / "x.csv")]) == 2
+
+
+def test_help_and_version_describe_the_commands(capsys) -> None:
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(["--help"])
+    assert exit_.value.code == 0
+    out = capsys.readouterr().out
+    for command in ("demo", "fit", "pointcloud", "export", "calibrate", "record"):
+        assert command in out
+    assert "130 interrupted" in out
+    with pytest.raises(SystemExit):
+        cli.main(["--version"])
+    assert armo.__version__ in capsys.readouterr().out
