@@ -12,10 +12,38 @@ use nalgebra::{Rotation3, UnitQuaternion, Vector3};
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
 
-const SIMPLE_SKIN: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data/gltf/SimpleSkin.gltf");
+/// The real test data folder: `$ARMO_TEST_DATA`, else `../shared/data` beside the repository.
+fn shared_data() -> PathBuf {
+    std::env::var_os("ARMO_TEST_DATA")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data"))
+}
+
+/// glTF's SimpleSkin sample, or `None` (the test then returns early, saying why) when the real
+/// data is absent; under `CI=true` missing data is a failure.
+fn simple_skin_path() -> Option<PathBuf> {
+    let path = shared_data().join("gltf/SimpleSkin.gltf");
+    if path.is_file() {
+        return Some(path);
+    }
+    assert!(std::env::var("CI").as_deref() != Ok("true"), "{} is missing; under CI=true missing data is a failure", path.display());
+    eprintln!("skipped: real test data not found at {} (set ARMO_TEST_DATA to its folder)", path.display());
+    None
+}
+
+/// Returns from the test when SimpleSkin is absent (see [`simple_skin_path`]).
+macro_rules! require_simple_skin {
+    () => {
+        match simple_skin_path() {
+            Some(path) => path,
+            None => return,
+        }
+    };
+}
 
 fn simple_skin_json() -> Value {
-    let text = std::fs::read_to_string(SIMPLE_SKIN).expect("SimpleSkin.gltf is in shared/data");
+    let path = simple_skin_path().expect("callers check require_simple_skin! first");
+    let text = std::fs::read_to_string(path).expect("SimpleSkin.gltf is readable");
     serde_json::from_str(&text).expect("SimpleSkin.gltf is JSON")
 }
 
@@ -88,7 +116,8 @@ fn temp_dir(name: &str) -> PathBuf {
 
 #[test]
 fn simple_skin_loads_with_counts_tree_rest_transforms_and_weights() {
-    let model = read_model(Path::new(SIMPLE_SKIN)).expect("SimpleSkin loads");
+    let simple_skin = require_simple_skin!();
+    let model = read_model(&simple_skin).expect("SimpleSkin loads");
     assert_eq!(model.n_vertices(), 10);
     assert_eq!(model.n_faces(), 8);
     assert_eq!(model.n_joints(), 2);
@@ -120,6 +149,7 @@ fn simple_skin_loads_with_counts_tree_rest_transforms_and_weights() {
 
 #[test]
 fn simple_skin_with_ibms_matching_the_nodes_puts_joint_1_at_0_1_0() {
+    require_simple_skin!();
     let mut doc = simple_skin_json();
     set_ibm_translation(&mut doc, 0, [0.0, 0.0, 0.0]);
     set_ibm_translation(&mut doc, 1, [0.0, -1.0, 0.0]);
@@ -131,6 +161,7 @@ fn simple_skin_with_ibms_matching_the_nodes_puts_joint_1_at_0_1_0() {
 
 #[test]
 fn absent_inverse_bind_matrices_mean_identity() {
+    require_simple_skin!();
     let mut doc = simple_skin_json();
     doc["skins"][0].as_object_mut().expect("object").remove("inverseBindMatrices");
     let model = load(&doc).expect("loads");
@@ -139,6 +170,7 @@ fn absent_inverse_bind_matrices_mean_identity() {
 
 #[test]
 fn rotated_rest_frames_come_from_the_ibms_relative_to_the_parent() {
+    require_simple_skin!();
     // Joint 0 rotated 90° about z at (0.5, 1, 0); joint 1 rotated a further 90° about z and
     // 1 m along joint 0's x axis, i.e. at (0.5, 2, 0) in the bind frame.
     let mut doc = simple_skin_json();
@@ -167,6 +199,7 @@ fn rotated_rest_frames_come_from_the_ibms_relative_to_the_parent() {
 
 #[test]
 fn joints_listed_child_first_are_reordered_and_joints_0_remapped() {
+    require_simple_skin!();
     let mut doc = simple_skin_json();
     doc["skins"][0]["joints"] = json!([2, 1]);
     let model = load(&doc).expect("loads");
@@ -181,6 +214,7 @@ fn joints_listed_child_first_are_reordered_and_joints_0_remapped() {
 
 #[test]
 fn external_bin_buffer_with_percent_encoded_name_is_read_from_the_models_folder() {
+    require_simple_skin!();
     let mut doc = simple_skin_json();
     let dir = temp_dir("external-bin");
     let bytes = buffer_bytes(&doc, 0);
@@ -213,6 +247,7 @@ fn bytes_that_are_not_gltf_are_rejected() {
 
 #[test]
 fn file_without_a_skin_is_rejected() {
+    require_simple_skin!();
     let mut doc = simple_skin_json();
     doc.as_object_mut().expect("object").remove("skins");
     doc["nodes"][0].as_object_mut().expect("object").remove("skin");
@@ -221,6 +256,7 @@ fn file_without_a_skin_is_rejected() {
 
 #[test]
 fn skin_without_a_mesh_node_is_rejected() {
+    require_simple_skin!();
     let mut doc = simple_skin_json();
     doc["nodes"][0].as_object_mut().expect("object").remove("mesh");
     assert_contains(&model_file_message(load(&doc)), &["no node uses skin 0 with a mesh"]);
@@ -228,6 +264,7 @@ fn skin_without_a_mesh_node_is_rejected() {
 
 #[test]
 fn primitive_without_position_is_rejected() {
+    require_simple_skin!();
     let mut doc = simple_skin_json();
     doc["meshes"][0]["primitives"][0]["attributes"].as_object_mut().expect("object").remove("POSITION");
     assert_contains(&model_file_message(load(&doc)), &["glTF 2.0 specification", "attributes[\"POSITION\"]: Missing data"]);
@@ -235,6 +272,7 @@ fn primitive_without_position_is_rejected() {
 
 #[test]
 fn primitive_without_joints_0_is_rejected() {
+    require_simple_skin!();
     let mut doc = simple_skin_json();
     doc["meshes"][0]["primitives"][0]["attributes"].as_object_mut().expect("object").remove("JOINTS_0");
     assert_contains(&model_file_message(load(&doc)), &["no JOINTS_0"]);
@@ -242,6 +280,7 @@ fn primitive_without_joints_0_is_rejected() {
 
 #[test]
 fn non_triangle_primitive_is_rejected() {
+    require_simple_skin!();
     let mut doc = simple_skin_json();
     doc["meshes"][0]["primitives"][0]["mode"] = json!(1);
     assert_contains(&model_file_message(load(&doc)), &["mode LINES (1)", "TRIANGLES (4)"]);
@@ -249,6 +288,7 @@ fn non_triangle_primitive_is_rejected() {
 
 #[test]
 fn weights_summing_to_0_8_are_rejected_naming_the_vertex_and_sum() {
+    require_simple_skin!();
     let mut doc = simple_skin_json();
     let mut b = buffer_bytes(&doc, 1);
     put_f32(&mut b, 160 + 3 * 16, 0.55); // vertex 3: 0.55 + 0.25 = 0.8
@@ -259,6 +299,7 @@ fn weights_summing_to_0_8_are_rejected_naming_the_vertex_and_sum() {
 
 #[test]
 fn weights_off_by_less_than_0_01_are_renormalised() {
+    require_simple_skin!();
     let mut doc = simple_skin_json();
     let mut b = buffer_bytes(&doc, 1);
     put_f32(&mut b, 160 + 3 * 16, 0.755); // vertex 3: 0.755 + 0.25 = 1.005
@@ -271,6 +312,7 @@ fn weights_off_by_less_than_0_01_are_renormalised() {
 
 #[test]
 fn cycle_in_node_children_is_rejected_naming_the_nodes() {
+    require_simple_skin!();
     let mut doc = simple_skin_json();
     doc["nodes"][2]["children"] = json!([1]);
     doc["nodes"][0].as_object_mut().expect("object").remove("children");
@@ -280,6 +322,7 @@ fn cycle_in_node_children_is_rejected_naming_the_nodes() {
 
 #[test]
 fn node_with_two_parents_is_rejected() {
+    require_simple_skin!();
     let mut doc = simple_skin_json();
     doc["nodes"][0]["children"] = json!([1, 2]);
     let msg = model_file_message(load(&doc));
@@ -288,6 +331,7 @@ fn node_with_two_parents_is_rejected() {
 
 #[test]
 fn two_root_joints_are_rejected_naming_both() {
+    require_simple_skin!();
     let mut doc = simple_skin_json();
     doc["nodes"][1].as_object_mut().expect("object").remove("children");
     doc["nodes"][0]["children"] = json!([1, 2]);
@@ -297,6 +341,7 @@ fn two_root_joints_are_rejected_naming_both() {
 
 #[test]
 fn nan_position_is_rejected_naming_the_vertex() {
+    require_simple_skin!();
     let mut doc = simple_skin_json();
     let mut b = buffer_bytes(&doc, 0);
     put_f32(&mut b, 48 + 4 * 12 + 4, f32::NAN); // vertex 4, y
@@ -307,6 +352,7 @@ fn nan_position_is_rejected_naming_the_vertex() {
 
 #[test]
 fn nan_inverse_bind_matrix_is_rejected() {
+    require_simple_skin!();
     let mut doc = simple_skin_json();
     let mut b = buffer_bytes(&doc, 2);
     put_f32(&mut b, 64 + 20, f32::NAN);
@@ -316,6 +362,7 @@ fn nan_inverse_bind_matrix_is_rejected() {
 
 #[test]
 fn scaled_inverse_bind_matrix_is_rejected_as_not_rigid() {
+    require_simple_skin!();
     let mut doc = simple_skin_json();
     let mut b = buffer_bytes(&doc, 2);
     for k in [0, 5, 10] {
@@ -328,6 +375,7 @@ fn scaled_inverse_bind_matrix_is_rejected_as_not_rigid() {
 
 #[test]
 fn wrong_attribute_count_is_rejected() {
+    require_simple_skin!();
     let mut doc = simple_skin_json();
     doc["accessors"][3]["count"] = json!(9);
     let msg = model_file_message(load(&doc));
@@ -336,6 +384,7 @@ fn wrong_attribute_count_is_rejected() {
 
 #[test]
 fn accessor_running_past_its_buffer_view_is_rejected() {
+    require_simple_skin!();
     let mut doc = simple_skin_json();
     doc["accessors"][1]["count"] = json!(11);
     let msg = model_file_message(load(&doc));
@@ -344,6 +393,7 @@ fn accessor_running_past_its_buffer_view_is_rejected() {
 
 #[test]
 fn too_few_inverse_bind_matrices_are_rejected() {
+    require_simple_skin!();
     let mut doc = simple_skin_json();
     doc["accessors"][4]["count"] = json!(1);
     assert_contains(&model_file_message(load(&doc)), &["2 joints", "only 1 matrices"]);
@@ -351,6 +401,7 @@ fn too_few_inverse_bind_matrices_are_rejected() {
 
 #[test]
 fn index_out_of_range_is_rejected() {
+    require_simple_skin!();
     let mut doc = simple_skin_json();
     let mut b = buffer_bytes(&doc, 0);
     b[0..2].copy_from_slice(&12u16.to_le_bytes());
@@ -481,6 +532,7 @@ fn five_influences_through_joints_1_are_rejected_but_zero_weights_there_are_fine
 
 #[test]
 fn weighted_joint_index_beyond_the_skin_is_rejected() {
+    require_simple_skin!();
     let joints = [[[0, 9, 0, 0]; 3]];
     let weights = [[[0.5, 0.5, 0.0, 0.0]; 3]];
     let msg = model_file_message(load(&chain_fixture(&joints, &weights, 5126)));
@@ -498,6 +550,7 @@ fn with_embedded_metadata(meta: Value) -> Value {
 
 #[test]
 fn embedded_metadata_sets_keypoints_masks_bounds_and_groups() {
+    require_simple_skin!();
     let doc = with_embedded_metadata(json!({
         "format": "armo-model", "version": 1, "units": "metres",
         "keypoints": [{"name": "tip", "vertices": [8, 9]}, {"name": "base", "joint": "node_1"}],
@@ -524,6 +577,7 @@ fn embedded_metadata_sets_keypoints_masks_bounds_and_groups() {
 
 #[test]
 fn sidecar_wins_key_by_key_over_embedded_metadata() {
+    require_simple_skin!();
     let dir = temp_dir("sidecar-merge");
     let doc = with_embedded_metadata(json!({
         "keypoints": [{"name": "embedded", "joint": "node_1"}],
@@ -539,6 +593,7 @@ fn sidecar_wins_key_by_key_over_embedded_metadata() {
 
 #[test]
 fn sidecar_naming_an_unknown_joint_is_rejected_naming_it() {
+    require_simple_skin!();
     let dir = temp_dir("sidecar-unknown");
     let path = dir.join("rig.gltf");
     std::fs::write(&path, to_bytes(&simple_skin_json())).expect("write");
@@ -553,6 +608,7 @@ fn sidecar_naming_an_unknown_joint_is_rejected_naming_it() {
 
 #[test]
 fn metadata_errors_name_what_is_wrong() {
+    require_simple_skin!();
     let cases: [(Value, &[&str]); 7] = [
         (json!({"keypoints": [{"name": "nose", "vertices": [3, 10, 11]}]}), &["\"nose\"", "10, 11", "10 vertices"]),
         (json!({"keypoints": [{"name": "nose", "joint": "snout"}]}), &["unknown joint \"snout\""]),
@@ -570,6 +626,7 @@ fn metadata_errors_name_what_is_wrong() {
 
 #[test]
 fn sidecar_text_can_be_passed_with_bytes() {
+    require_simple_skin!();
     let options = ReadOptions { sidecar_json: Some(r#"{"keypoints": []}"#.into()), ..Default::default() };
     let model = read_model_bytes_with(&to_bytes(&simple_skin_json()), "test.gltf", None, &options).expect("loads");
     assert_eq!(model.n_keypoints(), 0);
@@ -607,6 +664,7 @@ fn assert_same_model(a: &BodyModel, b: &BodyModel) {
 
 #[test]
 fn write_then_read_gives_the_same_model_for_simple_skin_with_metadata() {
+    require_simple_skin!();
     let doc = with_embedded_metadata(json!({
         "keypoints": [{"name": "tip", "vertices": [8, 9]}, {"name": "base", "joint": "node_1"}],
         "dof_masks": {"node_2": [false, true, false]},
@@ -640,7 +698,8 @@ fn write_then_read_gives_the_same_model_for_a_rotated_random_rig() {
 
 #[test]
 fn written_glb_is_valid_gltf_with_padded_chunks_and_position_bounds() {
-    let model = read_model(Path::new(SIMPLE_SKIN)).expect("loads");
+    let simple_skin = require_simple_skin!();
+    let model = read_model(&simple_skin).expect("loads");
     let bytes = to_glb_bytes(&model).expect("writes");
     assert_eq!(&bytes[0..4], b"glTF");
     assert_eq!(u32::from_le_bytes([bytes[4], bytes[5], bytes[6], bytes[7]]), 2);
@@ -699,7 +758,8 @@ fn written_node_transforms_times_ibms_are_identity_so_viewers_show_the_rest_mesh
 
 #[test]
 fn keypoint_file_maps_names_to_vertices_and_joints() {
-    let model = read_model(Path::new(SIMPLE_SKIN)).expect("loads");
+    let simple_skin = require_simple_skin!();
+    let model = read_model(&simple_skin).expect("loads");
     let dir = temp_dir("keypoints");
     let path = dir.join("dlc.json");
     std::fs::write(&path, r#"{"keypoints": [{"name": "top", "vertices": [8, 9]}, {"name": "hinge", "joint": "node_2"}]}"#)
@@ -726,7 +786,8 @@ fn keypoint_file_maps_names_to_vertices_and_joints() {
 
 #[test]
 fn keypoints_from_json_value_checks_like_the_file() {
-    let model = read_model(Path::new(SIMPLE_SKIN)).expect("loads");
+    let simple_skin = require_simple_skin!();
+    let model = read_model(&simple_skin).expect("loads");
     let kps = keypoints_from_json(&model, &json!({"keypoints": [{"name": "a", "vertices": [0]}]})).expect("ok");
     assert_eq!(kps[0].source, KeypointSource::Vertices(vec![0]));
     match keypoints_from_json(&model, &json!({"keypoints": [{"name": "a", "vertices": [10]}]})) {
