@@ -195,3 +195,44 @@ def test_load_results_refuses_files_that_are_not_stores(tmp_path) -> None:
         load_results(garbage)
     with pytest.raises(FileNotFoundError):
         load_results(tmp_path / "missing.h5")
+
+
+_DISK_LIMIT_CHILD = """
+import json, resource, signal, sys
+import numpy as np
+sys.path.insert(0, sys.argv[4])
+from stored_fit_child import OPTIONS
+import armo
+from armo.results import ArrayObservations, fit_to_store, ResultsStoreError
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit fails (EFBIG) like a full disk
+data = np.load(sys.argv[1])
+cameras = armo.CameraGroup.from_dict(json.loads(open(sys.argv[2]).read()))
+observations = ArrayObservations(data["keypoints"], [data[f"points_{t}"] for t in range(int(data["n_frames"]))])
+limit = int(sys.argv[5])
+resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+try:
+    fit_to_store(armo.BodyModel.load(), cameras, observations, sys.argv[3], options=OPTIONS)
+except ResultsStoreError as error:
+    print(error)
+    sys.exit(2)
+"""
+
+
+@pytest.mark.parametrize("limit_share", [0.5, 1.0])
+def test_a_full_disk_fails_at_creation_or_not_at_all(saved_session, reference_store, tmp_path, limit_share) -> None:
+    """Every byte of a store is allocated when it is created, so a disk that fills up fails
+    there, with a clear error and no half file; a store that fits never needs more space."""
+    session_npz, cameras_json = saved_session
+    size = reference_store.stat().st_size
+    store = tmp_path / "results.h5"
+    # 1.0: room for the store and the 1 MB the pre-flight check adds for HDF5's own structures.
+    limit = int(size * limit_share) + ((2 << 20) if limit_share >= 1.0 else 0)
+    run = subprocess.run([sys.executable, "-c", _DISK_LIMIT_CHILD, str(session_npz), str(cameras_json), str(store),
+                          str(CHILD.parent), str(limit)], capture_output=True, text=True, timeout=300)
+    if limit_share < 1.0:
+        assert run.returncode == 2, run.stderr
+        assert "cannot create the results store" in run.stdout
+        assert not store.exists() and not list(tmp_path.glob("*.creating")), "a half-created store was left behind"
+    else:
+        assert run.returncode == 0, run.stdout + run.stderr
+        _assert_same_bits(store, reference_store)

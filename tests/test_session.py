@@ -138,3 +138,16 @@ def test_help_and_version_describe_the_commands(capsys) -> None:
     with pytest.raises(SystemExit):
         cli.main(["--version"])
     assert armo.__version__ in capsys.readouterr().out
+
+
+
+def test_a_fit_that_diverges_exits_with_status_1(lab, capsys, monkeypatch) -> None:
+    """The exit-status mapping of a failed fit (the core raises FitDivergedError when the loss
+    stops being finite; no small session diverges reliably, so the error is raised here)."""
+
+    def diverge(self, **_: object) -> None:
+        raise armo.FitDivergedError("the fit diverged in pose batch 0 at iteration 3: the loss is NaN")
+
+    monkeypatch.setattr(armo.Session, "fit", diverge)
+    assert cli.main(["fit", str(lab / "session.toml"), "--no-progress"]) == 1
+    assert "the fit failed" in capsys.readouterr().err

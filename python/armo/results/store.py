@@ -128,6 +128,7 @@ class ResultsStore:
         tmp = path.with_name(path.name + ".creating")
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
+            _check_room(path, _estimated_bytes(layout, blobs, keypoints_2d))
             with h5py.File(tmp, "w") as f:
                 cls._write_layout(f, layout, inputs, attributes, blobs, frame_indices, keypoints_2d)
             _fsync(tmp)
@@ -330,6 +331,38 @@ class ResultsStore:
         """Flushes and closes the file."""
         if self.file.id.valid:
             self.file.close()
+
+
+def _estimated_bytes(layout: StoreLayout, blobs: Mapping[str, bytes], keypoints_2d: Optional[np.ndarray]) -> int:
+    """Bytes of a store of ``layout``: its values plus room for HDF5's own structures."""
+    t, j, k, b = layout.n_frames, layout.n_joints, layout.n_keypoints, len(layout.batches)
+    floats = (
+        t * (6 + 3 * j + 3 * j + 3 + 3 * k + len(layout.frame_terms) + 1)  # shape initial, frames
+        + b * layout.longest_batch * (3 * j + 3)  # pose batches
+        + (b * 2 * layout.max_pose_iterations + layout.shape_phases * layout.max_shape_iterations) * len(HISTORY_COLUMNS)
+        + layout.n_shape_frames * (3 * j + 3)
+    )
+    extra = sum(len(v) for v in blobs.values()) + (0 if keypoints_2d is None else keypoints_2d.size * 4)
+    return 8 * floats + 9 * t + extra + (1 << 20)
+
+
+def _check_room(path: Path, needed: int) -> None:
+    """Refuses, before writing anything, a store the disk (or the process's file-size limit)
+    cannot hold: its space is taken at creation, so a run never runs out of it midway."""
+    import resource
+    import shutil
+
+    free = shutil.disk_usage(path.parent).free
+    limit, _ = resource.getrlimit(resource.RLIMIT_FSIZE)
+    if needed > free:
+        raise ResultsStoreError(
+            f"cannot create the results store {path}: it needs about {needed / 1e6:.1f} MB and the disk has {free / 1e6:.1f} MB free"
+        )
+    if limit != resource.RLIM_INFINITY and needed > limit:
+        raise ResultsStoreError(
+            f"cannot create the results store {path}: it needs about {needed / 1e6:.1f} MB and files are limited to "
+            f"{limit / 1e6:.1f} MB (ulimit -f)"
+        )
 
 
 def _write_history(dataset: Any, lengths: Any, history: Sequence[Mapping[str, Any]], slot: Any) -> None:
