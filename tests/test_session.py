@@ -151,3 +151,35 @@ def test_a_fit_that_diverges_exits_with_status_1(lab, capsys, monkeypatch) -> No
     monkeypatch.setattr(armo.Session, "fit", diverge)
     assert cli.main(["fit", str(lab / "session.toml"), "--no-progress"]) == 1
     assert "the fit failed" in capsys.readouterr().err
+
+
+def test_armo_fit_killed_and_rerun_gives_the_uninterrupted_result(lab, tmp_path) -> None:
+    """The command a lab runs: `armo-fit fit session.toml`, killed (SIGKILL, SIGTERM) and run
+    again until it finishes, stores the same bits as one uninterrupted run."""
+    import random
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import h5py
+
+    reference = tmp_path / "reference.h5"
+    command = [sys.executable, "-m", "armo.cli", "fit", str(lab / "session.toml"), "--no-progress", "--threads", "2"]
+    started = time.perf_counter()
+    assert subprocess.run(command + ["--output", str(reference)], capture_output=True).returncode == 0
+    full_run_s = time.perf_counter() - started
+    rng = random.Random(11)
+    for attempt in range(20):
+        child = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        if attempt < 4:
+            time.sleep(rng.uniform(0.3 * full_run_s, full_run_s))
+            child.send_signal(rng.choice([signal.SIGKILL, signal.SIGTERM]))
+        code = child.wait(timeout=300)
+        assert code in (0, 130, -signal.SIGKILL, -signal.SIGTERM), child.stderr.read() if child.stderr else ""
+        if code == 0:
+            break
+    assert code == 0
+    with h5py.File(lab / "results.h5", "r") as got, h5py.File(reference, "r") as want:
+        for name in ("frames/rotvecs", "frames/joints", "frames/keypoints", "frames/losses/point_cloud", "pose/rotvecs", "shape/bone_scales"):
+            assert got[name][()].tobytes() == want[name][()].tobytes(), name

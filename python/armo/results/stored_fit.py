@@ -21,8 +21,8 @@ from typing import TYPE_CHECKING, Any, Callable, Mapping, Optional, Protocol, Se
 import numpy as np
 
 from armo import _native
-from armo.errors import CancelledError, ShapeError
-from armo.results.store import ResultsStore, ResultsStoreError, StoreLayout
+from armo.errors import ShapeError
+from armo.results.store import ResultsStore, StoreLayout
 
 if TYPE_CHECKING:
     from armo.body_model import BodyModel
