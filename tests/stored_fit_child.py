@@ -26,7 +26,7 @@ OPTIONS = armo.FitOptions(
 SLOW_OPTIONS = OPTIONS.replace(pose_iterations=(50, 2000), relative_tolerance=0.0)
 
 
-def _print_progress(stage: str, done: int, total: int) -> None:
+def _print_progress(stage: str, done: int, total: int, **info: int) -> None:
     print(stage, done, total, flush=True)
 
 

@@ -59,8 +59,11 @@ class BodyModel:
     in the Rust core (``n_threads=None`` uses every core).
     """
 
-    def __init__(self, native: _native.Model) -> None:
+    def __init__(self, native: _native.Model, recipe: Optional[tuple[tuple[object, ...], ...]] = None) -> None:
         self._native = native
+        # How the model was made (load, from_bytes, with_keypoints), replayed to unpickle it
+        # exactly: a glb round trip would round rotations and weights to float32.
+        self._recipe = recipe
         d = native.describe()
         self._joint_names: tuple[str, ...] = tuple(d["joint_names"])
         self._parents = _readonly(np.asarray(d["parents"], dtype=np.int64))
@@ -100,7 +103,20 @@ class BodyModel:
             ModelFileError: the file is not a usable glTF skinned mesh.
             InvalidModelError: the model is inconsistent (tree, weights, keypoints, bounds).
         """
-        return cls(_native.Model.load(None if path is None else os.fspath(path)))
+        source = None if path is None else os.path.abspath(os.fspath(path))
+        return cls(_native.Model.load(source), (("load", source),))
+
+    @classmethod
+    def from_bytes(cls, data: bytes, name: str = "<bytes>") -> BodyModel:
+        """Loads a model from the bytes of a ``.glb``/``.gltf`` file (``name`` labels errors)."""
+        return cls(_native.Model.from_bytes(data, name), (("bytes", bytes(data), name),))
+
+    def __reduce__(self) -> tuple[object, tuple[object, ...]]:
+        # Models travel to worker processes (Dask, multiprocessing) as the steps that made them,
+        # so that the copy is bit-identical; a model loaded from a file needs the file there too.
+        if self._recipe is None:
+            raise TypeError("this BodyModel was not made by BodyModel.load/from_bytes/with_keypoints and cannot be pickled")
+        return (_rebuild_model, (self._recipe,))
 
     def save(self, path: PathLike) -> None:
         """Writes the model, metadata included, as a binary glTF (``.glb``) file."""
@@ -126,7 +142,9 @@ class BodyModel:
             spec = dict(keypoints)
         else:
             spec = {"keypoints": list(keypoints)}
-        return BodyModel(self._native.with_keypoints_json(json.dumps(spec)))
+        text = json.dumps(spec)
+        recipe = None if self._recipe is None else self._recipe + (("keypoints", text),)
+        return BodyModel(self._native.with_keypoints_json(text), recipe)
 
     # ----------------------------------------------------------------- description
     @property
@@ -328,3 +346,21 @@ class BodyModel:
     def rotvecs_from_local_rotations(self, quaternions_xyzw: np.ndarray) -> np.ndarray:
         """(J, 3) rotation vectors that pose the model like glTF node rotations (J, 4) x, y, z, w."""
         return self._native.rotvecs_from_local_rotations(np.ascontiguousarray(quaternions_xyzw, dtype=np.float64))
+
+
+def _rebuild_model(recipe: tuple[tuple[object, ...], ...]) -> BodyModel:
+    """Replays the steps that made a model (see ``BodyModel.__reduce__``)."""
+    model: Optional[BodyModel] = None
+    for step in recipe:
+        kind = step[0]
+        if kind == "load":
+            model = BodyModel.load(step[1])  # type: ignore[arg-type]
+        elif kind == "bytes":
+            model = BodyModel.from_bytes(step[1], step[2])  # type: ignore[arg-type]
+        elif kind == "keypoints" and model is not None:
+            model = model.with_keypoints(json.loads(step[1]))  # type: ignore[arg-type]
+        else:
+            raise ValueError(f"cannot rebuild a model from the step {kind!r}")
+    if model is None:
+        raise ValueError("an empty model recipe")
+    return model

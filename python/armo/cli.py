@@ -35,13 +35,15 @@ def fit_progress_bars(enabled: bool = True) -> Iterator[object]:
     bars: dict[str, tqdm] = {}
     labels = {"shape": ("shape stage", "stage"), "pose": ("pose batches", "frame")}
 
-    def progress(stage: str, done: int, total: int) -> None:
+    def progress(stage: str, done: int, total: int, **info: int) -> None:
         if not enabled:
             return
         if stage not in bars:
             desc, unit = labels.get(stage, (stage, "it"))
             bars[stage] = tqdm(total=total, desc=desc, unit=unit, leave=True, file=sys.stderr)
         bar = bars[stage]
+        if "batches" in info:
+            bar.set_postfix_str(f"batches {info['batches_done']}/{info['batches']} done, {info['running']} running, {info['failed']} failed", refresh=False)
         bar.update(done - bar.n)
         if done >= total:
             bar.close()

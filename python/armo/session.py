@@ -307,6 +307,8 @@ class Session:
         overwrite: bool = False,
         n_threads: Optional[int] = None,
         progress: Optional["FitProgress"] = None,
+        client: Optional[Any] = None,
+        retries: int = 2,
     ) -> "Results":
         """Fits the session into its results store (resuming one left by an interrupted run).
 
@@ -315,7 +317,10 @@ class Session:
             output: the results store (default: the session's ``output``).
             overwrite: start afresh even where a store of other inputs exists.
             n_threads: worker threads (default: the session's ``fit.n_threads``, else one per core).
-            progress: called as ``progress(stage, done, total)``.
+            progress: called as ``progress(stage, done, total, **info)``.
+            client: a ``distributed.Client``: pose batches run on its Dask cluster
+                (docs/cluster.md); the store is written here, as in a local run.
+            retries: times a failed batch task is retried on the cluster.
         """
         from armo.results.stored_fit import fit_to_store
 
@@ -328,6 +333,7 @@ class Session:
                 options=options, frame_indices=inputs.frame_indices, fps=inputs.fps,
                 inputs={f"file_sha256.{k}": v for k, v in hashes.items()},
                 metadata={"session": str(self.path)}, overwrite=overwrite, progress=progress,
+                client=client, retries=retries,
             )
         finally:
             if inputs.clouds is not None:

@@ -90,9 +90,7 @@ def load_results(path: Union[str, "os.PathLike[str]"]) -> Results:
         if version > FORMAT_VERSION:
             raise ResultsStoreError(f"{path} is a results store of version {version}; this armo reads up to {FORMAT_VERSION}; upgrade armo")
         try:
-            from armo import _native
-
-            model = BodyModel(_native.Model.from_bytes(bytes(f["model/glb"][()]), str(path)))
+            model = BodyModel.from_bytes(bytes(f["model/glb"][()]), str(path))
             cameras = CameraGroup.from_dict(json.loads(bytes(f["calibration/json"][()]).decode()))
             options = json.loads(bytes(f["options/json"][()]).decode())
             fps = float(f.attrs["fps"])

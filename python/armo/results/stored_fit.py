@@ -74,7 +74,8 @@ class ArrayObservations:
         return h.hexdigest()
 
 
-#: Called as ``progress(stage, done, total)``: stage "shape" (0 or 1 of 1) or "pose" (frames).
+#: Called as ``progress(stage, done, total, **info)``: stage "shape" (0 or 1 of 1) or "pose"
+#: (frames; ``info``: batches_done, batches, running, failed).
 FitProgress = Callable[[str, int, int], None]
 
 
@@ -127,6 +128,8 @@ def fit_to_store(
     store_keypoints_2d: bool = True,
     progress: Optional[FitProgress] = None,
     max_workers: Optional[int] = None,
+    client: Optional[Any] = None,
+    retries: int = 2,
 ) -> "Results":
     """Fits ``model`` to ``observations`` and writes the results store at ``path`` as it goes.
 
@@ -134,6 +137,11 @@ def fit_to_store(
     cameras, observations, options, frames; ``inputs`` adds the session's own, e.g. file
     hashes), and refused otherwise; ``overwrite=True`` starts afresh. Ctrl-C (or an exception
     in ``progress``) stops every running batch at its next iteration; what was committed stays.
+
+    ``client`` (a ``distributed.Client``) runs the pose batches on a Dask cluster instead of
+    worker threads here (docs/cluster.md); a batch whose task fails is retried ``retries``
+    times (a worker that dies counts against the scheduler's ``allowed-failures``), then the
+    run stops naming the batch. The result is bit-identical to a local run.
 
     Returns:
         the store read back (:func:`armo.load_results`).
@@ -186,7 +194,7 @@ def fit_to_store(
             keypoints_2d=keypoints if store_keypoints_2d else None,
         )
     try:
-        _run(model, cameras, observations, keypoints, store, layout, options, progress, max_workers, FRAME_TERMS)
+        _run(model, cameras, observations, keypoints, store, layout, options, progress, max_workers, FRAME_TERMS, client, retries)
     finally:
         store.close()
     return load_results(path)
@@ -219,8 +227,10 @@ def _run(
     progress: Optional[FitProgress],
     max_workers: Optional[int],
     frame_terms: Sequence[str],
+    client: Optional[Any],
+    retries: int,
 ) -> None:
-    report = progress or (lambda stage, done, total: None)
+    report = progress or (lambda stage, done, total, **info: None)
     native_options = options._native()
     camera_arrays = cameras._arrays()
     token = _native.CancelToken()
@@ -264,38 +274,41 @@ def _run(
     if not pending:
         return
 
-    def fit_batch(b: int) -> tuple[int, dict[str, Any], float]:
+    from armo.results.batch_runners import DaskRunner, LocalRunner
+
+    runner = DaskRunner(client, retries) if client is not None else LocalRunner(
+        max_workers or options.n_threads or os.cpu_count() or 1, token
+    )
+
+    def batch_args(b: int) -> tuple:
         _, _, s, e = batches[b]
-        start_clock = time.perf_counter()
         warm = _native.pose_warm_start(
             shape["bone_scales"], shape["scale"], shape["mean_pose"],
             shape["initial_root_rotvecs"][s:e], shape["initial_translations"][s:e],
         )
-        out = _native.fit_pose_batch(
-            model._native, camera_arrays, keypoints[s:e], observations.clouds(range(s, e)), warm, native_options, b, s, token
-        )
-        return b, out, time.perf_counter() - start_clock
+        return (model, camera_arrays, keypoints[s:e], observations.clouds(range(s, e)), warm, native_options, b, s)
 
-    workers = max_workers or options.n_threads or os.cpu_count() or 1
-    in_flight: set[futures.Future] = set()
+    in_flight: dict[Any, int] = {}
     queue = list(pending)
-    with futures.ThreadPoolExecutor(max_workers=workers) as pool:
-        try:
-            while queue or in_flight:
-                # At most one batch waiting per worker: memory is bounded by the batches in flight.
-                while queue and len(in_flight) < 2 * workers:
-                    in_flight.add(pool.submit(fit_batch, queue.pop(0)))
-                finished, in_flight = futures.wait(in_flight, timeout=0.2, return_when=futures.FIRST_COMPLETED)
-                for future in sorted(finished, key=lambda f: f.result()[0] if f.exception() is None else -1):
-                    b, out, seconds = future.result()
-                    params = out["params"]
-                    store.write_batch(b, params["rotvecs"], params["translations"], out["history"], seconds)
-                    committed[b] = True
-                    finalise_ready()
-        except BaseException:
-            token.cancel()
-            futures.wait(in_flight)
-            raise
+    try:
+        while queue or in_flight:
+            while queue and len(in_flight) < runner.capacity:
+                b = queue.pop(0)
+                in_flight[runner.submit(b, batch_args(b))] = b
+            finished, _ = runner.wait(set(in_flight), timeout=0.2)
+            for future in sorted(finished, key=lambda f: in_flight[f]):
+                b, out, seconds = runner.result(future, in_flight.pop(future))
+                params = out["params"]
+                store.write_batch(b, params["rotvecs"], params["translations"], out["history"], seconds)
+                committed[b] = True
+                finalise_ready()
+            report("pose", int(done.sum()), n_frames, batches_done=int(committed.sum()), batches=len(batches),
+                   **runner.status(set(in_flight)))
+    except BaseException:
+        runner.cancel(set(in_flight))
+        raise
+    finally:
+        runner.close()
 
 
 def _write_final_frames(
