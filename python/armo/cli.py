@@ -77,9 +77,16 @@ def _fit(args: argparse.Namespace) -> int:
         raise ValueError(f"--threads must be at least 1, got {args.threads}")
     session = armo.Session.load(args.session)
     output = Path(args.output) if args.output else session.output
-    with fit_progress_bars(not args.no_progress) as progress:
-        results = session.fit(frames=_frame_range(args.frames), output=output, overwrite=args.overwrite,
-                              n_threads=args.threads, progress=progress)
+    frames = _frame_range(args.frames)
+    from armo.cluster import connect
+
+    cluster_options = {"config": Path(args.jobqueue_config) if args.jobqueue_config else None, "queue": args.queue,
+                       "cores": args.cores, "memory": args.memory, "walltime": args.walltime, "account": args.account}
+    with connect(scheduler=args.scheduler, workers=args.workers, cluster=args.cluster, jobs=args.jobs,
+                 allowed_failures=args.max_retries + 1, **(cluster_options if args.cluster else {})) as client, \
+            fit_progress_bars(not args.no_progress) as progress:
+        results = session.fit(frames=frames, output=output, overwrite=args.overwrite, n_threads=args.threads,
+                              progress=progress, client=client, retries=args.max_retries)
     print(f"fitted {results.n_frames} frames; results store: {output}")
     return EXIT_OK
 
@@ -162,6 +169,20 @@ def _parser() -> argparse.ArgumentParser:
     fit.add_argument("--overwrite", action="store_true", help="start afresh, replacing an existing results store")
     fit.add_argument("--threads", type=int, default=None, help="worker threads (default: the session's, else one per core)")
     fit.add_argument("--no-progress", action="store_true", help="no progress bars")
+    dask = fit.add_argument_group("on a Dask cluster (pip install \"armo[cluster]\"; docs/cluster.md)")
+    dask.add_argument("--scheduler", metavar="ADDRESS", help="send pose batches to a running Dask scheduler (tcp://host:8786)")
+    dask.add_argument("--workers", type=int, metavar="N", help="start a local cluster of N worker processes")
+    dask.add_argument("--cluster", choices=["slurm", "pbs", "sge", "lsf", "htcondor", "moab", "oar"],
+                      help="start workers as batch jobs through dask-jobqueue")
+    dask.add_argument("--jobs", type=int, default=1, help="--cluster: batch jobs to start, one worker each (default: %(default)s)")
+    dask.add_argument("--queue", help="--cluster: queue / partition")
+    dask.add_argument("--cores", type=int, help="--cluster: cores per job (one pose batch per core)")
+    dask.add_argument("--memory", help="--cluster: memory per job, e.g. 16GB")
+    dask.add_argument("--walltime", help="--cluster: walltime per job, e.g. 04:00:00")
+    dask.add_argument("--account", help="--cluster: account / project to charge")
+    dask.add_argument("--jobqueue-config", metavar="YAML", help="--cluster: a dask config file with a jobqueue: section")
+    dask.add_argument("--max-retries", type=int, default=2,
+                      help="times a batch is retried after its worker died or it failed (default: %(default)s)")
     fit.set_defaults(run=_fit)
 
     from armo.point_clouds.from_recordings import add_pointcloud_arguments

@@ -1,0 +1,151 @@
+"""Pose batches on a real Dask cluster (LocalCluster of worker processes): the same bits as a
+local run, a worker killed mid-batch is survived, a killed client resumes, SLURM job scripts."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+distributed = pytest.importorskip("distributed", reason='Dask clusters need pip install "armo[cluster]"')
+
+import armo  # noqa: E402
+from armo.results import ArrayObservations, fit_to_store  # noqa: E402
+from armo.synth import make_session  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).parent))
+from stored_fit_child import OPTIONS  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def session(model):
+    return make_session(n_frames=40, seed=3, model=model)
+
+
+@pytest.fixture(scope="module")
+def local_store(model, session, tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("local") / "results.h5"
+    fit_to_store(model, session.cameras, ArrayObservations(session.keypoints, session.points), path, options=OPTIONS)
+    return path
+
+
+@pytest.fixture(scope="module")
+def client():
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                                  silence_logs=50) as cluster, distributed.Client(cluster) as c:
+        yield c
+
+
+def _values(path: Path) -> dict[str, bytes]:
+    out = {}
+    with h5py.File(path, "r") as f:
+        for name in ("frames/rotvecs", "frames/translations", "frames/joints", "frames/keypoints", "frames/temporal",
+                     "frames/losses/keypoints", "frames/losses/point_cloud", "pose/rotvecs", "pose/history", "shape/bone_scales"):
+            out[name] = f[name][()].tobytes()
+    return out
+
+
+def test_a_cluster_fit_is_bit_identical_to_a_local_one(model, session, local_store, client, tmp_path) -> None:
+    path = tmp_path / "results.h5"
+    seen = []
+    results = fit_to_store(model, session.cameras, ArrayObservations(session.keypoints, session.points), path,
+                           options=OPTIONS, client=client, progress=lambda stage, done, total, **info: seen.append(info))
+    assert results.complete
+    assert _values(path) == _values(local_store)
+    assert any(info.get("batches") == 5 for info in seen), seen
+    assert seen[-1]["batches_done"] == 5 and seen[-1]["failed"] == 0
+
+
+def test_a_worker_killed_mid_batch_has_its_batch_retried(model, session, local_store, client, tmp_path) -> None:
+    path = tmp_path / "results.h5"
+    slow = OPTIONS.replace(pose_iterations=(50, 400), relative_tolerance=0.0)
+    expected = tmp_path / "expected.h5"
+    fit_to_store(model, session.cameras, ArrayObservations(session.keypoints, session.points), expected, options=slow, client=client)
+    killed = []
+
+    def kill_a_busy_worker(stage: str, done: int, total: int, **info: int) -> None:
+        if stage != "pose" or killed:
+            return
+        busy = [address for address, keys in client.processing().items() if keys]
+        if busy:
+            pid = client.run(os.getpid, workers=[busy[0]])[busy[0]]
+            os.kill(pid, signal.SIGKILL)
+            killed.append(busy[0])
+
+    results = fit_to_store(model, session.cameras, ArrayObservations(session.keypoints, session.points), path,
+                           options=slow, client=client, progress=kill_a_busy_worker)
+    assert killed, "no worker was busy when the pose stage started"
+    assert results.complete
+    assert _values(path) == _values(expected)
+    client.wait_for_workers(2, timeout=60)  # the nanny restarted it
+
+
+def test_a_killed_client_leaves_a_store_the_same_command_resumes(session, local_store, tmp_path) -> None:
+    folder = tmp_path / "s"
+    folder.mkdir()
+    arrays = {f"points_{t}": p for t, p in enumerate(session.points)}
+    np.savez(folder / "session.npz", keypoints=session.keypoints, n_frames=len(session.points), **arrays)
+    (folder / "cameras.json").write_text(json.dumps(session.cameras.to_dict()))
+    script = folder / "run.py"
+    script.write_text(
+        "import json, sys, numpy as np, armo\n"
+        f"sys.path.insert(0, {str(Path(__file__).parent)!r})\n"
+        "from stored_fit_child import OPTIONS\n"
+        "from armo.cluster import connect\n"
+        "from armo.results import ArrayObservations, fit_to_store\n"
+        "data = np.load(sys.argv[1]); n = int(data['n_frames'])\n"
+        "cameras = armo.CameraGroup.from_dict(json.loads(open(sys.argv[2]).read()))\n"
+        "obs = ArrayObservations(data['keypoints'], [data[f'points_{t}'] for t in range(n)])\n"
+        "def show(stage, done, total, **info): print(stage, done, total, flush=True)\n"
+        "if __name__ == '__main__':  # worker processes import this module too\n"
+        "    with connect(workers=2) as client:\n"
+        "        fit_to_store(armo.BodyModel.load(), cameras, obs, sys.argv[3], options=OPTIONS.replace(\n"
+        "            pose_iterations=(50, 400), relative_tolerance=0.0), client=client, progress=show)\n"
+    )
+    store = folder / "results.h5"
+    command = [sys.executable, str(script), str(folder / "session.npz"), str(folder / "cameras.json"), str(store)]
+    child = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, start_new_session=True)
+    assert child.stdout is not None
+    for line in child.stdout:
+        stage, done, _ = line.split()
+        if stage == "pose" and int(done) > 0:
+            break
+    os.killpg(child.pid, signal.SIGKILL)  # the client and the cluster it started, at once
+    child.wait(timeout=60)
+    with h5py.File(store, "r") as f:
+        committed = int(f["pose/committed"][()].sum())
+    assert 0 < committed < 5, f"{committed} of 5 batches were committed when the client was killed"
+    rerun = subprocess.run(command, capture_output=True, text=True, timeout=600, start_new_session=True)
+    assert rerun.returncode == 0, rerun.stderr
+    uninterrupted = folder / "uninterrupted.h5"
+    assert subprocess.run(command[:-1] + [str(uninterrupted)], capture_output=True, timeout=600).returncode == 0
+    assert _values(store) == _values(uninterrupted)
+
+
+def test_slurm_cluster_writes_the_job_script_asked_for() -> None:
+    pytest.importorskip("dask_jobqueue")
+    from armo.cluster import ClusterError, jobqueue_cluster
+
+    with jobqueue_cluster("slurm", queue="short", cores=8, memory="16GB", walltime="02:00:00", account="mouselab") as cluster:
+        script = cluster.job_script()
+    assert "#SBATCH -p short" in script and "#SBATCH -A mouselab" in script
+    assert "#SBATCH -t 02:00:00" in script and "#SBATCH --cpus-per-task=8" in script
+    assert "--nthreads 8" in script, "one worker process per job, one pose batch per core"
+    with pytest.raises(ClusterError, match="unknown cluster 'kubernetes'"):
+        jobqueue_cluster("kubernetes")
+
+
+def test_cli_refuses_two_ways_of_running_at_once(tmp_path, capsys) -> None:
+    from armo import cli
+
+    session = tmp_path / "session.toml"
+    session.write_text("calibration = 'nowhere.toml'\n")
+    assert cli.main(["fit", str(session), "--workers", "2", "--scheduler", "tcp://localhost:1"]) == 2
