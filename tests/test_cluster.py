@@ -149,3 +149,30 @@ def test_cli_refuses_two_ways_of_running_at_once(tmp_path, capsys) -> None:
     session = tmp_path / "session.toml"
     session.write_text("calibration = 'nowhere.toml'\n")
     assert cli.main(["fit", str(session), "--workers", "2", "--scheduler", "tcp://localhost:1"]) == 2
+
+
+def test_a_scheduler_that_goes_away_stops_the_run_and_the_store_resumes(model, session, local_store, tmp_path) -> None:
+    from armo.results.batch_runners import BatchFailedError
+
+    path = tmp_path / "results.h5"
+    slow = OPTIONS.replace(pose_iterations=(50, 400), relative_tolerance=0.0)
+    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=50)
+    c = distributed.Client(cluster)
+
+    def stop_the_scheduler(stage: str, done: int, total: int, **info: int) -> None:
+        if stage == "pose" and info.get("batches_done", 0) >= 1 and cluster.status.name == "running":
+            cluster.close()
+
+    try:
+        with pytest.raises((BatchFailedError, OSError)):
+            fit_to_store(model, session.cameras, ArrayObservations(session.keypoints, session.points), path,
+                         options=slow, client=c, progress=stop_the_scheduler)
+    finally:
+        c.close()
+        cluster.close()
+    with h5py.File(path, "r") as f:
+        assert 0 < f["pose/committed"][()].sum() < 5
+    expected = tmp_path / "expected.h5"
+    fit_to_store(model, session.cameras, ArrayObservations(session.keypoints, session.points), expected, options=slow)
+    fit_to_store(model, session.cameras, ArrayObservations(session.keypoints, session.points), path, options=slow)
+    assert _values(path) == _values(expected)

@@ -8,7 +8,7 @@ Commands:
   calibrate   calibrate a rig from chessboard or ChArUco images or videos
   record      record connected RealSense D435s
 
-Exit status: 0 done, 1 the fit failed (e.g. it diverged), 2 bad input (a wrong session file,
+Exit status: 0 done, 1 the fit failed (it diverged, or a batch failed on the cluster too often), 2 bad input (a wrong session file,
 a missing or unreadable file, an unwritable output), 130 interrupted (Ctrl-C or SIGTERM; the
 results store keeps every finished batch and the same command resumes it).
 """
@@ -230,6 +230,7 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point of ``armo-fit``; returns the exit status (see the module docs)."""
     from armo.errors import ArmoError, CancelledError, FitDivergedError
+    from armo.results.batch_runners import BatchFailedError
 
     args = _parser().parse_args(argv)
     # SIGTERM (a cluster's scheduler, `kill`) stops the fit like Ctrl-C: committed work stays.
@@ -239,7 +240,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except (KeyboardInterrupt, CancelledError):
         print("armo-fit: interrupted; finished batches are kept, run the same command to resume", file=sys.stderr)
         return EXIT_INTERRUPTED
-    except FitDivergedError as error:
+    except (FitDivergedError, BatchFailedError) as error:
         print(f"armo-fit: the fit failed: {error}", file=sys.stderr)
         return EXIT_FIT_FAILED
     except (ArmoError, OSError, ValueError) as error:

@@ -81,10 +81,13 @@ class DaskRunner:
         # One thread per task: the cluster's parallelism is its workers' threads.
         model, cameras, keypoints, clouds, warm, native_options, b, first = args
         native_options = {**native_options, "n_threads": 1}
-        future = self.client.submit(
-            run_pose_batch, model, cameras, keypoints, clouds, warm, native_options, b, first,
-            key=f"armo-pose-batch-{b}-{id(self)}", retries=self.retries, pure=False,
-        )
+        try:
+            future = self.client.submit(
+                run_pose_batch, model, cameras, keypoints, clouds, warm, native_options, b, first,
+                key=f"armo-pose-batch-{b}-{id(self)}", retries=self.retries, pure=False,
+            )
+        except Exception as error:  # the scheduler went away, the client was closed
+            raise self._lost(batch, error) from error
         self._batch_of[future.key] = batch
         return future
 
@@ -93,7 +96,16 @@ class DaskRunner:
             result = self._wait(list(in_flight), timeout=timeout, return_when="FIRST_COMPLETED")
         except TimeoutError:
             return set(), in_flight
+        except Exception as error:
+            raise self._lost(min(self._batch_of.get(f.key, -1) for f in in_flight), error) from error
         return set(result.done), set(result.not_done)
+
+    def _lost(self, batch: int, error: Exception) -> BatchFailedError:
+        self._failed += 1
+        return BatchFailedError(
+            f"pose batch {batch} failed on the cluster ({type(error).__name__}: {error}); the store keeps every "
+            "finished batch: fix the cluster and run the same command to resume"
+        )
 
     def result(self, future: Any, batch: int) -> tuple[int, dict[str, Any], float]:
         try:
@@ -101,11 +113,7 @@ class DaskRunner:
         except ArmoError:
             raise
         except Exception as error:  # KilledWorker, a lost scheduler, ...
-            self._failed += 1
-            raise BatchFailedError(
-                f"pose batch {batch} failed on the cluster ({type(error).__name__}: {error}); the store keeps every "
-                "finished batch: fix the cluster and run the same command to resume"
-            ) from error
+            raise self._lost(batch, error) from error
 
     def status(self, in_flight: set) -> dict[str, int]:
         return {"running": sum(f.status == "pending" for f in in_flight), "failed": self._failed}
