@@ -8,7 +8,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import h5py
@@ -17,7 +16,7 @@ import pytest
 
 distributed = pytest.importorskip("distributed", reason='Dask clusters need pip install "armo[cluster]"')
 
-import armo  # noqa: E402
+
 from armo.results import ArrayObservations, fit_to_store  # noqa: E402
 from armo.synth import make_session  # noqa: E402
 

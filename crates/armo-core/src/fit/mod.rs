@@ -19,7 +19,7 @@
 //! is identical for any number of threads.
 //!
 //! [`fit`] runs the steps in one call. They are public on their own too — [`fit_shape`],
-//! [`fit_pose_batch`] (with [`pose_warm_start`]), [`batches`] and [`join_frames`] — so that a
+//! [`fit_pose_batch`] (with [`pose_warm_start`]), [`batches()`] and [`join_frames`] — so that a
 //! caller can commit each batch as it finishes (the results store), resume, or ship batches to
 //! other machines, and get the same numbers as [`fit`].
 
