@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import importlib
 import os
 from pathlib import Path
 from types import ModuleType
@@ -12,6 +11,7 @@ from typing import TYPE_CHECKING, Iterator, Optional, Union
 import numpy as np
 
 from armo.errors import ArmoError
+from armo import optional
 
 if TYPE_CHECKING:
     from armo.results.results import Frames, Results
@@ -22,7 +22,7 @@ PathLike = Union[str, "os.PathLike[str]"]
 CHUNK_FRAMES = 1000
 
 #: Where armo's optional export dependencies come from.
-INSTALL_HINT = 'pip install "armo[io]"'
+INSTALL_HINT = optional.INSTALL_IO
 
 
 class ExportError(ArmoError):
@@ -39,13 +39,7 @@ class MissingDependencyError(ExportError, ImportError):
 
 def require(module: str, fmt: str) -> ModuleType:
     """Imports ``module`` for the ``fmt`` exporter, or says how to install it."""
-    try:
-        return importlib.import_module(module)
-    except ImportError as error:
-        raise MissingDependencyError(
-            f"exporting {fmt} needs the package {module.split('.')[0]!r}, which is not installed "
-            f"({error}); install armo's export dependencies with: {INSTALL_HINT}"
-        ) from error
+    return optional.require(module, f"exporting {fmt}", MissingDependencyError)
 
 
 def frame_positions(results: "Results", frames: "Frames") -> np.ndarray:

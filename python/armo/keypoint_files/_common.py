@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib
 import re
 from pathlib import Path
 from types import ModuleType
@@ -11,21 +10,16 @@ from typing import Optional, Sequence, Union
 import numpy as np
 
 from armo.errors import KeypointFileError
+from armo import optional
 
 Individual = Union[str, int, None]
 
-INSTALL_HINT = 'pip install "armo[io]"'
+INSTALL_HINT = optional.INSTALL_IO
 
 
 def require(module: str, what: str) -> ModuleType:
     """Imports an optional dependency, or says how to install it."""
-    try:
-        return importlib.import_module(module)
-    except ImportError as error:
-        raise KeypointFileError(
-            f"reading {what} needs the Python package {module.split('.')[0]!r}, which is not "
-            f"installed ({error}); install armo's readers with: {INSTALL_HINT}"
-        ) from error
+    return optional.require(module, f"reading {what}", KeypointFileError)
 
 
 def choose_individual(path: Path, available: Sequence[str], individual: Individual, kind: str = "animals") -> int:
