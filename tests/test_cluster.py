@@ -175,3 +175,17 @@ def test_a_scheduler_that_goes_away_stops_the_run_and_the_store_resumes(model, s
     fit_to_store(model, session.cameras, ArrayObservations(session.keypoints, session.points), expected, options=slow)
     fit_to_store(model, session.cameras, ArrayObservations(session.keypoints, session.points), path, options=slow)
     assert _values(path) == _values(expected)
+
+
+def test_cli_fits_a_session_on_a_running_scheduler_and_on_local_workers(session, client, tmp_path) -> None:
+    from armo import cli
+    from armo.demo_files import write_session_files
+
+    fit_table = {"shape_frames": 12, "shape_iterations": [20, 30], "pose_iterations": [10, 25], "batch_size": 8, "batch_overlap": 3}
+    path = write_session_files(tmp_path / "lab", session, fit_table=fit_table)
+    assert cli.main(["fit", str(path), "--no-progress", "--output", str(tmp_path / "local.h5")]) == 0
+    address = client.scheduler.address
+    assert cli.main(["fit", str(path), "--no-progress", "--scheduler", address, "--output", str(tmp_path / "remote.h5")]) == 0
+    assert cli.main(["fit", str(path), "--no-progress", "--workers", "2", "--output", str(tmp_path / "workers.h5")]) == 0
+    assert _values(tmp_path / "remote.h5") == _values(tmp_path / "local.h5") == _values(tmp_path / "workers.h5")
+    assert cli.main(["fit", str(path), "--no-progress", "--scheduler", "tcp://127.0.0.1:9", "--output", str(tmp_path / "x.h5")]) == 2
