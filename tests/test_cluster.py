@@ -189,3 +189,42 @@ def test_cli_fits_a_session_on_a_running_scheduler_and_on_local_workers(session,
     assert cli.main(["fit", str(path), "--no-progress", "--workers", "2", "--output", str(tmp_path / "workers.h5")]) == 0
     assert _values(tmp_path / "remote.h5") == _values(tmp_path / "local.h5") == _values(tmp_path / "workers.h5")
     assert cli.main(["fit", str(path), "--no-progress", "--scheduler", "tcp://127.0.0.1:9", "--output", str(tmp_path / "x.h5")]) == 2
+
+
+def test_a_batch_whose_workers_keep_dying_stops_the_run_naming_it(model, session, tmp_path) -> None:
+    """With no failures allowed, the first worker death ends the run: BatchFailedError names
+    the batch, and the store keeps what was committed."""
+    import dask
+
+    from armo.results.batch_runners import BatchFailedError
+
+    slow = OPTIONS.replace(pose_iterations=(50, 400), relative_tolerance=0.0)
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}), distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=50
+    ) as cluster, distributed.Client(cluster) as c:
+        killed = []
+
+        def kill_a_busy_worker(stage: str, done: int, total: int, **info: int) -> None:
+            busy = [address for address, keys in c.processing().items() if keys]
+            if stage == "pose" and busy and not killed:
+                os.kill(c.run(os.getpid, workers=[busy[0]])[busy[0]], signal.SIGKILL)
+                killed.append(busy[0])
+
+        with pytest.raises(BatchFailedError, match=r"pose batch \d+ failed on the cluster \(KilledWorker"):
+            fit_to_store(model, session.cameras, ArrayObservations(session.keypoints, session.points), tmp_path / "r.h5",
+                         options=slow, client=c, progress=kill_a_busy_worker, retries=0)
+    assert killed
+
+
+def test_jobqueue_settings_come_from_a_config_file(tmp_path) -> None:
+    pytest.importorskip("dask_jobqueue")
+    from armo.cluster import ClusterError, jobqueue_cluster
+
+    config = tmp_path / "jobqueue.yaml"
+    config.write_text("jobqueue:\n  slurm:\n    cores: 4\n    memory: 8GB\n    walltime: '01:30:00'\n    queue: long\n")
+    with jobqueue_cluster("slurm", config=config) as cluster:
+        script = cluster.job_script()
+    assert "#SBATCH -p long" in script and "#SBATCH -t 01:30:00" in script and "--nthreads 4" in script
+    (tmp_path / "bad.yaml").write_text("jobqueue: [unclosed")
+    with pytest.raises(ClusterError, match="not valid YAML"):
+        jobqueue_cluster("slurm", config=tmp_path / "bad.yaml")
