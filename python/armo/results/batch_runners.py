@@ -15,7 +15,7 @@ from typing import Any, Optional
 from armo import _native
 from armo.errors import ArmoError
 
-__all__ = ["BatchFailedError", "LocalRunner", "DaskRunner", "run_pose_batch"]
+__all__ = ["BatchFailedError", "LocalRunner", "DaskRunner", "run_pose_batch", "final_frames"]
 
 
 class BatchFailedError(ArmoError):
@@ -32,6 +32,21 @@ def run_pose_batch(
     return batch, out, time.perf_counter() - start
 
 
+def final_frames(
+    model: Any, camera_arrays: tuple, keypoints: Any, clouds: list, rotvecs: Any, translations: Any,
+    bone_scales: Any, scale: float, weights: dict, n_threads: Optional[int] = None,
+) -> dict[str, Any]:
+    """The final values of a run of frames from their joined pose: posed joints and keypoints,
+    the exact per-frame losses on every cloud point (T', 4) and the temporal terms within (T'−1,)."""
+    from armo.params import Params
+
+    objective = _native.Objective(model._native, camera_arrays, keypoints, clouds, weights, n_threads=n_threads)
+    _, _, losses, temporal, _ = objective.value_and_grad(bone_scales, rotvecs, translations, scale)
+    posed = model.pose(Params(bone_scales, rotvecs, translations, scale), vertices=False, n_threads=n_threads)
+    return {"rotvecs": rotvecs, "translations": translations, "joints": posed.joints, "keypoints": posed.keypoints,
+            "losses": losses, "temporal": temporal}
+
+
 class LocalRunner:
     """Batches on ``workers`` threads of this process (the core releases the GIL)."""
 
@@ -42,6 +57,9 @@ class LocalRunner:
 
     def submit(self, batch: int, args: tuple) -> Any:
         return self._pool.submit(run_pose_batch, *args, self.token)
+
+    def submit_final_frames(self, core: int, args: tuple) -> Any:
+        return self._pool.submit(final_frames, *args)
 
     def wait(self, in_flight: set, timeout: float) -> tuple[set, set]:
         done, pending = futures.wait(in_flight, timeout=timeout, return_when=futures.FIRST_COMPLETED)
@@ -89,6 +107,15 @@ class DaskRunner:
         except Exception as error:  # the scheduler went away, the client was closed
             raise self._lost(batch, error) from error
         self._batch_of[future.key] = batch
+        return future
+
+    def submit_final_frames(self, core: int, args: tuple) -> Any:
+        try:
+            future = self.client.submit(final_frames, *args, 1, key=f"armo-final-frames-{core}-{id(self)}",
+                                        retries=self.retries, pure=False)
+        except Exception as error:
+            raise self._lost(core, error) from error
+        self._batch_of[future.key] = core
         return future
 
     def wait(self, in_flight: set, timeout: float) -> tuple[set, set]:

@@ -198,6 +198,7 @@ class ResultsStore:
         for term in layout.frame_terms:
             empty(f"frames/losses/{term}", (t,))
         empty("frames/temporal", (max(t - 1, 0),))
+        empty("frames/temporal_done", (max(t - 1, 0),), np.uint8, 0)
         f.attrs["frame_terms"] = json.dumps(list(layout.frame_terms))
         f.attrs["history_columns"] = json.dumps(list(HISTORY_COLUMNS))
 
@@ -310,11 +311,10 @@ class ResultsStore:
         joints: np.ndarray,
         keypoints: np.ndarray,
         losses: Mapping[str, np.ndarray],
-        temporal_start: int,
         temporal: np.ndarray,
     ) -> None:
-        """Commits the final values of frames ``start:start + len(rotvecs)`` and the temporal
-        terms of transitions ``temporal_start:temporal_start + len(temporal)``."""
+        """Commits the final values of frames ``start:stop`` (``stop = start + len(rotvecs)``)
+        and the temporal terms of the transitions between them."""
         f = self.file
         stop = start + rotvecs.shape[0]
         f["frames/rotvecs"][start:stop] = rotvecs
@@ -324,8 +324,21 @@ class ResultsStore:
         for name, values in losses.items():
             f[f"frames/losses/{name}"][start:stop] = values
         if len(temporal):
-            f["frames/temporal"][temporal_start : temporal_start + len(temporal)] = temporal
-        self._commit("frames/done", slice(start, stop))
+            f["frames/temporal"][start : stop - 1] = temporal
+        self._sync()
+        f["frames/done"][start:stop] = 1
+        if stop - 1 > start:
+            f["frames/temporal_done"][start : stop - 1] = 1
+        self._sync()
+
+    def temporal_done(self) -> np.ndarray:
+        """(T−1,) bool: transitions whose temporal term is committed."""
+        return self.file["frames/temporal_done"][:].astype(bool)
+
+    def write_temporal(self, t: int, value: float) -> None:
+        """Commits the temporal term of the transition ``t → t+1``."""
+        self.file["frames/temporal"][t] = value
+        self._commit("frames/temporal_done", t)
 
     def close(self) -> None:
         """Flushes and closes the file."""

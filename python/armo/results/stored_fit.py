@@ -255,30 +255,39 @@ def _run(
     # Which batches each batch's core depends on (their extended ranges overlap the core).
     needs = [[d for d, (_, _, s, e) in enumerate(batches) if s < ce and e > cs] for cs, ce, _, _ in batches]
 
-    def finalise(core: int) -> None:
-        cs, ce, _, _ = batches[core]
-        fitted = [store.read_batch(d) if d in needs[core] else None for d in range(len(batches))]
-        rotvecs, translations = _native.join_frames(batches, fitted, cs, ce, shape["bone_scales"], shape["scale"])
-        _write_final_frames(model, cameras, observations, keypoints, store, options, shape, cs, ce, rotvecs, translations, frame_terms)
-        done[cs:ce] = True
-
-    def finalise_ready() -> None:
-        for core, (cs, ce, _, _) in enumerate(batches):
-            if not done[cs:ce].all() and all(committed[d] for d in needs[core]):
-                finalise(core)
-                report("pose", int(done.sum()), n_frames)
-
-    finalise_ready()  # a run stopped between a batch's commit and its frames'
-    report("pose", int(done.sum()), n_frames)
-    pending = [b for b in range(len(batches)) if not committed[b]]
-    if not pending:
-        return
-
     from armo.results.batch_runners import DaskRunner, LocalRunner
 
     runner = DaskRunner(client, retries) if client is not None else LocalRunner(
         max_workers or options.n_threads or os.cpu_count() or 1, token
     )
+    weights = options._weights()
+    temporal_done = store.temporal_done()
+    # Futures in flight → ("batch", b) or ("frames", core).
+    in_flight: dict[Any, tuple[str, int]] = {}
+    finalising: set[int] = set()
+
+    def submit_final_frames(core: int) -> None:
+        # The final values of a core: joined here (cheap), posed and evaluated where the
+        # batches run, so that the writing process is never the bottleneck.
+        cs, ce, _, _ = batches[core]
+        fitted = [store.read_batch(d) if d in needs[core] else None for d in range(len(batches))]
+        rotvecs, translations = _native.join_frames(batches, fitted, cs, ce, shape["bone_scales"], shape["scale"])
+        args = (model, camera_arrays, keypoints[cs:ce], observations.clouds(range(cs, ce)), rotvecs, translations,
+                shape["bone_scales"], shape["scale"], weights)
+        in_flight[runner.submit_final_frames(core, args)] = ("frames", core)
+        finalising.add(core)
+
+    def finalise_ready() -> None:
+        for core, (cs, ce, _, _) in enumerate(batches):
+            if core not in finalising and not done[cs:ce].all() and all(committed[d] for d in needs[core]):
+                submit_final_frames(core)
+
+    def commit_temporal() -> None:
+        # Transitions between two final frames that no core's task covered (cores' boundaries).
+        for t in np.flatnonzero(done[:-1] & done[1:] & ~temporal_done):
+            rot, trans = store.read_frames(int(t), int(t) + 2)
+            store.write_temporal(int(t), _temporal(model, camera_arrays, keypoints[t : t + 2], rot, trans, shape, weights))
+            temporal_done[t] = True
 
     def batch_args(b: int) -> tuple:
         _, _, s, e = batches[b]
@@ -288,20 +297,33 @@ def _run(
         )
         return (model, camera_arrays, keypoints[s:e], observations.clouds(range(s, e)), warm, native_options, b, s)
 
-    in_flight: dict[Any, int] = {}
-    queue = list(pending)
+    queue = [b for b in range(len(batches)) if not committed[b]]
     try:
+        finalise_ready()  # a run stopped between a batch's commit and its frames'
+        commit_temporal()
+        report("pose", int(done.sum()), n_frames)
         while queue or in_flight:
             while queue and len(in_flight) < runner.capacity:
                 b = queue.pop(0)
-                in_flight[runner.submit(b, batch_args(b))] = b
+                in_flight[runner.submit(b, batch_args(b))] = ("batch", b)
             finished, _ = runner.wait(set(in_flight), timeout=0.2)
             for future in sorted(finished, key=lambda f: in_flight[f]):
-                b, out, seconds = runner.result(future, in_flight.pop(future))
-                params = out["params"]
-                store.write_batch(b, params["rotvecs"], params["translations"], out["history"], seconds)
-                committed[b] = True
-                finalise_ready()
+                kind, index = in_flight.pop(future)
+                if kind == "batch":
+                    b, out, seconds = runner.result(future, index)
+                    params = out["params"]
+                    store.write_batch(b, params["rotvecs"], params["translations"], out["history"], seconds)
+                    committed[b] = True
+                else:
+                    cs, ce, _, _ = batches[index]
+                    final = runner.result(future, index)
+                    store.write_frames(cs, final["rotvecs"], final["translations"], final["joints"], final["keypoints"],
+                                       {name: final["losses"][:, i] for i, name in enumerate(frame_terms)}, final["temporal"])
+                    done[cs:ce] = True
+                    temporal_done[cs : ce - 1] = True
+                    finalising.discard(index)
+                    commit_temporal()
+            finalise_ready()
             report("pose", int(done.sum()), n_frames, batches_done=int(committed.sum()), batches=len(batches),
                    **runner.status(set(in_flight)))
     except BaseException:
@@ -311,51 +333,10 @@ def _run(
         runner.close()
 
 
-def _write_final_frames(
-    model: "BodyModel",
-    cameras: "CameraGroup",
-    observations: Observations,
-    keypoints: np.ndarray,
-    store: ResultsStore,
-    options: "FitOptions",
-    shape: Mapping[str, Any],
-    cs: int,
-    ce: int,
-    rotvecs: np.ndarray,
-    translations: np.ndarray,
-    frame_terms: Sequence[str],
-) -> None:
-    """Poses frames ``cs:ce``, evaluates their exact per-frame losses (and the temporal terms
-    to final neighbours) and commits them."""
-    from armo.fitting import Objective
-    from armo.params import Params
+def _temporal(model: "BodyModel", camera_arrays: tuple, keypoints: np.ndarray, rotvecs: np.ndarray, translations: np.ndarray,
+              shape: Mapping[str, Any], weights: Mapping[str, float]) -> float:
+    """The unweighted temporal term of one transition, by the core's own code."""
+    objective = _native.Objective(model._native, camera_arrays, np.ascontiguousarray(keypoints), [np.zeros((0, 3))] * 2, dict(weights))
+    return float(objective.value_and_grad(shape["bone_scales"], rotvecs, translations, shape["scale"])[3][0])
 
-    done = store.frames_done()
-    first = cs - 1 if cs > 0 and done[cs - 1] else cs
-    last = ce + 1 if ce < len(done) and done[ce] else ce
-    rot, trans = [rotvecs], [translations]
-    if first < cs:
-        r, t = store.read_frames(first, cs)
-        rot.insert(0, r)
-        trans.insert(0, t)
-    if last > ce:
-        r, t = store.read_frames(ce, last)
-        rot.append(r)
-        trans.append(t)
-    params = Params(shape["bone_scales"], np.concatenate(rot), np.concatenate(trans), shape["scale"])
-    objective = Objective(
-        model, cameras, keypoints=keypoints[first:last], points=observations.clouds(range(first, last)), options=options
-    )
-    evaluation = objective.evaluate(params)
-    own = slice(cs - first, ce - first)
-    posed = model.pose(params.frames(cs - first, ce - first), vertices=False, n_threads=options.n_threads)
-    store.write_frames(
-        cs,
-        rotvecs,
-        translations,
-        posed.joints,
-        posed.keypoints,
-        {name: evaluation.frame_losses[name][own] for name in frame_terms},
-        first,
-        evaluation.temporal,
-    )
+
