@@ -133,7 +133,9 @@ def one_run(session: CachedSession, options: armo.FitOptions, path: Path, client
         if stage == "pose":
             pose_calls.append(time.perf_counter())
 
-    original = stored_fit._write_final_frames
+    # What the writing process still does per batch's frames: write and flag them (the posing
+    # and the exact losses run where the batches run).
+    original = stored_fit.ResultsStore.write_frames
 
     def timed_final(*args: Any, **kwargs: Any) -> Any:
         t = time.perf_counter()
@@ -142,7 +144,7 @@ def one_run(session: CachedSession, options: armo.FitOptions, path: Path, client
         finally:
             finalise_s[0] += time.perf_counter() - t
 
-    stored_fit._write_final_frames = timed_final
+    stored_fit.ResultsStore.write_frames = timed_final
     try:
         cpu = time.process_time()
         start = time.perf_counter()
@@ -151,7 +153,7 @@ def one_run(session: CachedSession, options: armo.FitOptions, path: Path, client
         wall = time.perf_counter() - start
         cpu = time.process_time() - cpu
     finally:
-        stored_fit._write_final_frames = original
+        stored_fit.ResultsStore.write_frames = original
     with h5py.File(path, "r") as f:
         shape_seconds = f["shape/seconds"][:].tolist()
         batch_seconds = f["pose/seconds"][:].tolist()

@@ -30,7 +30,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import os
 import platform
 import shutil
 import signal
@@ -47,6 +46,7 @@ import numpy as np
 
 import armo
 import armo.results
+import armo.results.batch_runners
 import armo.results.reader
 import armo.results.store
 import armo.results.stored_fit
@@ -154,6 +154,7 @@ class Timers:
 def patched(timers: Timers, observations: ArrayObservations) -> Iterator[None]:
     """Timers around the store run's parts, removed afterwards (no file is changed)."""
     sf, st, rd = armo.results.stored_fit, armo.results.store, armo.results.reader
+    runners = armo.results.batch_runners
     Store = st.ResultsStore
     saved: list[tuple[Any, str, Any]] = []
 
@@ -176,11 +177,9 @@ def patched(timers: Timers, observations: ArrayObservations) -> Iterator[None]:
     patch(Store, "read_batch", "read_batch (finalisation)")
     patch(Store, "read_frames", "read_frames (finalisation)")
     patch(Store, "frames_done", "frames_done reads")
-    patch(sf, "_write_final_frames", "finalise frames (objective + pose + write_frames)")
-    patch(armo.fitting.Objective, "__init__", "finalise: Objective built")
-    patch(armo.fitting.Objective, "evaluate", "finalise: exact objective + gradient")
-    patch(armo.BodyModel, "pose", "finalise: model.pose (joints, keypoints)")
-    patch(sf._native, "join_frames", "finalise: join_frames")
+    patch(runners, "final_frames", "final frames (objective + pose, on the batch workers)")
+    patch(sf, "_temporal", "temporal terms at batch boundaries")
+    patch(sf._native, "join_frames", "join_frames")
     patch(sf._native, "fit_shape", "shape stage (native, waits on a worker)")
     patch(rd, "load_results", "load_results (store read back)")
     try:
