@@ -8,7 +8,7 @@ batches to spread), times ``armo.results.fit_to_store`` into a fresh store for:
   baseline;
 - ``dask-N`` for each N of ``--workers`` (default 1 2 4): a
   ``distributed.LocalCluster(n_workers=N, threads_per_worker=1, processes=True,
-  dashboard_address=None)`` and ``client=`` its client. The cluster is started, and every worker
+  dashboard_address=":0")`` and ``client=`` its client. The cluster is started, and every worker
   has imported armo, before the clock starts; its start-up is reported apart.
 
 Configurations are interleaved over ``--repeats`` rounds (the order is reversed every other
@@ -75,7 +75,7 @@ def start_cluster(n_workers: int) -> tuple[Any, Any, float]:
 
     start = time.perf_counter()
     cluster = distributed.LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                                       dashboard_address=None, silence_logs=40)
+                                       dashboard_address=":0", silence_logs=40)
     client = distributed.Client(cluster)
     client.wait_for_workers(n_workers)
     client.run(lambda: __import__("armo.results.batch_runners").__name__)

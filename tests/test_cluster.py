@@ -38,7 +38,7 @@ def local_store(model, session, tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def client():
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
                                   silence_logs=50) as cluster, distributed.Client(cluster) as c:
         yield c
 
@@ -155,7 +155,7 @@ def test_a_scheduler_that_goes_away_stops_the_run_and_the_store_resumes(model, s
 
     path = tmp_path / "results.h5"
     slow = OPTIONS.replace(pose_iterations=(50, 400), relative_tolerance=0.0)
-    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=50)
+    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=50)
     c = distributed.Client(cluster)
 
     def stop_the_scheduler(stage: str, done: int, total: int, **info: int) -> None:
@@ -200,7 +200,7 @@ def test_a_batch_whose_workers_keep_dying_stops_the_run_naming_it(model, session
 
     slow = OPTIONS.replace(pose_iterations=(50, 400), relative_tolerance=0.0)
     with dask.config.set({"distributed.scheduler.allowed-failures": 0}), distributed.LocalCluster(
-        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=50
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=50
     ) as cluster, distributed.Client(cluster) as c:
         killed = []
 

@@ -236,3 +236,23 @@ def test_a_full_disk_fails_at_creation_or_not_at_all(saved_session, reference_st
     else:
         assert run.returncode == 0, run.stdout + run.stderr
         _assert_same_bits(store, reference_store)
+
+
+def test_a_store_can_be_read_while_a_fit_writes_it(saved_session, tmp_path) -> None:
+    store = tmp_path / "results.h5"
+    child = _run_child(saved_session, store, "slow")
+    assert child.stdout is not None
+    for line in child.stdout:
+        stage, done, _total = line.split()
+        if stage == "pose" and int(done) > 0:
+            break
+    try:
+        results = load_results(store)  # the writer holds the file open
+        final = np.flatnonzero(results.frames_done)
+        assert 0 < len(final) < results.n_frames
+        assert np.isfinite(results.joints(final)).all()
+        # Frames not yet final may be mid-write: only the flags say what can be used.
+        assert load_results(store).frames_done[final].all()
+    finally:
+        child.kill()
+        child.wait(timeout=60)

@@ -110,7 +110,7 @@ def connect(
             if workers < 1:
                 raise ClusterError(f"--workers must be at least 1, got {workers}")
             with distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                          dashboard_address=None, silence_logs=40) as local, distributed.Client(local) as client:
+                                          dashboard_address=":0", silence_logs=40) as local, distributed.Client(local) as client:
                 yield client
             return
         assert cluster is not None

@@ -29,7 +29,7 @@ def _reader(path: Path, group: str) -> Any:
     import h5py
 
     def read(name: str, positions: np.ndarray) -> np.ndarray:
-        with h5py.File(path, "r") as f:
+        with h5py.File(path, "r", locking=False) as f:
             dataset = f[f"{group}/{name}" if group else name]
             parts = [dataset[a:b] for a, b in _ranges(positions)]
             if not parts:
@@ -64,8 +64,8 @@ def _history(f: Any) -> tuple[Any, ...]:
 def load_results(path: Union[str, "os.PathLike[str]"]) -> Results:
     """Opens a results store; per-frame values are read when asked for, range by range.
 
-    A store of an unfinished run reads too: ``results.frames_done`` says which frames are final
-    (the others read as NaN).
+    A store of an unfinished run reads too, even while a fit writes it: ``results.frames_done``
+    says which frames are final (only those are to be used).
 
     Raises:
         FileNotFoundError: no file at ``path``.
@@ -80,7 +80,7 @@ def load_results(path: Union[str, "os.PathLike[str]"]) -> Results:
     if not path.exists():
         raise FileNotFoundError(f"no results store at {path}")
     try:
-        f = h5py.File(path, "r")
+        f = h5py.File(path, "r", locking=False)
     except OSError as error:
         raise ResultsStoreError(f"{path} is not a readable HDF5 file: {error}") from error
     with f:
