@@ -22,11 +22,10 @@ pub fn batches(n_frames: usize, batch_size: usize, overlap: usize) -> Vec<(usize
 
 /// Joins the batches' solutions: each frame from the batch that owns it, cross-faded linearly
 /// with the neighbour over the frames both fitted.
-pub(super) fn join_batches(ranges: &[(usize, usize, usize, usize)], fitted: &[Params], shape: &Params) -> Params {
+pub(super) fn join_batches(ranges: &[(usize, usize, usize, usize)], fitted: &[Params], shape: &Params) -> Result<Params> {
     let t_frames = ranges.last().map_or(0, |r| r.1);
     let fitted: Vec<Option<&Params>> = fitted.iter().map(Some).collect();
-    // Every batch is present, so no frame can lack one.
-    join_frames(ranges, &fitted, 0, t_frames, &shape.bone_scales, shape.scale).unwrap_or_else(|_| unreachable!())
+    join_frames(ranges, &fitted, 0, t_frames, &shape.bone_scales, shape.scale)
 }
 
 /// The joined parameters of frames `start..end` (see the module docs), from the batches whose
@@ -128,7 +127,7 @@ mod tests {
             translations: vec![Vector3::new(v, 0.0, 0.0); 20],
             scale: 1.0,
         };
-        let joined = join_batches(&ranges, &[mk(0.0), mk(1.0)], &mk(0.0));
+        let joined = join_batches(&ranges, &[mk(0.0), mk(1.0)], &mk(0.0)).expect("both batches given");
         let xs: Vec<f64> = joined.translations.iter().map(|t| t.x).collect();
         assert!(xs[..20].iter().all(|&x| x == 0.0) && xs[20..].iter().all(|&x| x == 1.0), "{xs:?}");
     }
@@ -143,7 +142,7 @@ mod tests {
             scale: 1.0,
         };
         let fitted = vec![mk(0.0, 24), mk(1.0, 24)];
-        let joined = join_batches(&ranges, &fitted, &mk(0.0, 0));
+        let joined = join_batches(&ranges, &fitted, &mk(0.0, 0)).expect("both batches given");
         let xs: Vec<f64> = joined.translations.iter().map(|t| t.x).collect();
         assert!(xs[..16].iter().all(|&x| x == 0.0) && xs[24..].iter().all(|&x| x == 1.0), "{xs:?}");
         assert!(xs[16..24].windows(2).all(|w| w[1] > w[0]), "{xs:?}");
@@ -162,7 +161,7 @@ mod tests {
                 scale: 1.0,
             })
             .collect();
-        let whole = join_batches(&ranges, &fitted, &fitted[0]);
+        let whole = join_batches(&ranges, &fitted, &fitted[0]).expect("every batch given");
         // Frames 22..38 lie in batch 1's core; batch 3 is not needed and not given.
         let some: Vec<Option<&Params>> = fitted.iter().enumerate().map(|(b, p)| (b < 3).then_some(p)).collect();
         let part = join_frames(&ranges, &some, 22, 38, &[1.0], 1.0).expect("batches 0-2 cover frames 22..38");

@@ -323,7 +323,7 @@ pub fn fit(
         history.extend(h);
         fitted.push(params);
     }
-    let params = join_batches(&batch_ranges, &fitted, &stage.shape);
+    let params = join_batches(&batch_ranges, &fitted, &stage.shape)?;
     let pose_seconds = clock.elapsed().as_secs_f64();
 
     // Exact per-frame terms at the result.
