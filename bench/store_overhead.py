@@ -195,7 +195,7 @@ def breakdown(session: CachedSession, options: armo.FitOptions, path: Path) -> d
     batch_ends: list[float] = []
     start = time.perf_counter()
 
-    def progress(stage: str, done: int, total: int) -> None:
+    def progress(stage: str, done: int, total: int, **info: int) -> None:
         if stage == "pose":
             batch_ends.append(time.perf_counter() - start)
 
