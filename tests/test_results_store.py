@@ -101,6 +101,16 @@ def _run_child(saved_session, store: Path, *extra: str) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
+def _wait_for_final_frames(child: subprocess.Popen) -> None:
+    """Returns once the child's pose stage has committed frames (it prints its progress)."""
+    assert child.stdout is not None
+    for line in child.stdout:
+        stage, done, _total = line.split()
+        if stage == "pose" and int(done) > 0:
+            return
+    raise AssertionError("the child ended before committing any frame")
+
+
 def test_runs_killed_at_random_moments_resume_to_the_same_bits(saved_session, reference_store, tmp_path) -> None:
     """Kill a real run many times (SIGKILL, SIGTERM, SIGINT at random moments), resume each
     time with the same command, and compare every stored value with the uninterrupted run."""
@@ -135,12 +145,7 @@ def test_runs_killed_at_random_moments_resume_to_the_same_bits(saved_session, re
 def test_sigint_stops_promptly_and_keeps_committed_batches(saved_session, tmp_path) -> None:
     store = tmp_path / "results.h5"
     child = _run_child(saved_session, store, "slow")
-    # Wait until the pose stage has committed frames (the child prints its progress), then interrupt.
-    assert child.stdout is not None
-    for line in child.stdout:
-        stage, done, _total = line.split()
-        if stage == "pose" and int(done) > 0:
-            break
+    _wait_for_final_frames(child)
     sent = time.perf_counter()
     child.send_signal(signal.SIGINT)
     code = child.wait(timeout=60)
@@ -241,11 +246,7 @@ def test_a_full_disk_fails_at_creation_or_not_at_all(saved_session, reference_st
 def test_a_store_can_be_read_while_a_fit_writes_it(saved_session, tmp_path) -> None:
     store = tmp_path / "results.h5"
     child = _run_child(saved_session, store, "slow")
-    assert child.stdout is not None
-    for line in child.stdout:
-        stage, done, _total = line.split()
-        if stage == "pose" and int(done) > 0:
-            break
+    _wait_for_final_frames(child)
     try:
         results = load_results(store)  # the writer holds the file open
         final = np.flatnonzero(results.frames_done)
