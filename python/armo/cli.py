@@ -99,8 +99,11 @@ def _export(args: argparse.Namespace) -> int:
     options: dict[str, object] = {}
     if args.frames:
         start, stop = _frame_range(args.frames) or (None, None)
-        keep = [i for i, f in enumerate(results.frame_indices) if (start is None or f >= start) and (stop is None or f < stop)]
-        options["frames"] = keep
+        import numpy as np
+
+        from armo.session import frames_between
+
+        options["frames"] = np.flatnonzero(frames_between(results.frame_indices, start, stop))
     if args.include_2d:
         options["include_2d"] = True
     written = export(results, args.output, args.format, **options)

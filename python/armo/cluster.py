@@ -9,7 +9,7 @@ the calling process, as in a local run (docs/cluster.md). Needs ``pip install "a
 from __future__ import annotations
 
 import contextlib
-import os
+import sys
 from pathlib import Path
 from typing import Any, Iterator, Optional
 
@@ -118,10 +118,6 @@ def connect(
             batch.scale(jobs=jobs)
             with distributed.Client(batch) as client:
                 print(f"armo-fit: {cluster} cluster, dashboard {batch.dashboard_link}; job script:\n{batch.job_script()}",
-                      file=__import__("sys").stderr)
+                      file=sys.stderr)
                 yield client
 
-
-def worker_count(client: Any) -> int:
-    """Threads of the cluster's workers (what runs batches at once)."""
-    return sum(client.nthreads().values()) if client is not None else (os.cpu_count() or 1)

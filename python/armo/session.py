@@ -47,7 +47,7 @@ if TYPE_CHECKING:
     from armo.results.results import Results
     from armo.results.stored_fit import FitProgress
 
-__all__ = ["Session", "SessionError", "SessionInputs"]
+__all__ = ["Session", "SessionError", "SessionInputs", "frames_between"]
 
 PathLike = Union[str, "os.PathLike[str]"]
 
@@ -71,6 +71,17 @@ def _sha256(path: Path) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
+
+
+def frames_between(frame_indices: np.ndarray, start: Optional[int], stop: Optional[int]) -> np.ndarray:
+    """(T,) bool: recording frame numbers ``start <= f < stop`` (None: unbounded), as ``--frames``."""
+    frame_indices = np.asarray(frame_indices)
+    keep = np.ones(len(frame_indices), dtype=bool)
+    if start is not None:
+        keep &= frame_indices >= start
+    if stop is not None:
+        keep &= frame_indices < stop
+    return keep
 
 
 class _Checker:
@@ -266,11 +277,7 @@ class Session:
         keypoints, frame_indices = data.keypoints, np.asarray(data.frame_indices, dtype=np.int64)
         if frames is not None:
             start, stop = frames
-            keep = np.ones(len(frame_indices), dtype=bool)
-            if start is not None:
-                keep &= frame_indices >= start
-            if stop is not None:
-                keep &= frame_indices < stop
+            keep = frames_between(frame_indices, start, stop)
             if not keep.any():
                 raise SessionError(
                     f"--frames {start}:{stop} holds none of the session's frames "

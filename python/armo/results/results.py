@@ -147,10 +147,11 @@ class Results:
         return self._keypoints_2d is not None
 
     # --------------------------------------------------------------------- per-frame reads
-    def _get(self, name: str, frames: Frames) -> np.ndarray:
+    def _get(self, name: str, frames: Frames, read: Optional[Reader] = None) -> np.ndarray:
+        # Readers take sorted, unique positions (HDF5 slices); the caller's order is restored here.
         positions = frame_positions(frames, self.n_frames)
         unique, inverse = np.unique(positions, return_inverse=True)
-        return np.asarray(self._read(name, unique))[inverse]
+        return np.asarray((read or self._read)(name, unique))[inverse]
 
     def params(self, frames: Frames = None) -> Params:
         """Fitted :class:`Params` of ``frames`` (shape shared)."""
@@ -180,9 +181,7 @@ class Results:
         """(T', C, K, 3) the 2D inputs (x px, y px, confidence), in the model's keypoint order."""
         if self._keypoints_2d is None:
             raise KeyError("these results do not hold the 2D keypoint inputs")
-        positions = frame_positions(frames, self.n_frames)
-        unique, inverse = np.unique(positions, return_inverse=True)
-        return np.asarray(self._keypoints_2d("keypoints_2d", unique))[inverse]
+        return self._get("keypoints_2d", frames, self._keypoints_2d)
 
     def vertices(self, frames: Frames = None) -> np.ndarray:
         """(T', N, 3) posed vertices of ``frames``, metres, world frame, computed on demand."""

@@ -53,7 +53,7 @@ class StoreLayout:
     """The sizes every dataset of a store is created with.
 
     Attributes:
-        n_frames: T. n_joints: J. n_keypoints: K. n_cameras: C.
+        n_frames: T. n_joints: J. n_keypoints: K.
         batches: (B, 4) pose batches (core_start, core_end, extended_start, extended_end).
         n_shape_frames: frames of the shape stage. shape_phases: rounds × 2.
         max_shape_iterations, max_pose_iterations: longest phase of each stage.
@@ -63,7 +63,6 @@ class StoreLayout:
     n_frames: int
     n_joints: int
     n_keypoints: int
-    n_cameras: int
     batches: tuple[tuple[int, int, int, int], ...]
     n_shape_frames: int
     shape_phases: int

@@ -79,14 +79,13 @@ class ArrayObservations:
 FitProgress = Callable[[str, int, int], None]
 
 
-def _layout(model: "BodyModel", n_cameras: int, n_frames: int, options: "FitOptions") -> StoreLayout:
+def _layout(model: "BodyModel", n_frames: int, options: "FitOptions") -> StoreLayout:
     from armo.fitting import FRAME_TERMS
 
     return StoreLayout(
         n_frames=n_frames,
         n_joints=model.n_joints,
         n_keypoints=model.n_keypoints,
-        n_cameras=n_cameras,
         batches=tuple(tuple(b) for b in _native.pose_batches(n_frames, options.batch_size, options.batch_overlap)),
         n_shape_frames=len(_native.shape_frame_subset(n_frames, options.shape_frames, options.seed)),
         shape_phases=2 * max(1, options.shape_rounds),
@@ -176,7 +175,7 @@ def fit_to_store(
         "frame_indices_sha256": hashlib.sha256(frame_indices.tobytes()).hexdigest(),
         **(inputs or {}),
     }
-    layout = _layout(model, len(cameras), n_frames, options)
+    layout = _layout(model, n_frames, options)
     if path.exists() and overwrite:
         path.unlink()
     if path.exists():
