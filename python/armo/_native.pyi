@@ -90,6 +90,9 @@ def rasterize(
     near_m: float = 1e-3,
     cull_back_faces: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+def nearest_on_mesh(
+    points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, *, n_threads: Optional[int] = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
 def knn(
     points: np.ndarray, queries: np.ndarray, k: int, *, n_threads: Optional[int] = None
 ) -> tuple[np.ndarray, np.ndarray]: ...

@@ -5,6 +5,9 @@ Commands:
   fit         fit a session (session.toml) into its results store; resumes an interrupted run
   pointcloud  turn depth recordings into a cloud file for a session
   export      export a results store (NWB, movement netCDF, CSV, animated glTF, OBJ)
+  report      the figures and an HTML page of a results store (losses, errors, PCA, warnings)
+  overlay     the fitted mesh drawn over a camera's video (MP4) or a grid of frames (PNG)
+  view        a results store in the Rerun 3D viewer
   calibrate   calibrate a rig from chessboard or ChArUco images or videos
   record      record connected RealSense D435s
 
@@ -111,6 +114,24 @@ def _export(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _view(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    import armo
+    from armo.session import frames_between
+    from armo.viewer import ViewOptions, view
+
+    results = armo.load_results(args.results)
+    frames = None
+    if args.frames:
+        start, stop = _frame_range(args.frames) or (None, None)
+        frames = np.flatnonzero(frames_between(results.frame_indices, start, stop))
+    options = ViewOptions(every=args.every, mesh=not args.no_mesh, cloud=not args.no_cloud)
+    sent = view(results, frames=frames, save=args.save, connect=args.connect, clouds=args.clouds, options=options)
+    print(f"sent {sent} frames to {'the recording ' + args.save if args.save else 'the viewer'}")
+    return EXIT_OK
+
+
 def _demo(args: argparse.Namespace) -> int:
     from armo.demo import run_demo
 
@@ -206,6 +227,20 @@ def _parser() -> argparse.ArgumentParser:
     exp.add_argument("--frames", metavar="START:STOP", help="only recording frames START <= f < STOP")
     exp.add_argument("--include-2d", action="store_true", help="NWB: also the 2D keypoint inputs per camera")
     exp.set_defaults(run=_export)
+
+    view = sub.add_parser("view", help="show a results store in the Rerun 3D viewer (pip install \"armo[viewer]\")",
+                          description="Streams the posed meshes, joints, keypoints, triangulated detections, point clouds "
+                                      "and cameras of a results store into the Rerun viewer, on the recording's frame and "
+                                      "time timelines, to scrub through in 3D.")
+    view.add_argument("results", help="the results store (.h5)")
+    view.add_argument("--frames", metavar="START:STOP", help="only recording frames START <= f < STOP")
+    view.add_argument("--every", type=int, default=1, help="send every n-th frame (default: %(default)s)")
+    view.add_argument("--save", metavar="FILE.rrd", help="write a Rerun recording instead of opening the viewer")
+    view.add_argument("--connect", metavar="URL", help="send to a running viewer (rerun+http://host:9876/proxy)")
+    view.add_argument("--clouds", metavar="CLOUDS.h5", help="the cloud file (default: the session's, if it names one)")
+    view.add_argument("--no-mesh", action="store_true", help="joints and keypoints only")
+    view.add_argument("--no-cloud", action="store_true", help="leave the point clouds out")
+    view.set_defaults(run=_view)
 
     rec = sub.add_parser("record", help="record connected RealSense D435s (IR 1, IR 2, depth; one file per serial)")
     rec.add_argument("--output", default="recordings", help="folder for the recordings (default: %(default)s)")

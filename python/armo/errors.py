@@ -13,6 +13,7 @@ __all__ = [
     "CalibrationFileError",
     "CalibrationFileNotFoundError",
     "CalibrationError",
+    "MissingDependencyError",
     "KeypointFileError",
     "KeypointFileNotFoundError",
     "KeypointMapError",
@@ -60,6 +61,10 @@ class CalibrationFileNotFoundError(CalibrationFileError, FileNotFoundError):
 
 class CalibrationError(ArmoError):
     """Calibrating a rig failed: too few board detections, cameras that share no view."""
+
+
+class MissingDependencyError(ArmoError, ImportError):
+    """An optional package a feature needs is not installed (the message says how to install it)."""
 
 
 class CancelledError(ArmoError):

@@ -8,6 +8,7 @@ mod fit_steps;
 mod fitting;
 mod model;
 mod point_cloud;
+mod point_mesh;
 mod rasterizer;
 mod threads;
 
@@ -29,6 +30,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(fit_steps::pose_warm_start, m)?)?;
     m.add_function(wrap_pyfunction!(fit_steps::join_frames, m)?)?;
     m.add_function(wrap_pyfunction!(rasterizer::rasterize, m)?)?;
+    m.add_function(wrap_pyfunction!(point_mesh::nearest_on_mesh, m)?)?;
     m.add_function(wrap_pyfunction!(point_cloud::knn, m)?)?;
     m.add_function(wrap_pyfunction!(point_cloud::mean_neighbour_distances, m)?)?;
     m.add_function(wrap_pyfunction!(point_cloud::statistical_outlier_inliers, m)?)?;

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Iterator, Optional, Union
 
 import numpy as np
 
+from armo import errors
 from armo.errors import ArmoError
 from armo import optional
 
@@ -33,7 +34,7 @@ class ExportWriteError(ExportError, OSError):
     """The output path cannot be written (the message names the path)."""
 
 
-class MissingDependencyError(ExportError, ImportError):
+class MissingDependencyError(ExportError, errors.MissingDependencyError):
     """An optional package an exporter needs is not installed (the message says how to install it)."""
 
 
