@@ -251,6 +251,11 @@ class CameraGroup(Sequence[Camera]):
         self._names = tuple(names)
         self._metadata = MappingProxyType(dict(metadata or {}))
 
+    def __reduce__(self) -> tuple[Any, ...]:
+        # The read-only metadata view does not pickle; the group is rebuilt from its parts, so it
+        # goes to worker processes like every other input.
+        return (_rebuild_camera_group, (self._cameras, dict(self._metadata)))
+
     @property
     def metadata(self) -> Mapping[str, Any]:
         """What the source of the group recorded (read-only), e.g. ``source_unit`` and ``source_path``
@@ -412,3 +417,8 @@ class CameraGroup(Sequence[Camera]):
         numbered = sorted((int(m.group(1)), k) for k in keys if (m := _CAM_KEY.match(k)))
         ordered = [k for _, k in numbered] + [k for k in keys if not _CAM_KEY.match(k)]
         return cls([Camera.from_dict(tables[k], default_name=k) for k in ordered])
+
+
+def _rebuild_camera_group(cameras: tuple[Camera, ...], metadata: dict[str, Any]) -> CameraGroup:
+    """Unpickles a :class:`CameraGroup` (see ``CameraGroup.__reduce__``)."""
+    return CameraGroup(cameras, metadata=metadata)

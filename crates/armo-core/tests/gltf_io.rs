@@ -228,6 +228,90 @@ fn external_bin_buffer_with_percent_encoded_name_is_read_from_the_models_folder(
     assert_contains(&msg, &["external file", "no folder"]);
 }
 
+/// Writes `doc` with buffer 0 pointing at `uri` into a fresh folder holding `simple.bin` (buffer
+/// 0's bytes); returns the read result and the folder.
+fn load_with_buffer_uri(name: &str, uri: &str) -> (armo_core::Result<BodyModel>, PathBuf) {
+    let mut doc = simple_skin_json();
+    let dir = temp_dir(name);
+    std::fs::write(dir.join("simple.bin"), buffer_bytes(&doc, 0)).expect("write bin");
+    doc["buffers"][0]["uri"] = json!(uri);
+    let path = dir.join("simple.gltf");
+    std::fs::write(&path, to_bytes(&doc)).expect("write gltf");
+    (read_model(&path), dir)
+}
+
+fn expect_model_file_error(result: armo_core::Result<BodyModel>, parts: &[&str]) {
+    match expect_err(result) {
+        ArmoError::ModelFile { message, .. } => assert_contains(&message, parts),
+        other => panic!("expected ArmoError::ModelFile, got {other:?}"),
+    }
+}
+
+#[test]
+fn buffer_uris_outside_the_models_folder_are_refused() {
+    require_simple_skin!();
+    let (ok, dir) = load_with_buffer_uri("confined-ok", "simple.bin");
+    assert!(ok.is_ok(), "{ok:?}");
+    let outside = dir.parent().expect("temp dir has a parent").join(format!("armo-outside-{}.bin", std::process::id()));
+    std::fs::copy(dir.join("simple.bin"), &outside).expect("copy");
+    let absolute = outside.display().to_string();
+    for uri in [absolute.as_str(), "../simple.bin", "sub/../../simple.bin", "file:///dev/zero", "/dev/zero"] {
+        let (result, _) = load_with_buffer_uri("confined-bad", uri);
+        expect_model_file_error(result, &["buffer 0", "inside the model's folder"]);
+    }
+    let _ = std::fs::remove_file(outside);
+}
+
+#[cfg(unix)]
+#[test]
+fn buffer_links_leaving_the_folder_and_special_files_are_refused() {
+    require_simple_skin!();
+    let dir = temp_dir("links");
+    std::os::unix::fs::symlink("/dev/zero", dir.join("zero.bin")).ok();
+    let (result, _) = load_with_buffer_uri("links", "zero.bin");
+    expect_model_file_error(result, &["buffer 0", "outside the model's folder"]);
+    // a FIFO inside the folder: refused before opening (opening would block forever)
+    let fifo = dir.join("fifo.bin");
+    let made = std::process::Command::new("mkfifo").arg(&fifo).status().map(|s| s.success()).unwrap_or(false);
+    if made {
+        let (result, _) = load_with_buffer_uri("links", "fifo.bin");
+        expect_model_file_error(result, &["buffer 0", "not a regular file"]);
+    }
+}
+
+#[test]
+fn a_buffer_file_shorter_than_its_byte_length_is_refused_and_only_byte_length_is_read() {
+    require_simple_skin!();
+    let mut doc = simple_skin_json();
+    let dir = temp_dir("lengths");
+    let mut bytes = buffer_bytes(&doc, 0);
+    let declared = bytes.len();
+    bytes.extend_from_slice(&[0u8; 1000]); // trailing bytes beyond byteLength are ignored
+    std::fs::write(dir.join("long.bin"), &bytes).expect("write bin");
+    doc["buffers"][0]["uri"] = json!("long.bin");
+    let path = dir.join("long.gltf");
+    std::fs::write(&path, to_bytes(&doc)).expect("write gltf");
+    assert!(read_model(&path).is_ok());
+    doc["buffers"][0]["byteLength"] = json!(declared + 5000);
+    std::fs::write(&path, to_bytes(&doc)).expect("write gltf");
+    expect_model_file_error(read_model(&path), &["declares byteLength", "holds only"]);
+    doc["buffers"][0]["byteLength"] = json!(1u64 << 40);
+    std::fs::write(&path, to_bytes(&doc)).expect("write gltf");
+    expect_model_file_error(read_model(&path), &["byteLength"]);
+}
+
+#[test]
+fn a_position_accessor_the_file_lacks_is_an_error_not_a_panic() {
+    let doc = json!({
+        "asset": {"version": "2.0"},
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 0}}]}],
+        "nodes": [{"mesh": 0, "skin": 0}, {"name": "root"}],
+        "skins": [{"joints": [1]}],
+    });
+    let message = model_file_message(load(&doc));
+    assert_contains(&message, &["meshes[0].primitives[0].attributes.POSITION", "0 accessors"]);
+}
+
 // ---------------------------------------------------------------------------------------
 // Broken files
 

@@ -74,23 +74,25 @@ pub fn project_points<'py>(
     points: PyReadonlyArrayDyn<'py, f64>,
     n_threads: Option<i64>,
 ) -> PyResult<Bound<'py, PyAny>> {
-    let cameras = cameras.cameras()?;
-    let (shape, values) = flat("points", &points, &[None, Some(3)])?;
-    let points = vectors(&values);
-    let n_points = shape[0];
-    let pixels = py.detach(|| {
-        run_with_threads(n_threads, || {
-            cameras
-                .par_iter()
-                .flat_map_iter(|camera| {
-                    points.iter().flat_map(move |p: &Vector3<f64>| {
-                        camera.project(p).map_or([f64::NAN; 2], |q| [q.x, q.y])
+    crate::guard::guarded(|| {
+        let cameras = cameras.cameras()?;
+        let (shape, values) = flat("points", &points, &[None, Some(3)])?;
+        let points = vectors(&values);
+        let n_points = shape[0];
+        let pixels = py.detach(|| {
+            run_with_threads(n_threads, || {
+                cameras
+                    .par_iter()
+                    .flat_map_iter(|camera| {
+                        points.iter().flat_map(move |p: &Vector3<f64>| {
+                            camera.project(p).map_or([f64::NAN; 2], |q| [q.x, q.y])
+                        })
                     })
-                })
-                .collect::<Vec<f64>>()
-        })
-    })?;
-    to_numpy(py, pixels, &[cameras.len(), n_points, 2])
+                    .collect::<Vec<f64>>()
+            })
+        })?;
+        to_numpy(py, pixels, &[cameras.len(), n_points, 2])
+    })
 }
 
 /// Triangulates observations `(T, C, K, 3)` (pixel x, pixel y, confidence; NaN or confidence
@@ -106,18 +108,20 @@ pub fn triangulate<'py>(
     threshold_px: f64,
     n_threads: Option<i64>,
 ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>, Bound<'py, PyAny>)> {
-    let cameras = cameras.cameras()?;
-    let c = cameras.len();
-    let (shape, values) = flat("observations", &observations, &[None, Some(c), None, Some(3)])?;
-    let (t, k) = (shape[0], shape[2]);
-    let options = TriangulationOptions { threshold_px, ..Default::default() };
-    let result = py
-        .detach(|| run_with_threads(n_threads, || triangulate_frames(&cameras, &values, t, k, &options)))?
-        .into_py_result()?;
-    let inliers = PyArray1::from_vec(py, result.inliers).reshape(vec![t, c, k])?.into_any();
-    Ok((
-        to_numpy(py, result.points, &[t, k, 3])?,
-        to_numpy(py, result.reprojection_errors_px, &[t, c, k])?,
-        inliers,
-    ))
+    crate::guard::guarded(|| {
+        let cameras = cameras.cameras()?;
+        let c = cameras.len();
+        let (shape, values) = flat("observations", &observations, &[None, Some(c), None, Some(3)])?;
+        let (t, k) = (shape[0], shape[2]);
+        let options = TriangulationOptions { threshold_px, ..Default::default() };
+        let result = py
+            .detach(|| run_with_threads(n_threads, || triangulate_frames(&cameras, &values, t, k, &options)))?
+            .into_py_result()?;
+        let inliers = PyArray1::from_vec(py, result.inliers).reshape(vec![t, c, k])?.into_any();
+        Ok((
+            to_numpy(py, result.points, &[t, k, 3])?,
+            to_numpy(py, result.reprojection_errors_px, &[t, c, k])?,
+            inliers,
+        ))
+    })
 }

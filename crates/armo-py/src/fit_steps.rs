@@ -53,10 +53,12 @@ pub fn shape_frame_subset(n_frames: usize, count: usize, seed: u64) -> Vec<usize
 /// The pose batches `(core_start, core_end, extended_start, extended_end)` of a session.
 #[pyfunction]
 pub fn pose_batches(n_frames: usize, batch_size: usize, overlap: usize) -> PyResult<Vec<(usize, usize, usize, usize)>> {
-    if batch_size == 0 {
-        return Err(to_py_err(ArmoError::Value("batch_size must be at least 1".into())));
-    }
-    Ok(fit::batches(n_frames, batch_size, overlap))
+    crate::guard::guarded(|| {
+        if batch_size == 0 {
+            return Err(to_py_err(ArmoError::Value("batch_size must be at least 1".into())));
+        }
+        Ok(fit::batches(n_frames, batch_size, overlap))
+    })
 }
 
 fn shape_stage_dict<'py>(py: Python<'py>, stage: &ShapeStage) -> PyResult<Bound<'py, PyDict>> {
@@ -83,14 +85,16 @@ pub fn fit_shape<'py>(
     options: &Bound<'py, PyDict>,
     cancel: Option<Py<CancelToken>>,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let cameras = cameras.cameras()?;
-    let m = model.inner.clone();
-    let (shape, kp) = flat("keypoints", &keypoints, &[None, Some(cameras.len()), Some(m.n_keypoints()), Some(3)])?;
-    let clouds = clouds_from(shape_points)?;
-    let (options, n_threads) = fit_options_from(options)?;
-    let flag = flag_of(&cancel);
-    let stage = py.detach(|| run_with_threads(n_threads, || fit::fit_shape(&m, &cameras, &kp, shape[0], &clouds, &options, &flag)))?;
-    shape_stage_dict(py, &stage.into_py_result()?)
+    crate::guard::guarded(|| {
+        let cameras = cameras.cameras()?;
+        let m = model.inner.clone();
+        let (shape, kp) = flat("keypoints", &keypoints, &[None, Some(cameras.len()), Some(m.n_keypoints()), Some(3)])?;
+        let clouds = clouds_from(shape_points)?;
+        let (options, n_threads) = fit_options_from(options)?;
+        let flag = flag_of(&cancel);
+        let stage = py.detach(|| run_with_threads(n_threads, || fit::fit_shape(&m, &cameras, &kp, shape[0], &clouds, &options, &flag)))?;
+        shape_stage_dict(py, &stage.into_py_result()?)
+    })
 }
 
 /// One pose batch from its warm start (`pose_warm_start`). `keypoints` (T', C, K, 3) and
@@ -110,21 +114,23 @@ pub fn fit_pose_batch<'py>(
     first_frame: usize,
     cancel: Option<Py<CancelToken>>,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let cameras = cameras.cameras()?;
-    let m = model.inner.clone();
-    let (_, kp) = flat("keypoints", &keypoints, &[None, Some(cameras.len()), Some(m.n_keypoints()), Some(3)])?;
-    let clouds = clouds_from(points)?;
-    let start = params_from_dict(&m, warm_start)?;
-    let (options, n_threads) = fit_options_from(options)?;
-    let flag = flag_of(&cancel);
-    let result = py.detach(|| {
-        run_with_threads(n_threads, || fit::fit_pose_batch(&m, &cameras, &kp, &clouds, start, &options, batch, first_frame, &flag))
-    })?;
-    let (params, history) = result.into_py_result()?;
-    let d = PyDict::new(py);
-    d.set_item("params", params_dict(py, &params)?)?;
-    d.set_item("history", history_list(py, &history)?)?;
-    Ok(d)
+    crate::guard::guarded(|| {
+        let cameras = cameras.cameras()?;
+        let m = model.inner.clone();
+        let (_, kp) = flat("keypoints", &keypoints, &[None, Some(cameras.len()), Some(m.n_keypoints()), Some(3)])?;
+        let clouds = clouds_from(points)?;
+        let start = params_from_dict(&m, warm_start)?;
+        let (options, n_threads) = fit_options_from(options)?;
+        let flag = flag_of(&cancel);
+        let result = py.detach(|| {
+            run_with_threads(n_threads, || fit::fit_pose_batch(&m, &cameras, &kp, &clouds, start, &options, batch, first_frame, &flag))
+        })?;
+        let (params, history) = result.into_py_result()?;
+        let d = PyDict::new(py);
+        d.set_item("params", params_dict(py, &params)?)?;
+        d.set_item("history", history_list(py, &history)?)?;
+        Ok(d)
+    })
 }
 
 fn params_from_dict(model: &armo_core::BodyModel, d: &Bound<'_, PyDict>) -> PyResult<Params> {
@@ -149,12 +155,14 @@ pub fn pose_warm_start<'py>(
     initial_root_rotvecs: PyReadonlyArrayDyn<'py, f64>,
     initial_translations: PyReadonlyArrayDyn<'py, f64>,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let (_, alpha) = flat("bone_scales", &bone_scales, &[None])?;
-    let (_, mean) = flat("mean_pose", &mean_pose, &[Some(alpha.len()), Some(3)])?;
-    let (shape, roots) = flat("initial_root_rotvecs", &initial_root_rotvecs, &[None, Some(3)])?;
-    let (_, gammas) = flat("initial_translations", &initial_translations, &[Some(shape[0]), Some(3)])?;
-    let start = fit::pose_warm_start(&alpha, scale, &vectors(&mean), &vectors(&roots), &vectors(&gammas));
-    params_dict(py, &start)
+    crate::guard::guarded(|| {
+        let (_, alpha) = flat("bone_scales", &bone_scales, &[None])?;
+        let (_, mean) = flat("mean_pose", &mean_pose, &[Some(alpha.len()), Some(3)])?;
+        let (shape, roots) = flat("initial_root_rotvecs", &initial_root_rotvecs, &[None, Some(3)])?;
+        let (_, gammas) = flat("initial_translations", &initial_translations, &[Some(shape[0]), Some(3)])?;
+        let start = fit::pose_warm_start(&alpha, scale, &vectors(&mean), &vectors(&roots), &vectors(&gammas));
+        params_dict(py, &start)
+    })
 }
 
 /// Joined `(rotvecs (T', J, 3), translations (T', 3))` of frames `start..end` from the batches'
@@ -170,29 +178,31 @@ pub fn join_frames<'py>(
     bone_scales: PyReadonlyArrayDyn<'py, f64>,
     scale: f64,
 ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
-    let (_, alpha) = flat("bone_scales", &bone_scales, &[None])?;
-    let j = alpha.len();
-    let mut solutions = Vec::with_capacity(fitted.len());
-    for (b, entry) in fitted.iter().enumerate() {
-        solutions.push(match entry {
-            None => None,
-            Some((rotvecs, translations)) => {
-                let (shape, theta) = flat(&format!("fitted[{b}] rotvecs"), rotvecs, &[None, Some(j), Some(3)])?;
-                let (_, gamma) = flat(&format!("fitted[{b}] translations"), translations, &[Some(shape[0]), Some(3)])?;
-                Some(Params {
-                    bone_scales: alpha.clone(),
-                    rotvecs: theta.chunks_exact(j * 3).map(vectors).collect(),
-                    translations: vectors(&gamma),
-                    scale,
-                })
-            }
-        });
-    }
-    let refs: Vec<Option<&Params>> = solutions.iter().map(Option::as_ref).collect();
-    let joined = fit::join_frames(&ranges, &refs, start, end, &alpha, scale).into_py_result()?;
-    let t = joined.n_frames();
-    Ok((
-        to_numpy(py, joined.rotvecs.iter().flat_map(|f| flatten(f)).collect(), &[t, j, 3])?,
-        to_numpy(py, flatten(&joined.translations), &[t, 3])?,
-    ))
+    crate::guard::guarded(|| {
+        let (_, alpha) = flat("bone_scales", &bone_scales, &[None])?;
+        let j = alpha.len();
+        let mut solutions = Vec::with_capacity(fitted.len());
+        for (b, entry) in fitted.iter().enumerate() {
+            solutions.push(match entry {
+                None => None,
+                Some((rotvecs, translations)) => {
+                    let (shape, theta) = flat(&format!("fitted[{b}] rotvecs"), rotvecs, &[None, Some(j), Some(3)])?;
+                    let (_, gamma) = flat(&format!("fitted[{b}] translations"), translations, &[Some(shape[0]), Some(3)])?;
+                    Some(Params {
+                        bone_scales: alpha.clone(),
+                        rotvecs: theta.chunks_exact(j * 3).map(vectors).collect(),
+                        translations: vectors(&gamma),
+                        scale,
+                    })
+                }
+            });
+        }
+        let refs: Vec<Option<&Params>> = solutions.iter().map(Option::as_ref).collect();
+        let joined = fit::join_frames(&ranges, &refs, start, end, &alpha, scale).into_py_result()?;
+        let t = joined.n_frames();
+        Ok((
+            to_numpy(py, joined.rotvecs.iter().flat_map(|f| flatten(f)).collect(), &[t, j, 3])?,
+            to_numpy(py, flatten(&joined.translations), &[t, 3])?,
+        ))
+    })
 }

@@ -19,6 +19,7 @@ use armo_core::triangulation::TriangulationOptions;
 use armo_core::{ArmoError, BodyModel, Params};
 use nalgebra::Vector3;
 use numpy::PyReadonlyArrayDyn;
+use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 use std::collections::HashSet;
@@ -203,16 +204,18 @@ impl Objective {
         weights: &Bound<'_, PyDict>,
         n_threads: Option<i64>,
     ) -> PyResult<Self> {
-        let cameras = cameras.cameras()?;
-        let (keypoints, points) = session_from(&model.inner, &cameras, &keypoints, points)?;
-        let mut f = Fields::new(weights);
-        let weights = weights_from(&mut f)?;
-        f.finish()?;
-        let n_frames = points.len();
-        let cache = Mutex::new((0..n_frames).map(|_| NearestTriangles::default()).collect());
-        let this = Self { model: model.inner.clone(), cameras, keypoints, points, weights, n_threads, cache };
-        this.objective()?; // validates once, here
-        Ok(this)
+        crate::guard::guarded(|| {
+            let cameras = cameras.cameras()?;
+            let (keypoints, points) = session_from(&model.inner, &cameras, &keypoints, points)?;
+            let mut f = Fields::new(weights);
+            let weights = weights_from(&mut f)?;
+            f.finish()?;
+            let n_frames = points.len();
+            let cache = Mutex::new((0..n_frames).map(|_| NearestTriangles::default()).collect());
+            let this = Self { model: model.inner.clone(), cameras, keypoints, points, weights, n_threads, cache };
+            this.objective()?; // validates once, here
+            Ok(this)
+        })
     }
 
     /// `(value, d_bone_scales (J,), d_rotvecs (T,J,3), d_translations (T,3), d_scale,
@@ -227,21 +230,30 @@ impl Objective {
         translations: PyReadonlyArrayDyn<'py, f64>,
         scale: f64,
     ) -> PyResult<(f64, Bound<'py, PyDict>, Bound<'py, PyAny>, Bound<'py, PyAny>, f64)> {
-        let params = crate::model::params_from_arrays(&self.model, &bone_scales, &rotvecs, &translations, scale)?;
-        let objective = self.objective()?;
-        let mut guard = self.cache.lock().map_err(|_| to_py_err(ArmoError::Value("the objective's cache is poisoned".into())))?;
-        let mut cache = std::mem::take(&mut *guard);
-        let result = py.detach(|| run_with_threads(self.n_threads, || objective.evaluate_cached(&params, &mut cache, true)));
-        *guard = cache;
-        let e = result?.into_py_result()?;
-        let t = e.temporal.len();
-        Ok((
-            e.value,
-            params_dict(py, &e.gradient)?,
-            frame_terms_array(py, &e.frame_terms)?,
-            to_numpy(py, e.temporal, &[t])?,
-            e.bone_scale_bounds,
-        ))
+        crate::guard::guarded(|| {
+            let params = crate::model::params_from_arrays(&self.model, &bone_scales, &rotvecs, &translations, scale)?;
+            let objective = self.objective()?;
+            // The cache lock is taken without the GIL: a thread waiting for it must not hold the
+            // GIL that the thread holding it needs to return (two threads sharing one Objective
+            // take turns instead of deadlocking).
+            let result = py.detach(|| {
+                let mut cache = self
+                    .cache
+                    .lock()
+                    .map_err(|_| PyValueError::new_err("the objective's cache is poisoned (an earlier call failed inside it)"))?;
+                let cache: &mut Vec<NearestTriangles> = &mut cache;
+                run_with_threads(self.n_threads, || objective.evaluate_cached(&params, cache, true))
+            });
+            let e = result?.into_py_result()?;
+            let t = e.temporal.len();
+            Ok((
+                e.value,
+                params_dict(py, &e.gradient)?,
+                frame_terms_array(py, &e.frame_terms)?,
+                to_numpy(py, e.temporal, &[t])?,
+                e.bone_scale_bounds,
+            ))
+        })
     }
 }
 
@@ -272,51 +284,53 @@ pub fn fit<'py>(
     options: &Bound<'py, PyDict>,
     progress: Option<Py<PyAny>>,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let cameras = cameras.cameras()?;
-    let m = model.inner.clone();
-    let (keypoints, points) = session_from(&m, &cameras, &keypoints, points)?;
-    let (options, n_threads) = fit_options_from(options)?;
-    // An exception in the callback (or Ctrl-C, seen when it runs) cancels the fit and is
-    // raised once the fit has stopped.
-    let callback_error: Mutex<Option<PyErr>> = Mutex::new(None);
-    let report = |event: Progress| -> bool {
-        Python::attach(|py| {
-            let (kind, frames) = match event {
-                Progress::ShapeDone => ("shape", 0),
-                Progress::BatchDone { frames } => ("batch", frames),
-            };
-            let outcome = py.check_signals().and_then(|()| match &progress {
-                Some(callback) => callback.call1(py, (kind, frames)).map(drop),
-                None => Ok(()),
-            });
-            match outcome {
-                Ok(()) => true,
-                Err(e) => {
-                    if let Ok(mut slot) = callback_error.lock() {
-                        slot.get_or_insert(e);
+    crate::guard::guarded(|| {
+        let cameras = cameras.cameras()?;
+        let m = model.inner.clone();
+        let (keypoints, points) = session_from(&m, &cameras, &keypoints, points)?;
+        let (options, n_threads) = fit_options_from(options)?;
+        // An exception in the callback (or Ctrl-C, seen when it runs) cancels the fit and is
+        // raised once the fit has stopped.
+        let callback_error: Mutex<Option<PyErr>> = Mutex::new(None);
+        let report = |event: Progress| -> bool {
+            Python::attach(|py| {
+                let (kind, frames) = match event {
+                    Progress::ShapeDone => ("shape", 0),
+                    Progress::BatchDone { frames } => ("batch", frames),
+                };
+                let outcome = py.check_signals().and_then(|()| match &progress {
+                    Some(callback) => callback.call1(py, (kind, frames)).map(drop),
+                    None => Ok(()),
+                });
+                match outcome {
+                    Ok(()) => true,
+                    Err(e) => {
+                        if let Ok(mut slot) = callback_error.lock() {
+                            slot.get_or_insert(e);
+                        }
+                        false
                     }
-                    false
                 }
-            }
-        })
-    };
-    let result = py.detach(|| {
-        run_with_threads(n_threads, || {
-            core_fit(&m, &cameras, &Session { keypoints_px: &keypoints, points: &points }, &options, &report)
-        })
-    })?;
-    if let Some(e) = callback_error.lock().ok().and_then(|mut slot| slot.take()) {
-        return Err(e);
-    }
-    let result = result.into_py_result()?;
-    let d = PyDict::new(py);
-    d.set_item("params", params_dict(py, &result.params)?)?;
-    d.set_item("initial", params_dict(py, &result.initial)?)?;
-    d.set_item("shape_frames", result.shape_frames.clone())?;
-    d.set_item("frame_terms", frame_terms_array(py, &result.frame_terms)?)?;
-    let t = result.temporal.len();
-    d.set_item("temporal", to_numpy(py, result.temporal, &[t])?)?;
-    d.set_item("history", history_list(py, &result.history)?)?;
-    d.set_item("stage_seconds", result.stage_seconds.to_vec())?;
-    Ok(d)
+            })
+        };
+        let result = py.detach(|| {
+            run_with_threads(n_threads, || {
+                core_fit(&m, &cameras, &Session { keypoints_px: &keypoints, points: &points }, &options, &report)
+            })
+        })?;
+        if let Some(e) = callback_error.lock().ok().and_then(|mut slot| slot.take()) {
+            return Err(e);
+        }
+        let result = result.into_py_result()?;
+        let d = PyDict::new(py);
+        d.set_item("params", params_dict(py, &result.params)?)?;
+        d.set_item("initial", params_dict(py, &result.initial)?)?;
+        d.set_item("shape_frames", result.shape_frames.clone())?;
+        d.set_item("frame_terms", frame_terms_array(py, &result.frame_terms)?)?;
+        let t = result.temporal.len();
+        d.set_item("temporal", to_numpy(py, result.temporal, &[t])?)?;
+        d.set_item("history", history_list(py, &result.history)?)?;
+        d.set_item("stage_seconds", result.stage_seconds.to_vec())?;
+        Ok(d)
+    })
 }

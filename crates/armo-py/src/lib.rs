@@ -6,6 +6,7 @@ mod camera;
 mod error;
 mod fit_steps;
 mod fitting;
+mod guard;
 mod model;
 mod point_cloud;
 mod point_mesh;
@@ -31,6 +32,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(fit_steps::join_frames, m)?)?;
     m.add_function(wrap_pyfunction!(rasterizer::rasterize, m)?)?;
     m.add_function(wrap_pyfunction!(point_mesh::nearest_on_mesh, m)?)?;
+    m.add_function(wrap_pyfunction!(guard::_panic_inside_guard, m)?)?;
     m.add_function(wrap_pyfunction!(point_cloud::knn, m)?)?;
     m.add_function(wrap_pyfunction!(point_cloud::mean_neighbour_distances, m)?)?;
     m.add_function(wrap_pyfunction!(point_cloud::statistical_outlier_inliers, m)?)?;

@@ -24,14 +24,16 @@ pub fn knn<'py>(
     k: usize,
     n_threads: Option<i64>,
 ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
-    let (_, points) = flat("points", &points, &[None, Some(3)])?;
-    let (_, queries) = flat("queries", &queries, &[None, Some(3)])?;
-    let result = py
-        .detach(|| run_with_threads(n_threads, || core::KdTree::new(&points).and_then(|t| t.knn(&queries, k))))?
-        .into_py_result()?;
-    let q = queries.len() / 3;
-    let distances: Vec<f64> = result.sq_distances.iter().map(|d| d.sqrt()).collect();
-    Ok((indices_to_numpy(py, result.indices, &[q, result.k])?, to_numpy(py, distances, &[q, result.k])?))
+    crate::guard::guarded(|| {
+        let (_, points) = flat("points", &points, &[None, Some(3)])?;
+        let (_, queries) = flat("queries", &queries, &[None, Some(3)])?;
+        let result = py
+            .detach(|| run_with_threads(n_threads, || core::KdTree::new(&points).and_then(|t| t.knn(&queries, k))))?
+            .into_py_result()?;
+        let q = queries.len() / 3;
+        let distances: Vec<f64> = result.sq_distances.iter().map(|d| d.sqrt()).collect();
+        Ok((indices_to_numpy(py, result.indices, &[q, result.k])?, to_numpy(py, distances, &[q, result.k])?))
+    })
 }
 
 /// Mean distance (metres) from each point of (P, 3) to its `k` nearest other points: (P,).
@@ -43,10 +45,12 @@ pub fn mean_neighbour_distances<'py>(
     k: usize,
     n_threads: Option<i64>,
 ) -> PyResult<Bound<'py, PyAny>> {
-    let (_, points) = flat("points", &points, &[None, Some(3)])?;
-    let means = py.detach(|| run_with_threads(n_threads, || core::mean_neighbour_distances(&points, k)))?.into_py_result()?;
-    let n = means.len();
-    to_numpy(py, means, &[n])
+    crate::guard::guarded(|| {
+        let (_, points) = flat("points", &points, &[None, Some(3)])?;
+        let means = py.detach(|| run_with_threads(n_threads, || core::mean_neighbour_distances(&points, k)))?.into_py_result()?;
+        let n = means.len();
+        to_numpy(py, means, &[n])
+    })
 }
 
 /// Indices (ascending, int64) of the points of (P, 3) kept by statistical outlier removal:
@@ -61,11 +65,13 @@ pub fn statistical_outlier_inliers<'py>(
     max_mean_distance_m: Option<f64>,
     n_threads: Option<i64>,
 ) -> PyResult<Bound<'py, PyAny>> {
-    let (_, points) = flat("points", &points, &[None, Some(3)])?;
-    let options = OutlierOptions { k, std_ratio, max_mean_distance_m };
-    let kept = py.detach(|| run_with_threads(n_threads, || core::statistical_outlier_inliers(&points, &options)))?.into_py_result()?;
-    let n = kept.len();
-    indices_to_numpy(py, kept, &[n])
+    crate::guard::guarded(|| {
+        let (_, points) = flat("points", &points, &[None, Some(3)])?;
+        let options = OutlierOptions { k, std_ratio, max_mean_distance_m };
+        let kept = py.detach(|| run_with_threads(n_threads, || core::statistical_outlier_inliers(&points, &options)))?.into_py_result()?;
+        let n = kept.len();
+        indices_to_numpy(py, kept, &[n])
+    })
 }
 
 /// Indices (ascending, int64) of the points of (P, 3) inside the closed box [min_m, max_m].
@@ -76,10 +82,12 @@ pub fn crop_box<'py>(
     min_m: [f64; 3],
     max_m: [f64; 3],
 ) -> PyResult<Bound<'py, PyAny>> {
-    let (_, points) = flat("points", &points, &[None, Some(3)])?;
-    let kept = py.detach(|| core::crop_box(&points, min_m, max_m)).into_py_result()?;
-    let n = kept.len();
-    indices_to_numpy(py, kept, &[n])
+    crate::guard::guarded(|| {
+        let (_, points) = flat("points", &points, &[None, Some(3)])?;
+        let kept = py.detach(|| core::crop_box(&points, min_m, max_m)).into_py_result()?;
+        let n = kept.len();
+        indices_to_numpy(py, kept, &[n])
+    })
 }
 
 /// Voxel-grid centroids of (P, 3): `(centroids (M, 3) float64, counts (M,) int64, voxel_m used)`,
@@ -93,8 +101,10 @@ pub fn voxel_downsample<'py>(
     max_points: Option<usize>,
     n_threads: Option<i64>,
 ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>, f64)> {
-    let (_, points) = flat("points", &points, &[None, Some(3)])?;
-    let grid = py.detach(|| run_with_threads(n_threads, || core::voxel_downsample(&points, voxel_m, max_points)))?.into_py_result()?;
-    let m = grid.counts.len();
-    Ok((to_numpy(py, grid.centroids, &[m, 3])?, indices_to_numpy(py, grid.counts, &[m])?, grid.voxel_m))
+    crate::guard::guarded(|| {
+        let (_, points) = flat("points", &points, &[None, Some(3)])?;
+        let grid = py.detach(|| run_with_threads(n_threads, || core::voxel_downsample(&points, voxel_m, max_points)))?.into_py_result()?;
+        let m = grid.counts.len();
+        Ok((to_numpy(py, grid.centroids, &[m, 3])?, indices_to_numpy(py, grid.counts, &[m])?, grid.voxel_m))
+    })
 }

@@ -42,15 +42,17 @@ pub fn nearest_on_mesh<'py>(
     faces: PyReadonlyArrayDyn<'py, i64>,
     n_threads: Option<i64>,
 ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>, Bound<'py, PyAny>)> {
-    let (_, points) = flat("points", &points, &[None, Some(3)])?;
-    let (_, vertices) = flat("vertices", &vertices, &[None, Some(3)])?;
-    let faces = face_triples(&faces, vertices.len() / 3)?;
-    let nearest = py
-        .detach(|| run_with_threads(n_threads, || MeshBvh::new(&vertices, &faces).and_then(|bvh| bvh.query(&points))))?
-        .into_py_result()?;
-    let p = nearest.len();
-    let distances: Vec<f64> = nearest.iter().map(|n| n.sq_distance.sqrt()).collect();
-    let positions: Vec<f64> = nearest.iter().flat_map(|n| [n.point.x, n.point.y, n.point.z]).collect();
-    let triangles: Vec<i64> = nearest.iter().map(|n| i64::from(n.triangle)).collect();
-    Ok((to_numpy(py, distances, &[p])?, to_numpy(py, positions, &[p, 3])?, PyArray1::from_vec(py, triangles).into_any()))
+    crate::guard::guarded(|| {
+        let (_, points) = flat("points", &points, &[None, Some(3)])?;
+        let (_, vertices) = flat("vertices", &vertices, &[None, Some(3)])?;
+        let faces = face_triples(&faces, vertices.len() / 3)?;
+        let nearest = py
+            .detach(|| run_with_threads(n_threads, || MeshBvh::new(&vertices, &faces).and_then(|bvh| bvh.query(&points))))?
+            .into_py_result()?;
+        let p = nearest.len();
+        let distances: Vec<f64> = nearest.iter().map(|n| n.sq_distance.sqrt()).collect();
+        let positions: Vec<f64> = nearest.iter().flat_map(|n| [n.point.x, n.point.y, n.point.z]).collect();
+        let triangles: Vec<i64> = nearest.iter().map(|n| i64::from(n.triangle)).collect();
+        Ok((to_numpy(py, distances, &[p])?, to_numpy(py, positions, &[p, 3])?, PyArray1::from_vec(py, triangles).into_any()))
+    })
 }

@@ -49,22 +49,24 @@ pub fn rasterize<'py>(
     near_m: f64,
     cull_back_faces: bool,
 ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>, Bound<'py, PyAny>)> {
-    let (_, vertices) = flat("vertices_in_camera", &vertices_in_camera, &[None, Some(3)])?;
-    let face_list: Vec<[u32; 3]> = indices("faces", &faces, Some(3))?.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
-    let objects = indices("object_ids", &object_ids, None)?;
-    if objects.len() != face_list.len() {
-        return Err(to_py_err(ArmoError::Shape(format!(
-            "object_ids has {} entries for {} faces",
-            objects.len(),
-            face_list.len()
-        ))));
-    }
-    let camera = RasterCamera { fx, fy, cx, cy, width, height };
-    let options = RasterOptions { near_m, cull_back_faces };
-    let render = py.detach(|| core_rasterize(&vertices, &face_list, Some(&objects), &camera, &options)).into_py_result()?;
-    let ids = |values: Vec<i32>| -> PyResult<Bound<'py, PyAny>> {
-        let wide: Vec<i64> = values.into_iter().map(i64::from).collect();
-        Ok(PyArray1::from_vec(py, wide).reshape(vec![height, width])?.into_any())
-    };
-    Ok((to_numpy(py, render.depth, &[height, width])?, ids(render.triangle)?, ids(render.object)?))
+    crate::guard::guarded(|| {
+        let (_, vertices) = flat("vertices_in_camera", &vertices_in_camera, &[None, Some(3)])?;
+        let face_list: Vec<[u32; 3]> = indices("faces", &faces, Some(3))?.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+        let objects = indices("object_ids", &object_ids, None)?;
+        if objects.len() != face_list.len() {
+            return Err(to_py_err(ArmoError::Shape(format!(
+                "object_ids has {} entries for {} faces",
+                objects.len(),
+                face_list.len()
+            ))));
+        }
+        let camera = RasterCamera { fx, fy, cx, cy, width, height };
+        let options = RasterOptions { near_m, cull_back_faces };
+        let render = py.detach(|| core_rasterize(&vertices, &face_list, Some(&objects), &camera, &options)).into_py_result()?;
+        let ids = |values: Vec<i32>| -> PyResult<Bound<'py, PyAny>> {
+            let wide: Vec<i64> = values.into_iter().map(i64::from).collect();
+            Ok(PyArray1::from_vec(py, wide).reshape(vec![height, width])?.into_any())
+        };
+        Ok((to_numpy(py, render.depth, &[height, width])?, ids(render.triangle)?, ids(render.object)?))
+    })
 }

@@ -13,6 +13,29 @@ use nalgebra::Vector3;
 /// Largest deviation from 1 of a vertex's weight sum that is renormalised; beyond it the file
 /// is rejected.
 pub(crate) const WEIGHT_SUM_READ_TOLERANCE: f64 = 0.01;
+/// Most vertices (and most triangles) of a model armo reads: a mouse mesh has thousands; the
+/// bound turns a file whose primitives multiply one accessor into a clear error, not an
+/// allocation that aborts the process.
+pub(crate) const MAX_MESH_ELEMENTS: usize = 5_000_000;
+
+/// Checks, before anything is read, that the merged mesh stays within [`MAX_MESH_ELEMENTS`].
+fn check_mesh_size(mesh: &gltf::Mesh, ctx: &FileContext) -> Result<()> {
+    let (mut vertices, mut triangles) = (0usize, 0usize);
+    for primitive in mesh.primitives() {
+        let count = primitive.get(&Semantic::Positions).map_or(0, |a| a.count());
+        vertices = vertices.saturating_add(count);
+        triangles = triangles.saturating_add(primitive.indices().map_or(count, |a| a.count()) / 3);
+    }
+    if vertices > MAX_MESH_ELEMENTS || triangles > MAX_MESH_ELEMENTS {
+        return Err(ctx.error(format!(
+            "mesh {} merges {} primitives into {vertices} vertices and {triangles} triangles; armo \
+             reads at most {MAX_MESH_ELEMENTS} of each (a mouse mesh has thousands)",
+            mesh.index(),
+            mesh.primitives().len()
+        )));
+    }
+    Ok(())
+}
 
 /// The merged mesh of a skin.
 pub(crate) struct SkinnedMesh {
@@ -61,6 +84,7 @@ pub(crate) fn read_mesh(
     buffers: &[Vec<u8>],
     ctx: &FileContext,
 ) -> Result<SkinnedMesh> {
+    check_mesh_size(mesh, ctx)?;
     let mut rest_vertices = Vec::new();
     let mut faces = Vec::new();
     let mut skin = Vec::new();

@@ -84,6 +84,39 @@ struct SkinExtras {
     armo: Option<ArmoMetadata>,
 }
 
+/// Checks, before the glTF library sees the file, that every mesh primitive's `POSITION` names an
+/// existing accessor (gltf-json 1.4 indexes it unchecked while validating, and panics).
+fn check_position_accessors(bytes: &[u8], ctx: &FileContext) -> Result<()> {
+    let json: std::borrow::Cow<'_, [u8]> = if bytes.starts_with(b"glTF") {
+        match gltf::Glb::from_slice(bytes) {
+            Ok(glb) => glb.json,
+            Err(_) => return Ok(()), // the library reports a broken container itself
+        }
+    } else {
+        std::borrow::Cow::Borrowed(bytes)
+    };
+    let Ok(root) = serde_json::from_slice::<serde_json::Value>(&json) else {
+        return Ok(()); // not JSON: the library says so
+    };
+    let n_accessors = root.get("accessors").and_then(|a| a.as_array()).map_or(0, |a| a.len());
+    let meshes = root.get("meshes").and_then(|m| m.as_array()).map(|m| m.as_slice()).unwrap_or(&[]);
+    for (m, mesh) in meshes.iter().enumerate() {
+        let primitives = mesh.get("primitives").and_then(|p| p.as_array()).map(|p| p.as_slice()).unwrap_or(&[]);
+        for (p, primitive) in primitives.iter().enumerate() {
+            if let Some(index) = primitive.get("attributes").and_then(|a| a.get("POSITION")) {
+                let ok = index.as_u64().is_some_and(|i| i < n_accessors as u64);
+                if !ok {
+                    return Err(ctx.error(format!(
+                        "meshes[{m}].primitives[{p}].attributes.POSITION is {index}, but the file has \
+                         {n_accessors} accessors"
+                    )));
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
 fn read_impl(
     bytes: &[u8],
     name: &str,
@@ -92,7 +125,18 @@ fn read_impl(
     sidecar_name: Option<&str>,
 ) -> Result<BodyModel> {
     let ctx = FileContext { path: name.to_owned() };
-    let gltf = gltf::Gltf::from_slice(bytes).map_err(|e| match e {
+    check_position_accessors(bytes, &ctx)?;
+    // The glTF library indexes unchecked in places (a POSITION accessor index, checked above); a
+    // panic inside it is this file's error, not a crash.
+    let parsed = std::panic::catch_unwind(|| gltf::Gltf::from_slice(bytes)).map_err(|panic| {
+        let what = panic
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| panic.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "unknown".into());
+        ctx.error(format!("the glTF library could not read this file (it failed with: {what})"))
+    })?;
+    let gltf = parsed.map_err(|e| match e {
         gltf::Error::Validation(errors) => {
             let list: Vec<String> = errors.iter().map(|(path, err)| format!("{}: {err}", path)).collect();
             ctx.error(format!(

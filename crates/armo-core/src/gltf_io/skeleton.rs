@@ -55,37 +55,56 @@ fn node_parents(document: &gltf::Document, ctx: &FileContext) -> Result<Vec<Opti
     Ok(parent)
 }
 
-/// The nearest ancestor of `node` that is a joint (as a skin joint index), or an error naming
-/// the nodes of a cycle. Walks the whole chain to the top, so a cycle is found even when it
-/// runs through joints only.
-fn joint_parent(
-    node: usize,
+/// The nearest ancestor of each of `joint_nodes` that is a joint (as a skin joint index), or an
+/// error naming the nodes of a cycle. Each node's answer is found once and reused (the nearest
+/// joint above `n` is its parent when that is a joint, else the parent's answer), so deep chains
+/// cost time linear in the number of nodes; every chain is still walked to the top, so a cycle
+/// is found even when it runs through joints only.
+fn joint_parents(
+    joint_nodes: &[usize],
     node_parent: &[Option<usize>],
     skin_index_of_node: &[Option<usize>],
     names: &dyn Fn(usize) -> String,
     ctx: &FileContext,
-) -> Result<Option<usize>> {
-    let mut path = vec![node];
-    let mut current = node;
-    let mut nearest_joint = None;
-    while let Some(p) = node_parent[current] {
-        if let Some(start) = path.iter().position(|&n| n == p) {
-            // Parent to child: p, then back down the walked path to p again.
-            let mut cycle: Vec<String> = vec![names(p)];
-            cycle.extend(path[start..].iter().rev().map(|&n| names(n)));
-            return Err(ctx.error(format!(
-                "the node hierarchy has a cycle: {} (each node lists the next \
-                 among its \"children\"); glTF nodes must form trees",
-                cycle.join(" -> ")
-            )));
+) -> Result<Vec<Option<usize>>> {
+    let mut nearest_above: Vec<Option<Option<usize>>> = vec![None; node_parent.len()];
+    let mut on_a_walk = vec![false; node_parent.len()];
+    for &start in joint_nodes {
+        // Up from `start` through nodes not yet answered, child first.
+        let mut path = Vec::new();
+        let mut current = start;
+        let mut known_top = None;
+        while nearest_above[current].is_none() {
+            if on_a_walk[current] {
+                // `current` is on this walk already: parent to child, current, then back down to it.
+                let first = path.iter().position(|&n| n == current).unwrap_or(0);
+                let mut cycle: Vec<String> = vec![names(current)];
+                cycle.extend(path[first..].iter().rev().map(|&n| names(n)));
+                return Err(ctx.error(format!(
+                    "the node hierarchy has a cycle: {} (each node lists the next \
+                     among its \"children\"); glTF nodes must form trees",
+                    cycle.join(" -> ")
+                )));
+            }
+            on_a_walk[current] = true;
+            path.push(current);
+            match node_parent[current] {
+                Some(p) => current = p,
+                None => break,
+            }
         }
-        if nearest_joint.is_none() {
-            nearest_joint = skin_index_of_node[p];
+        if nearest_above[current].is_some() {
+            known_top = Some(current);
         }
-        path.push(p);
-        current = p;
+        // Answer the walked nodes top down.
+        let mut above: Option<usize> = known_top.and_then(|top| skin_index_of_node[top].or(nearest_above[top].flatten()));
+        for (i, &n) in path.iter().enumerate().rev() {
+            let answer = if i + 1 == path.len() && known_top.is_none() { None } else { above };
+            nearest_above[n] = Some(answer);
+            above = skin_index_of_node[n].or(answer);
+        }
     }
-    Ok(nearest_joint)
+    Ok(joint_nodes.iter().map(|&n| nearest_above[n].flatten()).collect())
 }
 
 /// Checks that an inverse bind matrix is finite and rigid; returns `G*_j = IBM^{-1}` as
@@ -163,10 +182,8 @@ pub(crate) fn read_skeleton(
     }
 
     let node_parent = node_parents(document, ctx)?;
-    let mut skin_parent = Vec::with_capacity(n_joints);
-    for node in &joints {
-        skin_parent.push(joint_parent(node.index(), &node_parent, &skin_index_of_node, &names_of, ctx)?);
-    }
+    let joint_nodes: Vec<usize> = joints.iter().map(|node| node.index()).collect();
+    let skin_parent = joint_parents(&joint_nodes, &node_parent, &skin_index_of_node, &names_of, ctx)?;
     let roots: Vec<usize> = (0..n_joints).filter(|&s| skin_parent[s].is_none()).collect();
     if roots.len() != 1 {
         let names: Vec<&str> = roots.iter().map(|&s| skin_names[s].as_str()).collect();
@@ -247,4 +264,44 @@ pub(crate) fn read_skeleton(
         }
     }
     Ok(Skeleton { names, parents, rest_rotvecs, rest_offsets, armo_from_skin })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::joint_parents;
+    use crate::gltf_io::FileContext;
+
+    fn ctx() -> FileContext {
+        FileContext { path: "chain.gltf".into() }
+    }
+
+    #[test]
+    fn a_deep_chain_with_non_joint_nodes_between_joints_is_resolved_in_linear_time() {
+        // 60,000 nodes in one chain, every third one a joint (a quadratic walk would take minutes,
+        // the cubic one this replaced, days).
+        let n_nodes: usize = 60_000;
+        let node_parent: Vec<Option<usize>> = (0..n_nodes).map(|n| n.checked_sub(1)).collect();
+        let joint_nodes: Vec<usize> = (0..n_nodes).step_by(3).rev().collect(); // deepest first
+        let mut skin_index_of_node = vec![None; n_nodes];
+        for (s, &n) in joint_nodes.iter().enumerate() {
+            skin_index_of_node[n] = Some(s);
+        }
+        let names = |n: usize| format!("node{n}");
+        let parents = joint_parents(&joint_nodes, &node_parent, &skin_index_of_node, &names, &ctx()).expect("a tree");
+        for (s, &n) in joint_nodes.iter().enumerate() {
+            let expected = if n == 0 { None } else { skin_index_of_node[n - 3] };
+            assert_eq!(parents[s], expected, "joint at node {n}");
+        }
+    }
+
+    #[test]
+    fn a_cycle_above_a_joint_is_reported_with_its_nodes() {
+        // 0 -> 1 -> 2 -> 0 (parents), joint at node 3 below node 0
+        let node_parent = vec![Some(2), Some(0), Some(1), Some(0)];
+        let skin_index_of_node = vec![None, None, None, Some(0)];
+        let names = |n: usize| format!("node{n}");
+        let error = joint_parents(&[3], &node_parent, &skin_index_of_node, &names, &ctx()).expect_err("a cycle");
+        let message = error.to_string();
+        assert!(message.contains("cycle") && message.contains("node0") && message.contains("node2"), "{message}");
+    }
 }

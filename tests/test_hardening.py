@@ -1,0 +1,106 @@
+"""Regression tests of the hardening issue: inputs and uses that crashed, hung or were silently
+wrong, each now a clear error (or a correct answer)."""
+
+from __future__ import annotations
+
+import json
+import pickle
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+import armo
+from armo import _native
+
+
+# ----------------------------------------------------------------------------- panics and the FFI
+def test_a_panic_in_the_native_core_is_an_armo_error_that_except_exception_catches() -> None:
+    with pytest.raises(armo.ArmoError, match="internal error in armo's native core: boom"):
+        _native._panic_inside_guard("boom")
+    try:
+        _native._panic_inside_guard("again")
+    except Exception as error:  # noqa: BLE001 - the point: a plain `except Exception` sees it
+        assert isinstance(error, armo.ArmoError)
+
+
+def test_a_mesh_primitive_naming_a_missing_accessor_is_a_model_file_error() -> None:
+    document = {
+        "asset": {"version": "2.0"},
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 0}}]}],
+        "nodes": [{"mesh": 0, "skin": 0}, {"name": "root"}],
+        "skins": [{"joints": [1]}],
+    }
+    with pytest.raises(armo.ModelFileError, match=r"POSITION is 0, but the file has 0 accessors"):
+        armo.BodyModel.from_bytes(json.dumps(document).encode())
+
+
+def test_posing_more_frames_than_fit_in_memory_is_an_error_not_an_abort(model: armo.BodyModel) -> None:
+    frames = 8 * 2**30 // (8 * 3 * model.n_vertices) + 10  # just above the 8 GiB output bound
+    params = model.rest_params(1)
+    many = armo.Params(params.bone_scales, np.broadcast_to(params.rotvecs, (frames,) + params.rotvecs.shape[1:]),
+                       np.broadcast_to(params.translations, (frames, 3)), params.scale)
+    with pytest.raises(armo.InvalidValueError, match=r"posing \d+ frames would need .* GB of output; pass at most \d+ frames"):
+        model.pose(many, joints=False, keypoints=False)
+
+
+# ----------------------------------------------------------------------------- threads
+def test_an_absurd_thread_count_is_refused(model: armo.BodyModel) -> None:
+    with pytest.raises(ValueError, match="n_threads = 100000 is more than armo starts"):
+        model.pose(model.rest_params(1), n_threads=100_000)
+
+
+def test_two_threads_sharing_one_objective_take_turns_instead_of_deadlocking() -> None:
+    # In a child process: a deadlock there fails this test at the timeout instead of hanging it.
+    script = textwrap.dedent(
+        """
+        import threading
+        import numpy as np
+        import armo
+        from armo.synth import make_session
+
+        model = armo.BodyModel.load()
+        session = make_session(n_frames=4, seed=2, model=model)
+        objective = armo.Objective(model, session.cameras, keypoints=session.keypoints, points=session.points)
+        params = session.truth
+        expected = objective.evaluate(params).value
+        values, errors = [], []
+
+        def work():
+            try:
+                for _ in range(20):
+                    values.append(objective.evaluate(params).value)
+            except Exception as error:
+                errors.append(error)
+
+        threads = [threading.Thread(target=work) for _ in range(3)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        assert not errors, errors
+        assert len(values) == 60 and all(v == expected for v in values), (values[:3], expected)
+        print("ok")
+        """
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0 and done.stdout.strip().endswith("ok"), done.stderr[-3000:]
+
+
+# ----------------------------------------------------------------------------- pickling for workers
+def test_cameras_models_options_and_params_pickle(model: armo.BodyModel) -> None:
+    from armo.synth import make_session
+
+    session = make_session(n_frames=2, seed=4, model=model)
+    cameras = pickle.loads(pickle.dumps(session.cameras))
+    assert cameras == session.cameras and cameras.metadata == session.cameras.metadata
+    np.testing.assert_array_equal(cameras.project(np.zeros(3)), session.cameras.project(np.zeros(3)))
+    assert pickle.loads(pickle.dumps(session.cameras[0])) == session.cameras[0]
+    options = armo.FitOptions(batch_size=7)
+    assert pickle.loads(pickle.dumps(options)) == options
+    params = pickle.loads(pickle.dumps(session.truth))
+    assert params == session.truth
+    again = pickle.loads(pickle.dumps(model))
+    np.testing.assert_array_equal(again.pose(params).vertices, model.pose(params).vertices)
