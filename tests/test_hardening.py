@@ -104,3 +104,48 @@ def test_cameras_models_options_and_params_pickle(model: armo.BodyModel) -> None
     assert params == session.truth
     again = pickle.loads(pickle.dumps(model))
     np.testing.assert_array_equal(again.pose(params).vertices, model.pose(params).vertices)
+
+
+# ----------------------------------------------------------------------------- Ctrl-C
+@pytest.mark.skipif(sys.platform == "win32", reason="SIGINT to a child process is POSIX")
+@pytest.mark.parametrize("shape_iterations, batch_size", [(100000, 300), (3, 300), (3, 10)],
+                         ids=["in the shape stage", "in one pose batch", "in parallel pose batches"])
+def test_ctrl_c_during_fit_raises_keyboard_interrupt_promptly(shape_iterations: int, batch_size: int) -> None:
+    import signal
+    import time
+
+    script = textwrap.dedent(
+        f"""
+        import sys, time
+        import armo
+        from armo.synth import make_session
+
+        model = armo.BodyModel.load()
+        session = make_session(n_frames=40, seed=5, model=model)
+        # caps far beyond what a test waits for: only Ctrl-C ends this fit early
+        options = armo.FitOptions(shape_iterations=({shape_iterations}, {shape_iterations}), pose_iterations=(100000, 100000),
+                                  relative_tolerance=0.0, batch_size={batch_size}, batch_overlap=2, n_threads=2)
+        print("fitting", flush=True)
+        start = time.perf_counter()
+        try:
+            armo.fit(model, session.cameras, keypoints=session.keypoints, points=session.points, options=options)
+        except KeyboardInterrupt:
+            print(f"interrupted after {{time.perf_counter() - start:.2f}} s", flush=True)
+            sys.exit(3)
+        print("finished", flush=True)
+        """
+    )
+    child = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout is not None
+        assert child.stdout.readline().strip() == "fitting"
+        time.sleep(1.0)
+        sent = time.perf_counter()
+        child.send_signal(signal.SIGINT)
+        out, err = child.communicate(timeout=60)
+        waited_s = time.perf_counter() - sent
+    finally:
+        child.kill()
+    assert child.returncode == 3, (out, err[-2000:])
+    assert "interrupted after" in out
+    assert waited_s < 10.0, f"Ctrl-C took {waited_s:.1f} s to stop the fit"

@@ -12,7 +12,7 @@ use crate::threads::run_with_threads;
 use armo_core::camera::Camera;
 use armo_core::fit::layout::LearningRates;
 use armo_core::fit::phase::PhaseLimits;
-use armo_core::fit::{fit as core_fit, FitOptions, Progress, Session};
+use armo_core::fit::{fit_cancellable as core_fit, FitOptions, Progress, Session};
 use armo_core::objective::point_cloud_term::NearestTriangles;
 use armo_core::objective::{FrameData, FrameTerms, Objective as CoreObjective, ObjectiveWeights};
 use armo_core::triangulation::TriangulationOptions;
@@ -23,7 +23,11 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 use std::collections::HashSet;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
+
+/// How often a running fit looks for Ctrl-C (and other signals) on the calling thread.
+const SIGNAL_POLL: std::time::Duration = std::time::Duration::from_millis(10);
 
 /// Reads the keys of `dict` exactly once each; reports unknown and missing keys.
 struct Fields<'a, 'py> {
@@ -289,34 +293,46 @@ pub fn fit<'py>(
         let m = model.inner.clone();
         let (keypoints, points) = session_from(&m, &cameras, &keypoints, points)?;
         let (options, n_threads) = fit_options_from(options)?;
-        // An exception in the callback (or Ctrl-C, seen when it runs) cancels the fit and is
-        // raised once the fit has stopped.
+        // An exception in the callback, or Ctrl-C, cancels the fit (at the next iteration of
+        // every running phase) and is raised once the fit has stopped. Signals are seen only by
+        // the thread that holds the Python call, so the fit runs on a worker thread while this
+        // one checks for them.
         let callback_error: Mutex<Option<PyErr>> = Mutex::new(None);
+        let keep = |e: PyErr| {
+            if let Ok(mut slot) = callback_error.lock() {
+                slot.get_or_insert(e);
+            }
+        };
+        let cancelled = AtomicBool::new(false);
         let report = |event: Progress| -> bool {
+            let Some(callback) = &progress else { return true };
             Python::attach(|py| {
                 let (kind, frames) = match event {
                     Progress::ShapeDone => ("shape", 0),
                     Progress::BatchDone { frames } => ("batch", frames),
                 };
-                let outcome = py.check_signals().and_then(|()| match &progress {
-                    Some(callback) => callback.call1(py, (kind, frames)).map(drop),
-                    None => Ok(()),
-                });
-                match outcome {
-                    Ok(()) => true,
+                match callback.call1(py, (kind, frames)) {
+                    Ok(_) => true,
                     Err(e) => {
-                        if let Ok(mut slot) = callback_error.lock() {
-                            slot.get_or_insert(e);
-                        }
+                        keep(e);
                         false
                     }
                 }
             })
         };
-        let result = py.detach(|| {
-            run_with_threads(n_threads, || {
-                core_fit(&m, &cameras, &Session { keypoints_px: &keypoints, points: &points }, &options, &report)
-            })
+        let session = Session { keypoints_px: &keypoints, points: &points };
+        let result = std::thread::scope(|scope| {
+            let worker = scope.spawn(|| {
+                run_with_threads(n_threads, || core_fit(&m, &cameras, &session, &options, &report, &cancelled))
+            });
+            while !worker.is_finished() {
+                py.detach(|| std::thread::sleep(SIGNAL_POLL));
+                if let Err(e) = py.check_signals() {
+                    keep(e);
+                    cancelled.store(true, Ordering::Relaxed);
+                }
+            }
+            worker.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic))
         })?;
         if let Some(e) = callback_error.lock().ok().and_then(|mut slot| slot.take()) {
             return Err(e);

@@ -261,7 +261,19 @@ pub fn fit(
     options: &FitOptions,
     progress: &(dyn Fn(Progress) -> bool + Sync),
 ) -> Result<FitResult> {
-    let cancelled = AtomicBool::new(false);
+    fit_cancellable(model, cameras, session, options, progress, &AtomicBool::new(false))
+}
+
+/// [`fit`] that also stops ([`ArmoError::Cancelled`]) at the next iteration of every running
+/// phase once `cancelled` is set, e.g. by another thread that watches for Ctrl-C.
+pub fn fit_cancellable(
+    model: &BodyModel,
+    cameras: &[Camera],
+    session: &Session<'_>,
+    options: &FitOptions,
+    progress: &(dyn Fn(Progress) -> bool + Sync),
+    cancelled: &AtomicBool,
+) -> Result<FitResult> {
     let report = |event: Progress| {
         if !progress(event) {
             cancelled.store(true, Ordering::Relaxed);
@@ -283,7 +295,7 @@ pub fn fit(
     }
     let shape_frames = shape_frame_subset(t_frames, options.shape_frames, options.seed);
     let shape_clouds: Vec<Vec<Vector3<f64>>> = shape_frames.iter().map(|&t| session.points[t].clone()).collect();
-    let stage = fit_shape(model, cameras, session.keypoints_px, t_frames, &shape_clouds, options, &cancelled)?;
+    let stage = fit_shape(model, cameras, session.keypoints_px, t_frames, &shape_clouds, options, cancelled)?;
     report(Progress::ShapeDone);
     let clock = std::time::Instant::now();
 
@@ -310,7 +322,7 @@ pub fn fit(
                 options,
                 b,
                 start,
-                &cancelled,
+                cancelled,
             )?;
             report(Progress::BatchDone { frames: core_end - core_start });
             Ok(fitted)
