@@ -149,3 +149,79 @@ def test_ctrl_c_during_fit_raises_keyboard_interrupt_promptly(shape_iterations: 
     assert child.returncode == 3, (out, err[-2000:])
     assert "interrupted after" in out
     assert waited_s < 10.0, f"Ctrl-C took {waited_s:.1f} s to stop the fit"
+
+
+# ----------------------------------------------------------------------------- silent wrong answers
+@pytest.fixture(scope="module")
+def small_session(model: armo.BodyModel):
+    from armo.synth import make_session
+
+    return make_session(n_frames=3, seed=6, model=model)
+
+
+TINY_FIT = dict(shape_frames=2, shape_iterations=(2, 2), pose_iterations=(2, 2), n_threads=1)
+
+
+def test_clouds_shaped_3_by_p_are_refused_not_reshaped(model: armo.BodyModel, small_session) -> None:
+    clouds = [p.T.copy() for p in small_session.points]
+    with pytest.raises(armo.ShapeError, match=r"points\[0\] has shape \(3, \d+\), expected \(P, 3\) \(transpose it"):
+        armo.fit(model, small_session.cameras, keypoints=small_session.keypoints, points=clouds,
+                 options=armo.FitOptions(**TINY_FIT))
+
+
+def test_clouds_in_millimetres_warn_saying_what_was_expected(model: armo.BodyModel, small_session) -> None:
+    clouds = [p * 1000.0 for p in small_session.points]
+    with pytest.warns(armo.UnitWarning, match="expects metres around a mouse rig .* millimetres"):
+        armo.fit(model, small_session.cameras, keypoints=small_session.keypoints, points=clouds, options=armo.FitOptions(**TINY_FIT))
+
+
+def test_complex_and_text_keypoints_are_refused(model: armo.BodyModel, small_session) -> None:
+    for bad, dtype in ((small_session.keypoints.astype(np.complex128), "complex128"), (small_session.keypoints.astype(str), "<U")):
+        with pytest.raises(armo.InvalidValueError, match=f"keypoints must hold real numbers, got an array of dtype {dtype}"):
+            armo.fit(model, small_session.cameras, keypoints=bad, points=small_session.points, options=armo.FitOptions(**TINY_FIT))
+
+
+def test_raw_depth_counts_are_refused_and_millimetre_depth_warns(small_session) -> None:
+    from armo.point_clouds.depth import points_in_camera_from_depth
+
+    matrix = small_session.cameras[0].matrix
+    counts = np.full((4, 5), 400, dtype=np.uint16)
+    with pytest.raises(armo.InvalidValueError, match="depth_m is uint16: raw sensor counts, not metres; multiply by the depth scale"):
+        points_in_camera_from_depth(counts, matrix)
+    with pytest.warns(armo.UnitWarning, match="is it in millimetres"):
+        points_in_camera_from_depth(counts.astype(np.float64), matrix)
+    assert len(points_in_camera_from_depth(counts * 0.001, matrix)) == 20
+
+
+def test_rotations_of_1e300_rad_are_refused(model: armo.BodyModel) -> None:
+    params = model.rest_params(1)
+    rotvecs = params.rotvecs.copy()
+    rotvecs[0, 3] = [1e300, 0.0, 0.0]
+    with pytest.raises(armo.InvalidValueError, match=r"rotvecs\[0, 3\] is \[1e300, 0e0, 0e0\] rad; rotation vectors must stay within 1e6 rad"):
+        model.pose(params.replace(rotvecs=rotvecs))
+
+
+def test_a_calibration_in_another_unit_than_the_model_is_refused(model: armo.BodyModel, small_session) -> None:
+    from armo.cameras import Camera, CameraGroup
+
+    millimetres = CameraGroup([
+        Camera(c.name, c.image_size_px, c.matrix, c.distortion, c.rotvec_camera_from_world, c.translation_camera_from_world_m * 1000)
+        for c in small_session.cameras
+    ])
+    with pytest.raises(armo.InvalidValueError, match=r"triangulated keypoints are .* times the size of the model's rest pose.*same unit"):
+        armo.fit(model, millimetres, keypoints=small_session.keypoints, options=armo.FitOptions(**TINY_FIT))
+
+
+@pytest.mark.parametrize("setting, value, expected", [
+    ("early_stop_window", 0, "an integer >= 1"),
+    ("relative_tolerance", float("nan"), "a finite real number"),
+    ("relative_tolerance", -1e-3, ">= 0"),
+    ("batch_size", 0, "an integer >= 1"),
+    ("shape_iterations", (10,), "two iteration counts"),
+    ("geman_mcclure_scale_px", 0.0, "> 0"),
+    ("n_threads", 0, "an integer >= 1"),
+    ("point_cloud_weight", float("inf"), "a finite real number"),
+])
+def test_fit_options_that_would_misbehave_are_refused(setting: str, value: object, expected: str) -> None:
+    with pytest.raises(armo.InvalidValueError, match=f"FitOptions.{setting} = .*; it must be {expected}"):
+        armo.FitOptions(**{setting: value})

@@ -21,6 +21,7 @@ from armo.errors import (
     ModelFileError,
     ModelNotFoundError,
     ShapeError,
+    UnitWarning,
 )
 from armo.fitting import FitOptions, FitResult, LossHistory, Objective, ObjectiveValue, fit
 from armo.keypoint_files import KeypointTable, read_keypoints
@@ -55,4 +56,5 @@ __all__ = [
     "Results",
     "Session",
     "ShapeError",
+    "UnitWarning",
 ]

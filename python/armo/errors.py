@@ -14,6 +14,7 @@ __all__ = [
     "CalibrationFileNotFoundError",
     "CalibrationError",
     "MissingDependencyError",
+    "UnitWarning",
     "KeypointFileError",
     "KeypointFileNotFoundError",
     "KeypointMapError",
@@ -93,3 +94,8 @@ class CloudFileError(ArmoError, ValueError):
 
 class CloudFileNotFoundError(CloudFileError, FileNotFoundError):
     """A point-cloud file does not exist."""
+
+
+class UnitWarning(UserWarning):
+    """An input whose magnitudes suggest another unit than the one armo expects (metres), e.g.
+    clouds in millimetres; the message says what was expected."""

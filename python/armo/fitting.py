@@ -17,6 +17,8 @@ The objective (ARCHITECTURE.md, "The objective")::
 
 from __future__ import annotations
 
+import math
+import warnings
 from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Callable, Optional, Sequence
 
@@ -24,7 +26,7 @@ import numpy as np
 
 from armo import _native
 from armo.body_model import BodyModel
-from armo.errors import ShapeError
+from armo.errors import InvalidValueError, ShapeError, UnitWarning
 from armo.params import Params
 
 if TYPE_CHECKING:
@@ -114,6 +116,41 @@ class FitOptions:
     n_threads: Optional[int] = None
     seed: int = 0
 
+    def __post_init__(self) -> None:
+        """Refuses settings that would make the fit fail later or quietly do something else."""
+
+        def refuse(name: str, value: object, expected: str) -> None:
+            raise InvalidValueError(f"FitOptions.{name} = {value!r}; it must be {expected}")
+
+        def real(name: str) -> float:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) or not math.isfinite(value):
+                refuse(name, value, "a finite real number")
+            return float(value)
+
+        def integer(name: str, value: object, minimum: int) -> None:
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+                refuse(name, value, f"an integer >= {minimum}")
+
+        for name in _WEIGHT_FIELDS + ("lr_scale", "lr_bone_scales", "lr_translations_m", "lr_root_rotation_rad",
+                                      "lr_joint_rotations_rad", "relative_tolerance", "triangulation_threshold_px"):
+            if real(name) < 0:
+                refuse(name, getattr(self, name), ">= 0")
+        if float(self.geman_mcclure_scale_px) <= 0:
+            refuse("geman_mcclure_scale_px", self.geman_mcclure_scale_px, "> 0")
+        for name in ("shape_iterations", "pose_iterations"):
+            value = getattr(self, name)
+            if not isinstance(value, (tuple, list)) or len(value) != 2:
+                refuse(name, value, "two iteration counts (phase 1, phase 2)")
+            for count in value:
+                integer(name, count, 0)
+        for name, minimum in (("early_stop_window", 1), ("nearest_refresh_every", 1), ("shape_frames", 1),
+                              ("shape_rounds", 1), ("batch_size", 1), ("batch_overlap", 0), ("max_points_per_frame", 0),
+                              ("seed", 0)):
+            integer(name, getattr(self, name), minimum)
+        if self.n_threads is not None:
+            integer("n_threads", self.n_threads, 1)
+
     def replace(self, **changes: object) -> FitOptions:
         """A copy with some settings changed."""
         values = asdict(self)
@@ -133,6 +170,46 @@ class FitOptions:
         return {k: float(getattr(self, k)) for k in _WEIGHT_FIELDS}
 
 
+def real_array(name: str, values: object) -> np.ndarray:
+    """``values`` as float64, refusing complex, boolean, text and object arrays (NumPy would drop
+    an imaginary part with only a warning, or fail later with an unrelated message)."""
+    array = np.asarray(values)
+    if array.dtype.kind not in "iuf":
+        raise InvalidValueError(f"{name} must hold real numbers, got an array of dtype {array.dtype}")
+    return array.astype(np.float64, copy=False)
+
+
+def cloud_array(name: str, points: object) -> np.ndarray:
+    """One cloud as contiguous (P, 3) float64, metres; (3, P) and other shapes are refused, not
+    reshaped (reshaping a (3, P) cloud silently mixes up coordinates)."""
+    cloud = real_array(name, points)
+    if cloud.size == 0:
+        return np.zeros((0, 3))
+    if cloud.ndim != 2 or cloud.shape[1] != 3:
+        hint = " (transpose it: clouds are (P, 3), one point per row)" if cloud.ndim == 2 and cloud.shape[0] == 3 else ""
+        raise ShapeError(f"{name} has shape {cloud.shape}, expected (P, 3){hint}")
+    return np.ascontiguousarray(cloud)
+
+
+#: Farthest a cloud point of a mouse rig lies from the world origin, metres: a D435 sees up to
+#: about 10 m; points farther out are in another unit (millimetres) or raw depth counts.
+RIG_EXTENT_M = 10.0
+
+
+def warn_if_not_metres(clouds: Sequence[np.ndarray]) -> None:
+    """Warns when the clouds do not look like metres around a mouse rig (e.g. millimetres)."""
+    finite = [c[np.isfinite(c).all(axis=1)] for c in clouds]
+    farthest_m = max((float(np.abs(c).max()) for c in finite if len(c)), default=0.0)
+    if farthest_m > RIG_EXTENT_M:
+        warnings.warn(
+            f"cloud points reach {farthest_m:.4g} from the world origin; armo expects metres around a mouse rig "
+            f"(within {RIG_EXTENT_M:g} m): are the clouds in millimetres (divide by 1000) or raw depth counts "
+            "(multiply by the depth scale)?",
+            UnitWarning,
+            stacklevel=3,
+        )
+
+
 def _observations(
     model: BodyModel,
     cameras: "CameraGroup",
@@ -141,7 +218,7 @@ def _observations(
     keypoint_names: Optional[Sequence[str]],
 ) -> tuple[np.ndarray, list[np.ndarray]]:
     """Checks and orders the observations: keypoints (T, C, K, 3) in the model's keypoint order."""
-    keypoints = np.asarray(keypoints, dtype=np.float64)
+    keypoints = real_array("keypoints", keypoints)
     if keypoints.ndim != 4 or keypoints.shape[-1] != 3:
         raise ShapeError(f"keypoints must be (T, C, K, 3): x px, y px, confidence; got shape {keypoints.shape}")
     t, c, k, _ = keypoints.shape
@@ -170,9 +247,10 @@ def _observations(
     if points is None:
         clouds = [np.zeros((0, 3)) for _ in range(t)]
     else:
-        clouds = [np.ascontiguousarray(p, dtype=np.float64).reshape(-1, 3) if len(p) else np.zeros((0, 3)) for p in points]
+        clouds = [cloud_array(f"points[{i}]", p) for i, p in enumerate(points)]
         if len(clouds) != t:
             raise ShapeError(f"points holds {len(clouds)} clouds but keypoints has {t} frames")
+        warn_if_not_metres(clouds)
     return np.ascontiguousarray(keypoints), clouds
 
 

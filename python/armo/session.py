@@ -240,14 +240,14 @@ class Session:
         known = {f.name for f in fields(FitOptions)}
         check.keys(fit, known, "fit")
         values = {k: tuple(v) if isinstance(v, list) else v for k, v in fit.items()}
-        try:
-            options = FitOptions(**values)
-        except TypeError as error:
-            raise check.fail("fit", str(error)) from error
         for name, value in values.items():
             default = getattr(FitOptions(), name)
             if default is not None and not isinstance(value, type(default)) and not (isinstance(default, float) and isinstance(value, int)):
                 raise check.fail(f"fit.{name}", f"expected {type(default).__name__} like the default {default!r}, got {value!r}")
+        try:
+            options = FitOptions(**values)
+        except (TypeError, ValueError) as error:
+            raise check.fail("fit", str(error)) from error
         return cls(
             path=path, calibration=calibration, output=output, fps=fps, model_path=model_path, keypoint_map=keymap,
             keypoint_files=keypoint_files, individual=individual, align=align, ignore_fps=ignore_fps,

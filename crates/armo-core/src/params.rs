@@ -23,6 +23,12 @@ pub struct Params {
     pub scale: f64,
 }
 
+/// Largest rotation angle accepted, radians: at 1e6 rad the angle is still known to about
+/// 1e-10 rad; 1e300 rad would make every vertex NaN.
+pub const MAX_ROTATION_RAD: f64 = 1e6;
+/// Largest root translation component accepted, metres.
+pub const MAX_TRANSLATION_M: f64 = 1e6;
+
 impl Params {
     /// Rest parameters for `n_frames` frames and `n_joints` joints: α = 1, θ = 0, γ = 0, σ = 1.
     pub fn rest(n_joints: usize, n_frames: usize) -> Self {
@@ -39,7 +45,8 @@ impl Params {
         self.translations.len()
     }
 
-    /// Checks that the shapes agree with `n_joints` and that every value is finite.
+    /// Checks that the shapes agree with `n_joints` and that every value is finite, rotations
+    /// within [`MAX_ROTATION_RAD`] and translations within [`MAX_TRANSLATION_M`].
     pub fn validate(&self, n_joints: usize) -> Result<()> {
         if self.bone_scales.len() != n_joints {
             return Err(ArmoError::Shape(format!(
@@ -65,9 +72,23 @@ impl Params {
             if let Some(j) = frame.iter().position(|r| !r.iter().all(|x| x.is_finite())) {
                 return Err(ArmoError::Value(format!("rotvecs[{t}, {j}] is not finite")));
             }
+            if let Some(j) = frame.iter().position(|r| r.norm() > MAX_ROTATION_RAD) {
+                let r = frame[j];
+                return Err(ArmoError::Value(format!(
+                    "rotvecs[{t}, {j}] is [{:e}, {:e}, {:e}] rad; rotation vectors must stay within {MAX_ROTATION_RAD:e} rad \
+                     (beyond that sine and cosine lose all precision)",
+                    r.x, r.y, r.z
+                )));
+            }
         }
         if let Some(t) = self.translations.iter().position(|g| !g.iter().all(|x| x.is_finite())) {
             return Err(ArmoError::Value(format!("translations[{t}] is not finite")));
+        }
+        if let Some(t) = self.translations.iter().position(|g| g.amax() > MAX_TRANSLATION_M) {
+            return Err(ArmoError::Value(format!(
+                "translations[{t}] is {:?} m; a rig's translations stay within {MAX_TRANSLATION_M:e} m (is it in another unit?)",
+                [self.translations[t].x, self.translations[t].y, self.translations[t].z]
+            )));
         }
         if let Some(j) = self.bone_scales.iter().position(|a| !a.is_finite()) {
             return Err(ArmoError::Value(format!("bone_scales[{j}] is not finite")));

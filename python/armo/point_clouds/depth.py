@@ -10,14 +10,18 @@ length), metres; pixels with non-finite or non-positive depth are dropped.
 
 from __future__ import annotations
 
+import warnings
 from typing import Optional
 
 import numpy as np
 
 from armo.cameras import Camera
-from armo.errors import InvalidValueError, ShapeError
+from armo.errors import InvalidValueError, ShapeError, UnitWarning
 
-__all__ = ["points_in_camera_from_depth", "points_from_depth"]
+__all__ = ["points_in_camera_from_depth", "points_from_depth", "MAX_DEPTH_M"]
+
+#: Farthest typical depth of a mouse rig's depth camera, metres (a D435's range is about 10 m).
+MAX_DEPTH_M = 10.0
 
 
 def points_in_camera_from_depth(depth_m: np.ndarray, matrix: np.ndarray, mask: Optional[np.ndarray] = None) -> np.ndarray:
@@ -34,6 +38,13 @@ def points_in_camera_from_depth(depth_m: np.ndarray, matrix: np.ndarray, mask: O
     depth = np.asarray(depth_m)
     if depth.ndim != 2:
         raise ShapeError(f"depth_m has shape {depth.shape}, expected (H, W)")
+    if depth.dtype.kind in "iu":
+        raise InvalidValueError(
+            f"depth_m is {depth.dtype}: raw sensor counts, not metres; multiply by the depth scale first "
+            "(RealSense: Recording.depth_scale, 0.001 m on a D435, or use Frameset.depth_m)"
+        )
+    if depth.dtype.kind != "f":
+        raise InvalidValueError(f"depth_m must hold real numbers (metres), got dtype {depth.dtype}")
     k = np.asarray(matrix, dtype=np.float64)
     if k.shape != (3, 3):
         raise ShapeError(f"matrix has shape {k.shape}, expected (3, 3)")
@@ -51,6 +62,13 @@ def points_in_camera_from_depth(depth_m: np.ndarray, matrix: np.ndarray, mask: O
     else:
         v, u = np.nonzero(np.isfinite(depth) & (depth > 0))
         z = depth[v, u].astype(np.float64)
+    if len(z) and float(np.median(z)) > MAX_DEPTH_M:
+        warnings.warn(
+            f"depth_m has a median of {float(np.median(z)):.4g} over its valid pixels; a depth camera over a mouse "
+            f"sees well under {MAX_DEPTH_M:g} m: is it in millimetres (divide by 1000)?",
+            UnitWarning,
+            stacklevel=2,
+        )
     fx, skew, cx, fy, cy = k[0, 0], k[0, 1], k[0, 2], k[1, 1], k[1, 2]
     y = (v - cy) / fy
     x = (u - cx - skew * y) / fx

@@ -26,7 +26,7 @@ from typing import Optional
 import numpy as np
 
 from armo.cameras import Camera
-from armo.errors import InvalidValueError, ShapeError
+from armo.errors import InvalidValueError, MissingDependencyError, ShapeError
 
 __all__ = ["StereoOptions", "StereoRectification", "StereoDepth", "rectify_stereo", "stereo_depth"]
 
@@ -116,6 +116,14 @@ def disparity_px(left_rectified: np.ndarray, right_rectified: np.ndarray, option
     matcher = options.matcher(1 if left.ndim == 2 else left.shape[2])
     raw = matcher.compute(left, right)
     if options.wls:
+        if not hasattr(getattr(cv2, "ximgproc", None), "createRightMatcher"):
+            # Another package's plain opencv-python(-headless) wheel (sleap-io brings one through
+            # pyvideoreader) overwrote the contrib build's cv2, which has the WLS filter.
+            raise MissingDependencyError(
+                "the WLS filter needs OpenCV's contrib modules (cv2.ximgproc), but the installed cv2 is a plain "
+                "OpenCV build; another package installed opencv-python(-headless) over opencv-contrib-python-headless. "
+                "Reinstall it: pip install --force-reinstall --no-deps opencv-contrib-python-headless"
+            )
         right_matcher = cv2.ximgproc.createRightMatcher(matcher)
         raw_right = right_matcher.compute(right, left)
         wls = cv2.ximgproc.createDisparityWLSFilter(matcher)

@@ -105,6 +105,25 @@ impl FitOptions {
         if self.shape_frames == 0 {
             return Err(ArmoError::Value("shape_frames must be at least 1".into()));
         }
+        for (stage, phases) in [("shape", &self.shape_phases), ("pose", &self.pose_phases)] {
+            for (p, phase) in phases.iter().enumerate() {
+                if !(phase.relative_tolerance.is_finite() && phase.relative_tolerance >= 0.0) {
+                    return Err(ArmoError::Value(format!(
+                        "relative_tolerance of {stage} phase {} is {}; it must be finite and >= 0",
+                        p + 1,
+                        phase.relative_tolerance
+                    )));
+                }
+                if phase.window == 0 || phase.nearest_refresh_every == 0 {
+                    return Err(ArmoError::Value(format!(
+                        "early_stop_window and nearest_refresh_every of {stage} phase {} must be at least 1, got {} and {}",
+                        p + 1,
+                        phase.window,
+                        phase.nearest_refresh_every
+                    )));
+                }
+            }
+        }
         let lr = &self.learning_rates;
         for (name, v) in [
             ("scale", lr.scale),
@@ -192,7 +211,17 @@ pub fn subsample_cloud(points: &[Vector3<f64>], max: usize) -> Vec<Vector3<f64>>
     (0..max).map(|i| points[i * points.len() / max]).collect()
 }
 
+/// Bounds of the overall scale σ found by the initialisation: the data are within 20× of the
+/// model's size either way, or the fit refuses them (units that disagree).
+pub const MIN_INITIAL_SCALE: f64 = 0.05;
+/// See [`MIN_INITIAL_SCALE`].
+pub const MAX_INITIAL_SCALE: f64 = 20.0;
+
 /// Initial parameters from triangulated keypoints (see [`init`]): root per frame, σ the median.
+///
+/// # Errors
+/// [`ArmoError::Value`] when no frame can be aligned, or σ falls outside
+/// [`MIN_INITIAL_SCALE`]..=[`MAX_INITIAL_SCALE`].
 ///
 /// # Shapes
 /// - `keypoints_px`: `(T, C, K, 3)` flat with `T = t_frames`
@@ -227,6 +256,16 @@ pub fn initial_params(model: &BodyModel, cameras: &[Camera], keypoints_px: &[f64
     scales.sort_by(f64::total_cmp);
     let mut params = Params::rest(model.n_joints(), t_frames);
     params.scale = scales[scales.len() / 2];
+    if !(MIN_INITIAL_SCALE..=MAX_INITIAL_SCALE).contains(&params.scale) {
+        // The triangulated keypoints are σ times the size of the model's: so far off, the model
+        // and the calibration are in different units (or the model is not of this animal).
+        return Err(ArmoError::Value(format!(
+            "the triangulated keypoints are {:.3e} times the size of the model's rest pose; armo expects a \
+             ratio between {MIN_INITIAL_SCALE} and {MAX_INITIAL_SCALE}: are the model and the calibration in the same \
+             unit (metres)?",
+            params.scale
+        )));
+    }
     for t in 0..t_frames {
         // Frames that could not be aligned take the nearest aligned frame's root.
         let source_frame = match valid.binary_search(&t) {
