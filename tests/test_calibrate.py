@@ -152,3 +152,80 @@ def test_cli_calibrate_reports_a_missing_folder(tmp_path: Path, capsys) -> None:
                    "--camera", f"a={tmp_path / 'nope'}", "--camera", f"b={tmp_path / 'nope2'}", "--output", str(tmp_path / "c.toml")])
     assert status == 2
     assert "nope" in capsys.readouterr().err
+
+
+def _sector_based_detections(folder: Path, pattern: str) -> dict:
+    """findChessboardCornersSB's corners (accurate without a refinement window), by frame number."""
+    found = {}
+    for file in sorted(folder.glob(pattern)):
+        ok, corners = cv2.findChessboardCornersSB(cv2.imread(str(file), cv2.IMREAD_GRAYSCALE), (9, 6), flags=cv2.CALIB_CB_ACCURACY)
+        if ok:
+            found[int("".join(ch for ch in file.stem if ch.isdigit()))] = (np.arange(54), corners.reshape(-1, 2).astype(np.float64))
+    return found
+
+
+@pytest.fixture(scope="module")
+def sector_based(shared_data: Path) -> list:
+    folder = shared_data / "stereo"
+    return [_sector_based_detections(folder, "left*.jpg"), _sector_based_detections(folder, "right*.jpg")]
+
+
+def test_the_corner_refinement_window_fits_the_squares_of_small_boards(sector_based, stereo_detections) -> None:
+    # A window reaching the neighbouring corners drags outer corners by up to 7.7 px on these images.
+    _, detections, _ = stereo_detections
+    for c, reference in enumerate(sector_based):
+        for frame, (_, pixels) in detections[c].items():
+            if frame in reference:
+                nearest_px = np.linalg.norm(pixels[:, None] - reference[frame][1][None], axis=2).min(axis=1)
+                assert nearest_px.max() < 2.0, (pattern, frame, nearest_px.max())
+
+
+def test_real_stereo_focal_lengths_and_baseline_agree_with_sector_based_corners(sector_based, stereo_detections) -> None:
+    board, detections, sizes = stereo_detections
+    reference = calibrate_cameras(sector_based, board, sizes, names=["left", "right"])
+    result = calibrate_cameras(detections, board, sizes, names=["left", "right"])
+
+    def baseline_mm(r):
+        return 1000 * float(np.linalg.norm(r.cameras[1].position_m - r.cameras[0].position_m))
+
+    for found, truth in zip(result.cameras, reference.cameras):
+        assert found.matrix[0, 0] == pytest.approx(truth.matrix[0, 0], rel=0.005)  # a 23x23 window: 0.75 and 1.2 % off
+    assert baseline_mm(result) == pytest.approx(baseline_mm(reference), abs=0.6)  # 23x23: 1.1 mm off
+    table = result.table()
+    assert "cx_px" in table and "k3" in table and f"{baseline_mm(result):.2f}" in table
+
+
+def test_k3_can_be_held_at_zero(stereo_detections) -> None:
+    board, detections, sizes = stereo_detections
+    result = calibrate_cameras(detections, board, sizes, names=["left", "right"], fix_k3=True)
+    assert all(camera.distortion[4] == 0.0 for camera in result.cameras)
+    assert max(result.rms_px.values()) < 1.0
+
+
+def test_the_same_images_for_two_cameras_are_refused(stereo_detections) -> None:
+    board, detections, sizes = stereo_detections
+    from armo.errors import CalibrationError
+
+    with pytest.raises(CalibrationError, match="'left' and 'again' see identical images"):
+        calibrate_cameras([detections[0], detections[0]], board, sizes, names=["left", "again"])
+
+
+def test_a_board_size_that_does_not_fit_the_detections_is_refused(stereo_detections) -> None:
+    _, detections, sizes = stereo_detections
+    from armo.errors import CalibrationError
+
+    with pytest.raises(CalibrationError, match="do not lie on a grid of the given board.*check --board-size"):
+        calibrate_cameras(detections, Chessboard((6, 9), 0.030), sizes, names=["left", "right"])
+
+
+def test_cli_calibrate_says_when_the_board_is_never_found(shared_data: Path, tmp_path: Path, capsys) -> None:
+    from armo.cli import main
+
+    folder = shared_data / "stereo"
+    status = main([
+        "calibrate", "--board", "chessboard", "--board-size", "12x9", "--square-mm", "30",
+        "--camera", f"left={folder / 'left0*.jpg'}", "--camera", f"right={folder / 'right0*.jpg'}",
+        "--output", str(tmp_path / "c.toml"),
+    ])
+    assert status == 2
+    assert "found in no frame; check --board-size" in capsys.readouterr().err

@@ -260,6 +260,8 @@ def _parser() -> argparse.ArgumentParser:
     cal.add_argument("--marker-mm", type=float, default=None, help="ChArUco marker side, millimetres")
     cal.add_argument("--dictionary", default="DICT_4X4_50", help="ChArUco ArUco dictionary (default: %(default)s)")
     cal.add_argument("--every", type=int, default=1, help="use every n-th frame (default: %(default)s)")
+    cal.add_argument("--fix-k3", action="store_true",
+                     help="hold the radial distortion coefficient k3 at 0 (few views, or boards far from the image corners)")
     cal.add_argument("--output", default="calibration.toml", help="the calibration to write (default: %(default)s)")
     cal.set_defaults(run=_calibrate)
     return parser

@@ -356,7 +356,9 @@ class FitResult:
         history: loss histories of every phase, stage and batch.
         shape_frames: the frames of the shape stage's subset.
         initial: the initialisation from the data.
-        stage_seconds: wall-clock seconds of the initialisation, the shape and the pose stage.
+        stage_seconds: wall-clock seconds of the initialisation, the shape and the pose stage, and
+            of the final exact per-frame terms (every cloud point): "initialisation", "shape",
+            "pose", "final_terms".
         model: the model that was fitted.
     """
 
@@ -436,6 +438,6 @@ def fit(
         history=history,
         shape_frames=tuple(int(x) for x in raw["shape_frames"]),
         initial=Params(**raw["initial"]),
-        stage_seconds=dict(zip(("initialisation", "shape", "pose"), raw["stage_seconds"])),
+        stage_seconds=dict(zip(("initialisation", "shape", "pose", "final_terms"), raw["stage_seconds"])),
         model=model,
     )

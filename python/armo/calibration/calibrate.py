@@ -99,13 +99,21 @@ class CalibrationResult:
     initial_rms_px: dict[str, float] = field(default_factory=dict)
 
     def table(self) -> str:
-        """Per-camera reprojection errors as a plain-text table."""
-        lines = [f"{'camera':<12} {'views':>5} {'corners':>7} {'rms_px':>8} {'median_px':>9} {'fx_px':>9} {'fy_px':>9}"]
+        """Per camera: reprojection errors, focal lengths, principal point, distortion, and the
+        distance from the first camera (the baseline), as a plain-text table."""
+        header = (f"{'camera':<12} {'views':>5} {'corners':>7} {'rms_px':>7} {'median_px':>9} {'fx_px':>8} {'fy_px':>8} "
+                  f"{'cx_px':>7} {'cy_px':>7} {'k1':>8} {'k2':>8} {'p1':>8} {'p2':>8} {'k3':>8} {'baseline_mm':>11}")
+        lines = [header]
+        origin_m = self.cameras[0].position_m
         for camera in self.cameras:
             name = camera.name
+            k1, k2, p1, p2, k3 = camera.distortion[:5]
+            baseline_mm = 1000.0 * float(np.linalg.norm(camera.position_m - origin_m))
             lines.append(
-                f"{name:<12} {self.n_views[name]:>5d} {self.n_corners[name]:>7d} {self.rms_px[name]:>8.3f} "
-                f"{self.median_px[name]:>9.3f} {camera.matrix[0, 0]:>9.2f} {camera.matrix[1, 1]:>9.2f}"
+                f"{name:<12} {self.n_views[name]:>5d} {self.n_corners[name]:>7d} {self.rms_px[name]:>7.3f} "
+                f"{self.median_px[name]:>9.3f} {camera.matrix[0, 0]:>8.2f} {camera.matrix[1, 1]:>8.2f} "
+                f"{camera.matrix[0, 2]:>7.2f} {camera.matrix[1, 2]:>7.2f} {k1:>8.4f} {k2:>8.4f} {p1:>8.5f} {p2:>8.5f} "
+                f"{k3:>8.4f} {baseline_mm:>11.2f}"
             )
         return "\n".join(lines)
 
@@ -139,6 +147,53 @@ def _initial_extrinsics(
     return [known[j] for j in range(n)]
 
 
+def _check_distinct_cameras(usable: Sequence[Mapping[int, Detection]], names: Sequence[str]) -> None:
+    """Refuses two cameras whose every shared view has the same corners: the same images given
+    twice (a stereo baseline of 0 would follow, and every triangulation would fail)."""
+    for a in range(len(usable)):
+        for b in range(a + 1, len(usable)):
+            shared = sorted(set(usable[a]) & set(usable[b]))
+            if shared and all(
+                np.array_equal(usable[a][f][0], usable[b][f][0]) and np.allclose(usable[a][f][1], usable[b][f][1], atol=1e-6)
+                for f in shared
+            ):
+                raise CalibrationError(
+                    f"cameras {names[a]!r} and {names[b]!r} see identical images in all {len(shared)} shared views; "
+                    "give each camera its own images (the same folder or video twice?)"
+                )
+
+
+#: Largest RMS distance (pixels) of a view's corners from the homography of the board's plane
+#: fitted to them; corners assigned to the wrong board points (a wrong --board-size) lie far off.
+_MAX_HOMOGRAPHY_RMS_PX = 3.0
+
+
+def _check_detections_fit_the_board(
+    usable: Sequence[Mapping[int, Detection]], names: Sequence[str], object_points: np.ndarray
+) -> None:
+    """Refuses views whose corners do not lie on a projective image of the board's grid (the
+    board's points are planar, so the true corners are a homography of them up to lens
+    distortion)."""
+    import cv2
+
+    for c, views in enumerate(usable):
+        bad = []
+        for frame, (ids, pixels) in views.items():
+            board_xy = object_points[ids, :2].astype(np.float64)
+            homography, _ = cv2.findHomography(board_xy, pixels, 0)
+            if homography is None:
+                bad.append(frame)
+                continue
+            mapped = cv2.perspectiveTransform(board_xy[None], homography)[0]
+            if float(np.sqrt(np.mean(np.sum((mapped - pixels) ** 2, axis=1)))) > _MAX_HOMOGRAPHY_RMS_PX:
+                bad.append(frame)
+        if len(bad) > len(views) // 2:
+            raise CalibrationError(
+                f"camera {names[c]!r}: in {len(bad)} of {len(views)} views the corners do not lie on a grid of the given "
+                f"board (frames {sorted(bad)[:10]}); check --board-size (inner corners for a chessboard, squares for ChArUco)"
+            )
+
+
 def calibrate_cameras(
     detections: Sequence[Mapping[int, Detection]],
     board: Board,
@@ -148,6 +203,7 @@ def calibrate_cameras(
     min_corners: int = 6,
     f_scale_px: float = 2.0,
     max_nfev: int = 200,
+    fix_k3: bool = False,
 ) -> CalibrationResult:
     """Intrinsics and extrinsics of every camera from board detections (see the module doc).
 
@@ -160,10 +216,14 @@ def calibrate_cameras(
         min_corners: views with fewer corners are ignored.
         f_scale_px: the Huber loss's scale, pixels (residuals beyond it count linearly).
         max_nfev: the bundle adjustment's evaluation budget.
+        fix_k3: hold the sixth-order radial coefficient k3 at 0 (few views, or boards that do
+            not reach the image corners, leave it poorly determined and it trades off with k1, k2
+            and the focal length).
 
     Raises:
-        CalibrationError: a camera with fewer than 3 usable views, or cameras not linked by
-            shared views.
+        CalibrationError: a camera with fewer than 3 usable views, cameras not linked by shared
+            views, two cameras whose detections are identical (the same images twice), or
+            detections that do not fit the board (a board size other than the board's).
     """
     import cv2
     from scipy.optimize import least_squares
@@ -186,6 +246,8 @@ def calibrate_cameras(
         if len(views) < 3:
             raise CalibrationError(f"camera {names[c]!r}: {len(views)} views with ≥ {min_corners} corners; at least 3 are needed")
         usable.append(views)
+    _check_distinct_cameras(usable, names)
+    _check_detections_fit_the_board(usable, names, object_points)
 
     # 1. intrinsics and per-view board poses
     intrinsics = np.zeros((n_cameras, _N_INTRINSICS))
@@ -195,7 +257,8 @@ def calibrate_cameras(
         frames = sorted(views)
         objects = [object_points[views[f][0]].astype(np.float32) for f in frames]
         images = [views[f][1].astype(np.float32) for f in frames]
-        rms, matrix, distortion, rvecs, tvecs = cv2.calibrateCamera(objects, images, tuple(image_sizes_px[c]), None, None)
+        flags = cv2.CALIB_FIX_K3 if fix_k3 else 0
+        rms, matrix, distortion, rvecs, tvecs = cv2.calibrateCamera(objects, images, tuple(image_sizes_px[c]), None, None, flags=flags)
         distortion = np.asarray(distortion).reshape(-1)
         intrinsics[c] = [matrix[0, 0], matrix[1, 1], matrix[0, 2], matrix[1, 2], *distortion[:5]]
         poses.append({f: _transform(r, t) for f, r, t in zip(frames, rvecs, tvecs)})
@@ -234,6 +297,9 @@ def calibrate_cameras(
 
     def residuals(x: np.ndarray) -> np.ndarray:
         k = x[:off_extrinsics].reshape(n_cameras, _N_INTRINSICS)
+        if fix_k3:
+            k = k.copy()
+            k[:, 8] = 0.0
         cams = np.concatenate([np.zeros((1, 6)), x[off_extrinsics:off_boards].reshape(n_cameras - 1, 6)])
         boards = x[off_boards:].reshape(n_frames, 6)
         r_board, r_cam = _rodrigues(boards[:, :3]), _rodrigues(cams[:, :3])
@@ -244,7 +310,7 @@ def calibrate_cameras(
     sparsity = lil_matrix((2 * n_obs, off_boards + 6 * n_frames), dtype=np.int8)
     rows = np.arange(n_obs)
     for u in (0, 1):
-        for j in range(_N_INTRINSICS):
+        for j in range(_N_INTRINSICS - 1 if fix_k3 else _N_INTRINSICS):  # k3 is the last; held, it moves nothing
             sparsity[2 * rows + u, cam_idx * _N_INTRINSICS + j] = 1
         moving = cam_idx > 0
         for j in range(6):
@@ -255,6 +321,8 @@ def calibrate_cameras(
     )
     x = solution.x
     k = x[:off_extrinsics].reshape(n_cameras, _N_INTRINSICS)
+    if fix_k3:
+        k[:, 8] = 0.0
     cams = np.concatenate([np.zeros((1, 6)), x[off_extrinsics:off_boards].reshape(n_cameras - 1, 6)])
     boards = x[off_boards:].reshape(n_frames, 6)
     errors = np.linalg.norm(residuals(x).reshape(-1, 2), axis=1)
@@ -384,7 +452,12 @@ def run_calibrate(args: "argparse.Namespace") -> int:
     detections, sizes = detect_boards(sources, board, every_nth=args.every)
     for name, found in zip(names, detections):
         print(f"{name}: board found in {len(found)} frames")
-    result = calibrate_cameras(detections, board, sizes, names=names)
+        if not found:
+            raise CalibrationError(
+                f"camera {name!r}: the {args.board} {args.board_size} was found in no frame; check --board-size "
+                "(inner corners COLSxROWS for a chessboard, e.g. 9x6 for a board of 10x7 squares; squares for ChArUco)"
+            )
+    result = calibrate_cameras(detections, board, sizes, names=names, fix_k3=args.fix_k3)
     print(result.table())
     write_anipose_toml(result.cameras, args.output)
     print(f"wrote {args.output}")

@@ -168,8 +168,9 @@ pub struct FitResult {
     pub temporal: Vec<f64>,
     /// Initial parameters from the data (before any optimisation).
     pub initial: Params,
-    /// Wall-clock seconds of the initialisation, the shape stage and the pose stage.
-    pub stage_seconds: [f64; 3],
+    /// Wall-clock seconds of the initialisation, the shape stage, the pose stage and the final
+    /// exact per-frame terms.
+    pub stage_seconds: [f64; 4],
 }
 
 /// Progress events, for a progress bar. The callback returns whether the fit should go on:
@@ -377,17 +378,52 @@ pub fn fit_cancellable(
     let params = join_batches(&batch_ranges, &fitted, &stage.shape)?;
     let pose_seconds = clock.elapsed().as_secs_f64();
 
-    // Exact per-frame terms at the result.
-    let frames: Vec<FrameData<'_>> = (0..t_frames).map(|t| session.frame(t, per_frame, session.points)).collect();
-    let final_objective = Objective::new(model, cameras, frames, options.weights.clone())?;
-    let evaluation = final_objective.evaluate(&params)?;
+    let clock = std::time::Instant::now();
+    let (frame_terms, temporal) = exact_frame_terms(model, cameras, session, &params, options)?;
     Ok(FitResult {
         params,
         shape_frames: stage.shape_frames,
         history,
-        frame_terms: evaluation.frame_terms,
-        temporal: evaluation.temporal,
+        frame_terms,
+        temporal,
         initial: stage.initial,
-        stage_seconds: [stage.seconds[0], stage.seconds[1], pose_seconds],
+        stage_seconds: [stage.seconds[0], stage.seconds[1], pose_seconds, clock.elapsed().as_secs_f64()],
     })
+}
+
+/// Frames whose exact terms are evaluated together at the end of a fit: memory then depends
+/// on this, not on the session's length (each frame's posed mesh and search tree live only
+/// while its chunk is evaluated).
+const FINAL_TERMS_CHUNK_FRAMES: usize = 64;
+
+/// The unweighted per-frame terms and per-transition temporal terms at `params`, exact (every
+/// cloud point, exact nearest triangles), evaluated chunk by chunk. Each chunk takes one frame
+/// more than it owns, for the transition into the next chunk; every value is a function of its
+/// own frame (or two frames), so the result equals one evaluation over all frames.
+fn exact_frame_terms(
+    model: &BodyModel,
+    cameras: &[Camera],
+    session: &Session<'_>,
+    params: &Params,
+    options: &FitOptions,
+) -> Result<(Vec<FrameTerms>, Vec<f64>)> {
+    let t_frames = params.n_frames();
+    let per_frame = cameras.len() * model.n_keypoints() * 3;
+    let mut frame_terms = Vec::with_capacity(t_frames);
+    let mut temporal = Vec::with_capacity(t_frames.saturating_sub(1));
+    for start in (0..t_frames).step_by(FINAL_TERMS_CHUNK_FRAMES) {
+        let owned_end = (start + FINAL_TERMS_CHUNK_FRAMES).min(t_frames);
+        let end = (owned_end + 1).min(t_frames);
+        let frames: Vec<FrameData<'_>> = (start..end).map(|t| session.frame(t, per_frame, session.points)).collect();
+        let chunk = Params {
+            bone_scales: params.bone_scales.clone(),
+            rotvecs: params.rotvecs[start..end].to_vec(),
+            translations: params.translations[start..end].to_vec(),
+            scale: params.scale,
+        };
+        let evaluation = Objective::new(model, cameras, frames, options.weights.clone())?.evaluate(&chunk)?;
+        frame_terms.extend(evaluation.frame_terms.into_iter().take(owned_end - start));
+        temporal.extend(evaluation.temporal);
+    }
+    Ok((frame_terms, temporal))
 }
