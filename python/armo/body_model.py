@@ -1,6 +1,6 @@
 """The articulated body model: loading, posing and the gradients of posing.
 
-The equations (see the project's ARCHITECTURE.md) are implemented in the Rust core::
+The equations (docs/ARCHITECTURE.md in the repository) are implemented in the Rust core::
 
     G_j  = Π_{i ∈ A(j)} [ exp(θ_i) exp(θ*_i) | α_i J*_i ]
     M_i  = σ Σ_j W_ij G_j (G*_j)^{-1} [M*_i; 1] + γ

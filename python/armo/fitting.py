@@ -10,7 +10,7 @@ The procedure (Rust core, ``crates/armo-core/src/fit``):
    and the root rotations, phase 2 all rotations and γ. Batches overlap by ``batch_overlap``
    frames on each side and are cross-faded, so no seam shows.
 
-The objective (ARCHITECTURE.md, "The objective")::
+The objective (docs/ARCHITECTURE.md, "The objective")::
 
     L = (1/T) Σ_t ( λ_kp L_kp + λ_pc L_pc + λ_θ1 L_θ1 + λ_θ2 L_θ2 ) + λ_time L_time + λ_α L_α
 """

@@ -4,7 +4,7 @@
 //! blend skinning with hand-derived reverse-mode gradients, and model files (glTF 2.0).
 //! No Python here; `armo-py` wraps this crate for the `armo` package.
 //!
-//! The body model (see `../shared/ARCHITECTURE.md` of the project for the whole method):
+//! The body model (see `docs/ARCHITECTURE.md` in the repository for the whole method):
 //!
 //! ```text
 //! G_j  = Π_{i ∈ A(j)} [ exp(θ_i) exp(θ*_i) | α_i J*_i ; 0 0 0 1 ]     (A(j): root … j)

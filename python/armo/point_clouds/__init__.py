@@ -1,4 +1,4 @@
-"""Point clouds from depth or stereo, cleaned as in the paper (see ``ARCHITECTURE.md``).
+"""Point clouds from depth or stereo, cleaned as in the paper (see ``docs/ARCHITECTURE.md``).
 
 The pipeline per frame::
 

@@ -1,7 +1,7 @@
 //! Point clouds from depth: a k-d tree with exact k-nearest-neighbour queries, statistical
 //! outlier removal, axis-aligned box crops and voxel-grid downsampling to a bounded size.
 //!
-//! These are the core steps of the cleaning pipeline in `ARCHITECTURE.md` ("point cloud per
+//! These are the core steps of the cleaning pipeline in `docs/ARCHITECTURE.md` ("point cloud per
 //! frame … to world, cropped, outliers removed"); the Python package `armo.point_clouds`
 //! back-projects depth, merges cameras and calls them in this order:
 //! crop ([`crop_box`]) → outliers ([`statistical_outlier_inliers`]) → downsample
