@@ -242,6 +242,10 @@ def _parser() -> argparse.ArgumentParser:
     view.add_argument("--no-cloud", action="store_true", help="leave the point clouds out")
     view.set_defaults(run=_view)
 
+    from armo.report.cli import add_report_parser
+
+    add_report_parser(sub)
+
     rec = sub.add_parser("record", help="record connected RealSense D435s (IR 1, IR 2, depth; one file per serial)")
     rec.add_argument("--output", default="recordings", help="folder for the recordings (default: %(default)s)")
     rec.add_argument("--duration", type=float, default=None, help="seconds to record (default: until Ctrl-C)")

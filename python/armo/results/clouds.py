@@ -15,7 +15,7 @@ import numpy as np
 if TYPE_CHECKING:
     from armo.results.results import Results
 
-__all__ = ["CloudSource", "fitted_clouds"]
+__all__ = ["CloudSource", "fitted_clouds", "session_cloud_file"]
 
 #: Where the clouds are: None (the session's cloud file, when the store names its session), a
 #: cloud file, or one (P_t, 3) array per fitted frame.
@@ -25,17 +25,22 @@ CloudSource = Union[None, str, "os.PathLike[str]", Sequence[np.ndarray]]
 CloudReader = Callable[[np.ndarray], list]
 
 
-def _session_cloud_file(results: "Results") -> Optional[Path]:
-    """The cloud file named by the session the store was fitted from, if it is still there."""
+def session_cloud_file(results: "Results") -> tuple[Optional[Path], str]:
+    """The cloud file named by the session the results were fitted from, or None and why not."""
     session_path = results.metadata.get("session")
-    if not session_path or not Path(session_path).is_file():
-        return None
+    if not session_path:
+        return None, "none were given and the results name no session file"
     from armo.session import Session, SessionError
 
     try:
-        return Session.load(session_path).cloud_file
-    except (SessionError, OSError):
-        return None
+        session = Session.load(session_path)
+    except (SessionError, OSError) as error:
+        return None, f"none were given and the results' session file could not be read: {error}"
+    if session.cloud_file is None:
+        return None, f"the session {session_path} names no point-cloud file"
+    if not session.cloud_file.is_file():
+        return None, f"the session's point-cloud file {session.cloud_file} does not exist"
+    return session.cloud_file, ""
 
 
 def fitted_clouds(results: "Results", clouds: CloudSource = None) -> Optional[CloudReader]:
@@ -55,7 +60,7 @@ def fitted_clouds(results: "Results", clouds: CloudSource = None) -> Optional[Cl
         if len(arrays) != results.n_frames:
             raise ValueError(f"clouds holds {len(arrays)} arrays for {results.n_frames} fitted frames")
         return lambda positions: [arrays[int(p)] for p in positions]
-    path = Path(clouds) if clouds is not None else _session_cloud_file(results)
+    path = Path(clouds) if clouds is not None else session_cloud_file(results)[0]
     if path is None:
         return None
     from armo.point_clouds.cloud_file import CloudFile

@@ -61,6 +61,18 @@ def _history(f: Any) -> tuple[Any, ...]:
     return tuple(out)
 
 
+def _stage_seconds(f: Any) -> dict[str, float]:
+    """Wall-clock seconds of a stored fit: initialisation, shape stage, the committed pose
+    batches summed and the longest one (batches may have run in parallel or elsewhere)."""
+    shape = np.asarray(f["shape/seconds"][...], dtype=np.float64)
+    pose = np.asarray(f["pose/seconds"][...], dtype=np.float64)
+    done = pose[np.asarray(f["pose/committed"][...], dtype=bool) & np.isfinite(pose)]
+    seconds = {"initialisation": float(shape[0]), "shape": float(shape[1])}
+    if done.size:
+        seconds.update({"pose batches, summed": float(done.sum()), "longest pose batch": float(done.max())})
+    return {name: value for name, value in seconds.items() if np.isfinite(value)}
+
+
 def load_results(path: Union[str, "os.PathLike[str]"]) -> Results:
     """Opens a results store; per-frame values are read when asked for, range by range.
 
@@ -117,6 +129,7 @@ def load_results(path: Union[str, "os.PathLike[str]"]) -> Results:
                 frames_done=f["frames/done"][...].astype(bool),
                 _read=_reader(path, "frames"),
                 _keypoints_2d=_reader(path, "inputs") if "inputs/keypoints_2d" in f else None,
+                stage_seconds=_stage_seconds(f),
             )
         except KeyError as error:
             raise ResultsStoreError(f"{path} lacks part of the results-store layout ({error}); it may be damaged") from error

@@ -19,7 +19,7 @@ from armo.params import Params
 if TYPE_CHECKING:
     from armo.body_model import BodyModel
     from armo.cameras import CameraGroup
-    from armo.fitting import FitResult, LossHistory
+    from armo.fitting import FitOptions, FitResult, LossHistory
 
 __all__ = ["Results", "Frames"]
 
@@ -62,6 +62,9 @@ class Results:
         options: the fit options as a dict.
         metadata: software version, input hashes, session path, ... (str → str).
         frames_done: (T,) bool, frames whose result is final (all True for a finished fit).
+        stage_seconds: wall-clock seconds of the fit's stages, name → seconds (a stored fit:
+            initialisation, shape, pose batches summed and the longest batch; an in-memory one:
+            :attr:`armo.FitResult.stage_seconds`); empty when unknown.
     """
 
     model: "BodyModel"
@@ -78,6 +81,7 @@ class Results:
     frames_done: np.ndarray
     _read: Reader = field(repr=False)
     _keypoints_2d: Optional[Reader] = field(default=None, repr=False)
+    stage_seconds: Mapping[str, float] = field(default_factory=dict)
 
     # --------------------------------------------------------------------- construction
     @classmethod
@@ -89,10 +93,16 @@ class Results:
         fps: Optional[float] = None,
         frame_indices: Optional[np.ndarray] = None,
         keypoints_2d: Optional[np.ndarray] = None,
-        options: Optional[Mapping[str, Any]] = None,
+        options: Union[None, "FitOptions", Mapping[str, Any]] = None,
     ) -> "Results":
-        """Wraps an in-memory :class:`armo.FitResult` (``keypoints_2d``: the (T, C, K, 3) inputs)."""
+        """Wraps an in-memory :class:`armo.FitResult` (``keypoints_2d``: the (T, C, K, 3) inputs;
+        ``options``: the :class:`armo.FitOptions` of the fit, for reports that check its caps)."""
+        from dataclasses import asdict, is_dataclass
+
         from armo.fitting import FRAME_TERMS
+
+        if options is not None and is_dataclass(options):
+            options = asdict(options)
 
         t = result.params.n_frames
         arrays = {
@@ -118,6 +128,7 @@ class Results:
             frames_done=np.ones(t, dtype=bool),
             _read=lambda name, positions: arrays[name][positions],
             _keypoints_2d=None if kp2d is None else (lambda _name, positions: kp2d[positions]),
+            stage_seconds=dict(result.stage_seconds),
         )
 
     # --------------------------------------------------------------------- description

@@ -1,0 +1,231 @@
+"""What in a fit deserves a second look: :class:`FitWarning` and the checks that raise them.
+
+Each check is a function of arrays and names the recording frames it concerns:
+
+- :func:`iteration_cap_warnings`: phases whose history reached the iteration cap of the options
+  (``shape_iterations`` / ``pose_iterations``): they stopped at the cap, not because the loss
+  settled (``relative_tolerance`` over ``early_stop_window``), so their frames may be under-fitted.
+- :func:`bone_scale_warnings`: bone-scale groups whose fitted α sits at or beyond the model's
+  bounds: the data pull the skeleton towards proportions the model forbids (wrong keypoint map,
+  calibration scale, or another animal size).
+- :func:`rotation_bound_warnings`: free rotation components at their bounds in many frames.
+- :func:`loss_outlier_warnings`: frames whose per-frame loss is a robust outlier,
+  ``loss > median + 5 · 1.4826 · MAD`` (MAD scaled to a standard deviation for normal data),
+  e.g. swapped or missing detections, or a cloud that is not the mouse.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from armo.body_model import BodyModel
+    from armo.fitting import LossHistory
+
+__all__ = [
+    "BONE_SCALE_TOLERANCE",
+    "FitWarning",
+    "ROTATION_BOUND_MIN_FRACTION",
+    "ROTATION_BOUND_MIN_FRAMES",
+    "ROTATION_TOLERANCE_RAD",
+    "bone_scale_warnings",
+    "describe_frames",
+    "iteration_cap_warnings",
+    "loss_outlier_warnings",
+    "rotation_bound_warnings",
+    "unfinished_warning",
+]
+
+#: A bone scale within this of a bound counts as at the bound (Adam's step is 0.005 by default).
+BONE_SCALE_TOLERANCE = 0.005
+#: A rotation component within this of a bound counts as at the bound (about 0.6°).
+ROTATION_TOLERANCE_RAD = 0.01
+#: A rotation component is reported when it is at a bound in at least this share of frames,
+#: and in at least :data:`ROTATION_BOUND_MIN_FRAMES` frames (one frame of a short test is not "many").
+ROTATION_BOUND_MIN_FRACTION = 0.05
+ROTATION_BOUND_MIN_FRAMES = 3
+#: Robust standard deviations above the median that make a frame's loss an outlier.
+OUTLIER_MADS = 5.0
+_MAD_TO_SD = 1.4826
+_AXES = "xyz"
+
+
+@dataclass(frozen=True)
+class FitWarning:
+    """One finding about a fit.
+
+    Attributes:
+        kind: "iteration_cap", "bone_scale_bound", "rotation_bound", "keypoint_loss",
+            "point_cloud_loss" or "unfinished".
+        message: what was found and what it may mean.
+        frames: (n,) int64 recording frame numbers it concerns.
+    """
+
+    kind: str
+    message: str
+    frames: np.ndarray
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready: kind, message, frames (a list of frame numbers)."""
+        return {"kind": self.kind, "message": self.message, "frames": [int(f) for f in self.frames]}
+
+
+def describe_frames(frames: np.ndarray, limit: int = 8) -> str:
+    """Frame numbers as runs, ``"0–299, 600, 900–1199"``, the first ``limit`` runs and a count."""
+    frames = np.unique(np.asarray(frames, dtype=np.int64))
+    if frames.size == 0:
+        return "none"
+    breaks = np.flatnonzero(np.diff(frames) != 1) + 1
+    runs = [f"{run[0]}" if len(run) == 1 else f"{run[0]}–{run[-1]}" for run in np.split(frames, breaks)]
+    text = ", ".join(runs[:limit])
+    if len(runs) > limit:
+        text += f" and {len(runs) - limit} more runs"
+    return f"{text} ({frames.size} frames)"
+
+
+def iteration_cap_warnings(
+    history: Sequence["LossHistory"],
+    options: Mapping[str, Any],
+    *,
+    batches: Sequence[tuple[int, int, int, int]],
+    shape_frames: Sequence[int],
+    frame_indices: np.ndarray,
+) -> list[FitWarning]:
+    """One warning per stage and phase in which some batch (or round) ran to its iteration cap.
+
+    Args:
+        history: the fit's loss histories.
+        options: the fit options (``shape_iterations``, ``pose_iterations``).
+        batches: the pose batches (core start, core end, extended start, extended end), positions.
+        shape_frames: positions of the shape stage's frames.
+        frame_indices: (T,) recording frame number of each position.
+    """
+    warnings = []
+    caps = {"shape": tuple(int(x) for x in options["shape_iterations"]), "pose": tuple(int(x) for x in options["pose_iterations"])}
+    for stage in ("shape", "pose"):
+        for phase in (1, 2):
+            cap = caps[stage][phase - 1]
+            phases = [h for h in history if h.stage == stage and h.phase == phase]
+            capped = [h for h in phases if len(h.total) >= cap]
+            if not capped:
+                continue
+            setting = f"{stage}_iterations[{phase - 1}]"
+            if stage == "shape":
+                frames = frame_indices[np.asarray(shape_frames, dtype=np.int64)]
+                what = f"{len(capped)} of {len(phases)} round(s)"
+            else:
+                positions = [np.arange(batches[h.batch][0], batches[h.batch][1]) for h in capped if h.batch < len(batches)]
+                frames = frame_indices[np.concatenate(positions)] if positions else np.zeros(0, dtype=np.int64)
+                what = f"{len(capped)} of {len(phases)} batch(es)"
+            warnings.append(FitWarning(
+                "iteration_cap",
+                f"{stage} stage, phase {phase}: {what} ran to the iteration cap of {cap} ({setting}) before the loss "
+                f"settled; raise {setting} or check these frames for under-fitting",
+                np.asarray(frames, dtype=np.int64),
+            ))
+    return warnings
+
+
+def bone_scale_warnings(model: "BodyModel", bone_scales: np.ndarray, *, shape_frame_numbers: np.ndarray) -> list[FitWarning]:
+    """One warning per bone-scale group whose α is within :data:`BONE_SCALE_TOLERANCE` of a bound
+    or beyond it; the frames named are the shape stage's, which determined α."""
+    lower, upper = model.bone_scale_bounds
+    warnings = []
+    for group, joints in model.bone_groups.items():
+        j = model.joint_index(joints[0])
+        alpha = float(bone_scales[j])
+        if alpha <= lower[j] + BONE_SCALE_TOLERANCE:
+            side, bound = "lower", lower[j]
+        elif alpha >= upper[j] - BONE_SCALE_TOLERANCE:
+            side, bound = "upper", upper[j]
+        else:
+            continue
+        warnings.append(FitWarning(
+            "bone_scale_bound",
+            f"bone scale of group {group!r} ({', '.join(joints)}) is {alpha:.3f}, at its {side} bound {bound:.3f}: "
+            "check the keypoint map and the calibration's length unit",
+            np.asarray(shape_frame_numbers, dtype=np.int64),
+        ))
+    return warnings
+
+
+def rotation_bound_warnings(model: "BodyModel", rotvecs: np.ndarray, frame_numbers: np.ndarray) -> list[FitWarning]:
+    """One warning per free rotation component within :data:`ROTATION_TOLERANCE_RAD` of (or
+    beyond) a bound in at least :data:`ROTATION_BOUND_MIN_FRACTION` of the frames (and at least
+    :data:`ROTATION_BOUND_MIN_FRAMES` frames).
+
+    Args:
+        rotvecs: (T', J, 3) radians, the fitted θ of the frames checked.
+        frame_numbers: (T',) their recording frame numbers.
+    """
+    rotvecs = np.asarray(rotvecs, dtype=np.float64)
+    frame_numbers = np.asarray(frame_numbers, dtype=np.int64)
+    lower, upper = model.rotvec_bounds
+    # Frozen components read 0 and may have zero-width bounds; bounds at ±π bound nothing.
+    free = model.dof_masks
+    low_active = free & (lower > -np.pi + ROTATION_TOLERANCE_RAD)
+    high_active = free & (upper < np.pi - ROTATION_TOLERANCE_RAD)
+    at_low = low_active[None] & (rotvecs <= lower[None] + ROTATION_TOLERANCE_RAD)
+    at_high = high_active[None] & (rotvecs >= upper[None] - ROTATION_TOLERANCE_RAD)
+    warnings = []
+    for j, name in enumerate(model.joint_names):
+        for axis in range(3):
+            for side, hits, bound in (("lower", at_low[:, j, axis], lower[j, axis]), ("upper", at_high[:, j, axis], upper[j, axis])):
+                share = hits.mean() if len(hits) else 0.0
+                if share < ROTATION_BOUND_MIN_FRACTION or hits.sum() < ROTATION_BOUND_MIN_FRAMES:
+                    continue
+                warnings.append(FitWarning(
+                    "rotation_bound",
+                    f"joint {name!r} rotation component {_AXES[axis]} is at its {side} bound "
+                    f"({np.degrees(bound):.1f}°) in {100 * share:.0f}% of the frames checked: the data pull it "
+                    "beyond the model's range (a keypoint mislabelled, or bounds too tight for this animal)",
+                    frame_numbers[hits],
+                ))
+    return warnings
+
+
+def loss_outlier_warnings(losses: Mapping[str, np.ndarray], frame_numbers: np.ndarray, units: Mapping[str, str]) -> list[FitWarning]:
+    """One warning per term of ``losses`` (name → (T',) per-frame values) with robust outliers.
+
+    ``units`` names each term's unit for the message. Terms that are 0 in every frame (no clouds)
+    and NaN frames are skipped.
+    """
+    warnings = []
+    frame_numbers = np.asarray(frame_numbers, dtype=np.int64)
+    for name, values in losses.items():
+        values = np.asarray(values, dtype=np.float64)
+        finite = np.isfinite(values)
+        if finite.sum() < 3 or not np.any(values[finite] != 0):
+            continue
+        median = float(np.median(values[finite]))
+        spread = _MAD_TO_SD * float(np.median(np.abs(values[finite] - median)))
+        # A spread of 0 (most frames identical) must not make every other frame an outlier.
+        threshold = median + OUTLIER_MADS * max(spread, 1e-9 * abs(median), np.finfo(float).tiny)
+        outliers = finite & (values > threshold)
+        if not outliers.any():
+            continue
+        unit = units.get(name, "")
+        warnings.append(FitWarning(
+            "keypoint_loss" if name == "keypoints" else f"{name}_loss",
+            f"{outliers.sum()} frame(s) with a {name.replace('_', ' ')} loss above {threshold:.4g} {unit} "
+            f"(median {median:.4g} {unit} + {OUTLIER_MADS:g} robust SD); worst {values[outliers].max():.4g} {unit}: "
+            "look for swapped or missing detections or a cloud that is not the mouse",
+            frame_numbers[outliers],
+        ))
+    return warnings
+
+
+def unfinished_warning(frames_done: np.ndarray, frame_indices: np.ndarray) -> list[FitWarning]:
+    """A warning naming the frames of a partial store that are not final yet (none if all are)."""
+    frames_done = np.asarray(frames_done, dtype=bool)
+    if frames_done.all():
+        return []
+    return [FitWarning(
+        "unfinished",
+        f"{(~frames_done).sum()} of {len(frames_done)} frames are not finished (a partial store): the report uses "
+        "the finished frames only",
+        np.asarray(frame_indices, dtype=np.int64)[~frames_done],
+    )]
