@@ -43,6 +43,16 @@ def test_demo_fits_a_synthetic_session_reports_accuracy_and_writes_pictures(tmp_
     assert len(list(output.glob("*DLC_synthetic.csv"))) == 8
     results = armo.load_results(output / "results.h5")
     assert results.complete and results.params().rotvecs.shape == (30, 30, 3) and results.joints().shape == (30, 30, 3)
+    # The report (with the fit without the point-cloud term beside it) and the overlays.
+    page = (output / "report" / "report.html").read_text()
+    assert "data:image/png;base64," in page and "without" in page.lower()
+    assert (output / "results_keypoints_only.h5").is_file() and (output / "behaviour.csv").is_file()
+    assert re.search(r"without the point-cloud term: mean [0-9.]+ mm", out), out
+    _assert_not_blank(output / "overlays.png")
+    import av
+
+    with av.open(str(next(output.glob("overlay_*.mp4")))) as video:
+        assert sum(1 for _ in video.decode(video=0)) == 30
     # Re-running `armo-fit fit` on the demo's session resumes the finished store: same bits.
     before = results.joints()
     assert cli.main(["fit", str(output / "session.toml"), "--no-progress"]) == 0

@@ -25,6 +25,8 @@ import sys
 from pathlib import Path
 from typing import Iterator, Optional, Sequence
 
+from armo.session import parse_frame_range
+
 __all__ = ["main", "fit_progress_bars", "EXIT_OK", "EXIT_FIT_FAILED", "EXIT_BAD_INPUT", "EXIT_INTERRUPTED"]
 
 EXIT_OK, EXIT_FIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
@@ -58,21 +60,6 @@ def fit_progress_bars(enabled: bool = True) -> Iterator[object]:
             bar.close()
 
 
-def _frame_range(text: Optional[str]) -> Optional[tuple[Optional[int], Optional[int]]]:
-    if text is None:
-        return None
-    parts = text.split(":")
-    try:
-        if len(parts) != 2:
-            raise ValueError
-        start, stop = (int(p) if p.strip() else None for p in parts)
-    except ValueError:
-        raise ValueError(f"--frames must be START:STOP (recording frame numbers, either may be empty), got {text!r}") from None
-    if start is not None and stop is not None and stop <= start:
-        raise ValueError(f"--frames {text}: STOP must be greater than START")
-    return start, stop
-
-
 def _fit(args: argparse.Namespace) -> int:
     import armo
 
@@ -80,7 +67,7 @@ def _fit(args: argparse.Namespace) -> int:
         raise ValueError(f"--threads must be at least 1, got {args.threads}")
     session = armo.Session.load(args.session)
     output = Path(args.output) if args.output else session.output
-    frames = _frame_range(args.frames)
+    frames = parse_frame_range(args.frames)
     from armo.cluster import connect
 
     cluster_options = {"config": Path(args.jobqueue_config) if args.jobqueue_config else None, "queue": args.queue,
@@ -101,7 +88,7 @@ def _export(args: argparse.Namespace) -> int:
     results = armo.load_results(args.results)
     options: dict[str, object] = {}
     if args.frames:
-        start, stop = _frame_range(args.frames) or (None, None)
+        start, stop = parse_frame_range(args.frames) or (None, None)
         import numpy as np
 
         from armo.session import frames_between
@@ -124,7 +111,7 @@ def _view(args: argparse.Namespace) -> int:
     results = armo.load_results(args.results)
     frames = None
     if args.frames:
-        start, stop = _frame_range(args.frames) or (None, None)
+        start, stop = parse_frame_range(args.frames) or (None, None)
         frames = np.flatnonzero(frames_between(results.frame_indices, start, stop))
     options = ViewOptions(every=args.every, mesh=not args.no_mesh, cloud=not args.no_cloud)
     sent = view(results, frames=frames, save=args.save, connect=args.connect, clouds=args.clouds, options=options)
@@ -139,7 +126,7 @@ def _demo(args: argparse.Namespace) -> int:
         raise ValueError(f"--frames must be at least 1, got {args.frames}")
     if args.threads is not None and args.threads < 1:
         raise ValueError(f"--threads must be at least 1, got {args.threads}")
-    run_demo(Path(args.output), n_frames=args.frames, seed=args.seed, n_threads=args.threads)
+    run_demo(Path(args.output), n_frames=args.frames, seed=args.seed, n_threads=args.threads, compare=not args.no_compare)
     return EXIT_OK
 
 
@@ -175,11 +162,14 @@ def _parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="make a synthetic session, write it as a lab's files, fit it, show the accuracy",
                           description="Makes a synthetic session of the treadmill rig with known truth, writes it as a lab would "
                                       "have it (calibration.toml, DeepLabCut tables, clouds.h5, session.toml) into --output, runs "
-                                      "`armo-fit fit` on it and prints the accuracy against the truth, with pictures.")
+                                      "`armo-fit fit` on it (and again without the point-cloud term), prints the accuracy against the "
+                                      "truth and writes pictures and the report (`armo-fit report`).")
     demo.add_argument("--output", default="armo-demo-output", help="folder for the session, results and pictures (default: %(default)s)")
     demo.add_argument("--frames", type=int, default=240, help="frames in the synthetic session (default: %(default)s)")
     demo.add_argument("--seed", type=int, default=0, help="seed of the session and the fit (default: %(default)s)")
     demo.add_argument("--threads", type=int, default=None, help="worker threads (default: one per core)")
+    demo.add_argument("--no-compare", action="store_true",
+                      help="skip the second fit without the point-cloud term (the report's comparison)")
     demo.set_defaults(run=_demo)
 
     fit = sub.add_parser("fit", help="fit a session (session.toml) into its results store",
@@ -242,9 +232,11 @@ def _parser() -> argparse.ArgumentParser:
     view.add_argument("--no-cloud", action="store_true", help="leave the point clouds out")
     view.set_defaults(run=_view)
 
+    from armo.overlays.cli import add_overlay_parser
     from armo.report.cli import add_report_parser
 
     add_report_parser(sub)
+    add_overlay_parser(sub)
 
     rec = sub.add_parser("record", help="record connected RealSense D435s (IR 1, IR 2, depth; one file per serial)")
     rec.add_argument("--output", default="recordings", help="folder for the recordings (default: %(default)s)")

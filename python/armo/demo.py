@@ -8,16 +8,22 @@ from __future__ import annotations
 import time
 from pathlib import Path
 from types import SimpleNamespace
-from typing import Optional
+from typing import TYPE_CHECKING, Optional
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import armo
+    from armo.synth.session import SyntheticSession
 
 __all__ = ["run_demo"]
 
 
-def run_demo(output: Path, *, n_frames: int = 240, seed: int = 0, n_threads: Optional[int] = None) -> dict[str, float]:
-    """Makes a synthetic session, fits it, prints accuracy and speed, writes pictures to
-    ``output``; returns the accuracy figures."""
+def run_demo(output: Path, *, n_frames: int = 240, seed: int = 0, n_threads: Optional[int] = None,
+             compare: bool = True) -> dict[str, float]:
+    """Makes a synthetic session, fits it, prints accuracy and speed, writes pictures and the
+    report to ``output``; returns the accuracy figures. ``compare`` also fits the session
+    without the point-cloud term, for the report's comparison (the paper's Fig. 5)."""
     import armo
     from armo.plots import plot_loss_history, render_fit_against_truth, render_views
     from armo.poses import example_poses
@@ -72,6 +78,45 @@ def run_demo(output: Path, *, n_frames: int = 240, seed: int = 0, n_threads: Opt
     render_fit_against_truth(output / "fit_vs_truth.png", stored.vertices(frames), session.truth_vertices(frames), model.faces,
                              frames=frames, title="armo fit (left) and the truth (right)")
     plot_loss_history(output / "loss_history.png", stored.history)
-    print(f"pictures and the results store are in {output.resolve()}; re-run the fit with: armo-fit fit {session_path}")
+
+    report_argv = ["report", str(output / "results.h5"), "--output", str(output / "report"),
+                   "--behaviour", str(output / "behaviour.csv")]
+    if compare:
+        from armo.demo_files import write_variant
+
+        variant = write_variant(session_path, "session_keypoints_only", output="results_keypoints_only.h5",
+                                fit_changes={"point_cloud_weight": 0.0})
+        print(f"fitting it again without the point-cloud term, for the report's comparison: armo-fit fit {variant}")
+        if armo_fit(["fit", str(variant), "--overwrite", "--no-progress", *threads]) != 0:
+            raise RuntimeError(f"armo-fit fit {variant} failed")
+        without = armo.load_results(output / "results_keypoints_only.h5")
+        keypoints_only = score_fit(session, SimpleNamespace(
+            joints=without.joints(), keypoints=without.keypoints(), frame_losses=without.frame_losses(),
+            vertices=without.vertices, history=without.history))  # type: ignore[arg-type]
+        scores["joint_error_non_tail_mean_mm_without_clouds"] = keypoints_only["joint_error_non_tail_mean_mm"]
+        print(f"  joints (non-tail) without the point-cloud term: mean {keypoints_only['joint_error_non_tail_mean_mm']:.2f} mm")
+        report_argv += ["--compare", str(output / "results_keypoints_only.h5")]
+    if armo_fit(report_argv) != 0:
+        raise RuntimeError(f"armo-fit {' '.join(report_argv)} failed")
+    _write_overlays(output, stored, session)
+    print(f"pictures, the report ({output / 'report' / 'report.html'}) and the results store are in {output.resolve()}; "
+          f"re-run the fit with: armo-fit fit {session_path}")
     return scores
 
+
+def _write_overlays(output: Path, stored: "armo.Results", session: "SyntheticSession") -> None:
+    """The fitted mesh over two cameras' images (a PNG grid) and over one camera's video (MP4),
+    when PyAV is installed (``pip install "armo[video]"``); the images are the synthetic scene
+    rendered by depth (the synthetic world has no infrared images yet)."""
+    from armo.overlays import SyntheticSource, overlay_grid, spread_frames, write_overlay_video
+
+    cameras = [stored.cameras[0].name, stored.cameras[len(stored.cameras) // 2].name]
+    sources = {name: SyntheticSource(session, name) for name in cameras}
+    overlay_grid(stored, sources, spread_frames(stored, 3), output / "overlays.png")
+    try:
+        import av  # noqa: F401
+    except ImportError:
+        print(f"overlays: {output / 'overlays.png'} (for the MP4: pip install \"armo[video]\")")
+        return
+    video = write_overlay_video(stored, cameras[0], sources[cameras[0]], output / f"overlay_{cameras[0]}.mp4")
+    print(f"overlays: {output / 'overlays.png'} and {video.path} ({video.n_frames} frames)")

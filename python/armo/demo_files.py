@@ -13,7 +13,7 @@ import numpy as np
 if TYPE_CHECKING:
     from armo.synth.session import SyntheticSession
 
-__all__ = ["write_session_files", "TOOL_NAMES"]
+__all__ = ["write_session_files", "write_variant", "TOOL_NAMES"]
 
 #: Body parts whose DeepLabCut names differ from the model's keypoints (the map says so).
 TOOL_NAMES = {"nose": "snout", "tail_base": "tailbase", "tail_tip": "tailtip"}
@@ -29,6 +29,33 @@ def _write_deeplabcut_csv(path: Path, keypoints: np.ndarray, names: list[str]) -
     )
     table = pd.DataFrame(keypoints.reshape(len(keypoints), -1), columns=columns)
     table.to_csv(path)
+
+
+def _write_behaviour_csv(path: Path, session: "SyntheticSession") -> None:
+    """The synthetic behaviour per frame (``frame``, ``behaviour``), as ``armo-fit report
+    --behaviour`` reads it: what a lab's own annotation of bouts would give."""
+    from armo.synth import BEHAVIOURS
+
+    behaviour = getattr(session, "behaviour", None)
+    if behaviour is None:
+        return
+    lines = ["frame,behaviour"] + [f"{t},{BEHAVIOURS[int(b)]}" for t, b in enumerate(behaviour)]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def write_variant(session_path: Path, name: str, *, output: str, fit_changes: dict) -> Path:
+    """A copy of a session file with another results store and some fit settings changed (the
+    demo's fit without the point-cloud term); returns its path, beside the original."""
+    import tomllib
+
+    import tomli_w
+
+    table = tomllib.loads(session_path.read_text())
+    table["output"] = output
+    table["fit"] = {**table.get("fit", {}), **fit_changes}
+    path = session_path.parent / f"{name}.toml"
+    path.write_text(f"# {name}: {session_path.name} with {fit_changes}\n" + tomli_w.dumps(table))
+    return path
 
 
 def write_session_files(folder: Path, session: "SyntheticSession", *, fit_table: dict) -> Path:
@@ -59,6 +86,7 @@ def write_session_files(folder: Path, session: "SyntheticSession", *, fit_table:
         "point_clouds": {"file": "clouds.h5"},
         "fit": fit_table,
     }
+    _write_behaviour_csv(folder / "behaviour.csv", session)
     path = folder / "session.toml"
     path.write_text("# The demo's synthetic session; re-run with: armo-fit fit " + str(path) + "\n" + tomli_w.dumps(table))
     return path

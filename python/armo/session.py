@@ -73,6 +73,27 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+def parse_frame_range(text: Optional[str]) -> Optional[tuple[Optional[int], Optional[int]]]:
+    """``"START:STOP"`` (recording frame numbers, either may be empty) → ``(start, stop)``, as the
+    commands' ``--frames`` takes it; None → None.
+
+    Raises:
+        ValueError: not of that form, or STOP ≤ START.
+    """
+    if text is None:
+        return None
+    parts = text.split(":")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        start, stop = (int(p) if p.strip() else None for p in parts)
+    except ValueError:
+        raise ValueError(f"--frames must be START:STOP (recording frame numbers, either may be empty), got {text!r}") from None
+    if start is not None and stop is not None and stop <= start:
+        raise ValueError(f"--frames {text}: STOP must be greater than START")
+    return start, stop
+
+
 def frames_between(frame_indices: np.ndarray, start: Optional[int], stop: Optional[int]) -> np.ndarray:
     """(T,) bool: recording frame numbers ``start <= f < stop`` (None: unbounded), as ``--frames``."""
     frame_indices = np.asarray(frame_indices)
