@@ -225,3 +225,29 @@ def test_a_calibration_in_another_unit_than_the_model_is_refused(model: armo.Bod
 def test_fit_options_that_would_misbehave_are_refused(setting: str, value: object, expected: str) -> None:
     with pytest.raises(armo.InvalidValueError, match=f"FitOptions.{setting} = .*; it must be {expected}"):
         armo.FitOptions(**{setting: value})
+
+
+def _glb_with_json(glb: bytes, change) -> bytes:
+    """A .glb whose JSON chunk is changed by ``change(document)`` (binary chunk kept)."""
+    import struct
+
+    length = struct.unpack_from("<I", glb, 12)[0]
+    document = json.loads(glb[20 : 20 + length])
+    change(document)
+    text = json.dumps(document).encode()
+    text += b" " * (-len(text) % 4)
+    rest = glb[20 + length :]
+    body = struct.pack("<I", len(text)) + b"JSON" + text + rest
+    return b"glTF" + struct.pack("<II", 2, 12 + len(body)) + body
+
+
+def test_primitives_multiplying_one_accessor_are_refused_before_allocating(model: armo.BodyModel, tmp_path) -> None:
+    glb = tmp_path / "mouse.glb"
+    model.save(glb)
+
+    def multiply(document: dict) -> None:
+        mesh = document["meshes"][0]
+        mesh["primitives"] = mesh["primitives"] * 3000  # 3000 × 1803 vertices: past the 5,000,000 bound
+
+    with pytest.raises(armo.ModelFileError, match=r"merges 3000 primitives into \d+ vertices .* at most 5000000"):
+        armo.BodyModel.from_bytes(_glb_with_json(glb.read_bytes(), multiply))
