@@ -73,7 +73,7 @@ def test_fit_returns_a_result_with_documented_shapes(session, fitted):
         assert values.shape == (t,) and np.all(np.isfinite(values)), name
     assert r.temporal.shape == (t - 1,) and np.all(np.isfinite(r.temporal))
     assert r.initial.rotvecs.shape == r.params.rotvecs.shape
-    assert set(r.stage_seconds) == {"initialisation", "shape", "pose"} and all(s >= 0 for s in r.stage_seconds.values())
+    assert set(r.stage_seconds) == {"initialisation", "shape", "pose", "final_terms"} and all(s >= 0 for s in r.stage_seconds.values())
     posed = model.pose(r.params)
     np.testing.assert_array_equal(r.joints, posed.joints)
     np.testing.assert_array_equal(r.keypoints, posed.keypoints)
