@@ -15,6 +15,7 @@ metres and records ``metadata["source_unit"]`` (also :attr:`CameraGroup.source_u
 
 from __future__ import annotations
 
+import re
 import tomllib
 from pathlib import Path
 from typing import Any, Optional
@@ -24,13 +25,17 @@ import numpy as np
 from armo.calibration._common import (
     METRES_PER_UNIT,
     PathLike,
+    check_rotvec,
     check_unit,
     existing_file,
     field_array,
     infer_unit,
     make_camera,
+    rotvec_from_matrix,
+    shown,
+    size_px,
 )
-from armo.cameras import CameraGroup, _rotation_from_rotvec, _rotvec_from_rotation
+from armo.cameras import CameraGroup, _rotation_from_rotvec
 from armo.errors import ArmoError, CalibrationFileError
 
 __all__ = ["read_anipose_toml", "write_anipose_toml"]
@@ -38,18 +43,31 @@ __all__ = ["read_anipose_toml", "write_anipose_toml"]
 _FIELDS = ("size", "matrix", "distortions", "rotation", "translation")
 
 
+#: ``[cam_<i>]`` tables sort by ``i``: ASCII digits only (``str.isdigit`` takes "²", which ``int``
+#: refuses), and few enough that ``int`` reads them.
+_NUMBERED = re.compile(r"cam_([0-9]{1,18})")
+
+
 def _camera_tables(file: Path, document: dict[str, Any]) -> list[tuple[str, dict[str, Any]]]:
     """The camera tables in order: ``cam_<i>`` by ``i``, then other tables in file order."""
     tables = [(k, v) for k, v in document.items() if k != "metadata"]
     for key, table in tables:
         if not isinstance(table, dict):
-            raise CalibrationFileError(f"{file}: top-level key {key!r} is not a camera table (got {table!r})")
-    numbered = sorted((int(k[4:]), k, v) for k, v in tables if k.startswith("cam_") and k[4:].isdigit())
-    others = [(k, v) for k, v in tables if not (k.startswith("cam_") and k[4:].isdigit())]
+            raise CalibrationFileError(f"{file}: top-level key {key!r} is not a camera table (got {shown(table)})")
+    numbered = sorted((int(m.group(1)), k, v) for k, v in tables if (m := _NUMBERED.fullmatch(k)))
+    others = [(k, v) for k, v in tables if not _NUMBERED.fullmatch(k)]
     ordered = [(k, v) for _, k, v in numbered] + others
     if not ordered:
         raise CalibrationFileError(f"{file}: no camera tables (expected [cam_0], [cam_1], ...)")
     return ordered
+
+
+def _name(file: Path, where: str, table: dict[str, Any], key: str) -> str:
+    """The camera's ``name`` (text, or a number as aniposelib allows), else the table's key."""
+    name = table.get("name", key)
+    if isinstance(name, bool) or not isinstance(name, (str, int)):
+        raise CalibrationFileError(f"{file}: {where}: name must be text, got {shown(name)}")
+    return str(name)
 
 
 def read_anipose_toml(path: PathLike, *, unit: Optional[str] = None) -> CameraGroup:
@@ -74,26 +92,27 @@ def read_anipose_toml(path: PathLike, *, unit: Optional[str] = None) -> CameraGr
         document = tomllib.loads(file.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
         raise CalibrationFileError(f"{file}: not valid TOML: {error}") from None
+    except RecursionError:  # tomllib parses nested arrays recursively
+        raise CalibrationFileError(f"{file}: not valid TOML: arrays or tables nested too deeply for Python's parser") from None
     file_metadata = document.get("metadata", {})
     if not isinstance(file_metadata, dict):
-        raise CalibrationFileError(f"{file}: [metadata] must be a table, got {file_metadata!r}")
+        raise CalibrationFileError(f"{file}: [metadata] must be a table, got {shown(file_metadata)}")
     parsed = []
     for key, table in _camera_tables(file, document):
         where = f"[{key}]"
         missing = [f for f in _FIELDS if f not in table]
         if missing:
             raise CalibrationFileError(f"{file}: {where} lacks {', '.join(missing)} (needs {', '.join(_FIELDS)})")
-        size = field_array(file, where, "size", table["size"], [(2,)])
+        name = _name(file, where, table, key)
+        size = size_px(file, where, "size", table["size"])
         rotation = field_array(file, where, "rotation", table["rotation"], [(3,), (3, 3)])
         if rotation.shape == (3, 3):
-            try:
-                rotation = _rotvec_from_rotation(rotation, str(table.get("name", key)))
-            except ArmoError as error:
-                raise CalibrationFileError(f"{file}: {where}: {error}") from error
+            rotation = rotvec_from_matrix(file, where, rotation, name)
+        check_rotvec(file, where, "rotation", rotation)  # before infer_unit turns it into a matrix
         parsed.append(
             {
                 "where": where,
-                "name": str(table.get("name", key)),
+                "name": name,
                 "size": size,
                 "matrix": field_array(file, where, "matrix", table["matrix"], [(3, 3)]),
                 "distortions": field_array(file, where, "distortions", table["distortions"], [(4,), (5,), (8,)]),
@@ -105,8 +124,8 @@ def read_anipose_toml(path: PathLike, *, unit: Optional[str] = None) -> CameraGr
     if unit is None:
         stated = file_metadata.get("translation_unit")
         if stated is not None:
-            if stated not in METRES_PER_UNIT:
-                raise CalibrationFileError(f"{file}: [metadata] translation_unit must be 'm' or 'mm', got {stated!r}")
+            if not isinstance(stated, str) or stated not in METRES_PER_UNIT:
+                raise CalibrationFileError(f"{file}: [metadata] translation_unit must be 'm' or 'mm', got {shown(stated)}")
             unit = str(stated)
         else:
             rotations = np.stack([_rotation_from_rotvec(p["rotvec"]) for p in parsed])
@@ -118,7 +137,7 @@ def read_anipose_toml(path: PathLike, *, unit: Optional[str] = None) -> CameraGr
             file,
             p["where"],
             name=p["name"],
-            image_size_px=tuple(p["size"]),
+            image_size_px=p["size"],
             matrix=p["matrix"],
             distortion=p["distortions"],
             rotvec_camera_from_world=p["rotvec"],

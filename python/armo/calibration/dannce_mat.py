@@ -20,18 +20,22 @@ The file stores no image size: pass ``image_size_px`` (one (width, height) or on
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 from typing import Any, Optional, Sequence, Union
 
 import numpy as np
 
-from armo.calibration._common import METRES_PER_UNIT, PathLike, check_unit, existing_file, field_array, make_camera
-from armo.cameras import Camera, CameraGroup, _rotvec_from_rotation
-from armo.errors import ArmoError, CalibrationFileError
+from armo.calibration._common import METRES_PER_UNIT, PathLike, check_unit, existing_file, field_array, make_camera, rotvec_from_matrix
+from armo.calibration.mat5_check import check_mat5
+from armo.cameras import Camera, CameraGroup
+from armo.errors import CalibrationFileError
 
 __all__ = ["read_label3d_mat"]
 
 _FIELDS = ("K", "RDistort", "TDistort", "r", "t")
+#: The variables read: the cameras (or one camera's fields at top level) and their names.
+_VARIABLES = ("params", "camnames") + _FIELDS
 
 
 def _structs(file: Path, contents: dict[str, Any]) -> list[Any]:
@@ -107,10 +111,12 @@ def read_label3d_mat(
     check_unit(unit, file)
     if unit is None:
         raise CalibrationFileError(f"{file}: unit must be 'mm' or 'm', got None")
+    data = file.read_bytes()
+    check_mat5(file, data, _VARIABLES)  # corrupt files crash scipy's reader: see mat5_check
     try:
-        contents = loadmat(str(file), squeeze_me=False, struct_as_record=True)
-    except (ValueError, TypeError, NotImplementedError, OSError) as error:
-        raise CalibrationFileError(f"{file}: not a MATLAB .mat file scipy can read (v7.3/HDF5 is not supported): {error}") from None
+        contents = loadmat(io.BytesIO(data), squeeze_me=False, struct_as_record=True, variable_names=list(_VARIABLES))
+    except Exception as error:  # scipy raises many types on damaged files (ValueError, OSError, zlib.error...)
+        raise CalibrationFileError(f"{file}: not a MATLAB .mat file scipy can read: {type(error).__name__}: {error}") from None
     structs = _structs(file, contents)
     if image_size_px is None:
         raise CalibrationFileError(f"{file}: a Label3D .mat stores no image size; pass image_size_px=(width, height)")
@@ -136,10 +142,7 @@ def read_label3d_mat(
             matrix[0, 2] -= 1.0
             matrix[1, 2] -= 1.0
         k3 = radial[2] if radial.shape[0] == 3 else 0.0
-        try:
-            rotvec = _rotvec_from_rotation(r_matlab.T, camera_names[i])
-        except ArmoError as error:
-            raise CalibrationFileError(f"{file}: {where}: r: {error}") from error
+        rotvec = rotvec_from_matrix(file, f"{where}: r", r_matlab.T, camera_names[i])
         cameras.append(
             make_camera(
                 file,

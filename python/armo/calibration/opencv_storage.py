@@ -17,8 +17,9 @@ and the group records ``source_unit``.
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Optional, Sequence
+from typing import Any, Iterator, Optional, Sequence
 
 import numpy as np
 
@@ -30,20 +31,39 @@ from armo.calibration._common import (
     existing_file,
     field_array,
     make_camera,
+    rotvec_from_matrix,
+    size_px,
 )
-from armo.cameras import Camera, CameraGroup, _rotvec_from_rotation
-from armo.errors import ArmoError, CalibrationFileError
+from armo.cameras import Camera, CameraGroup
+from armo.errors import CalibrationFileError
 
 __all__ = ["read_opencv_intrinsics", "read_opencv_stereo", "write_opencv_stereo"]
+
+
+def _opencv_message(error: BaseException) -> str:
+    """What OpenCV said, without its source path: OpenCV 5 raises ``SystemError`` from the
+    ``cv2.FileStorage`` constructor with the ``cv2.error`` chained, and ``cv2.error`` elsewhere."""
+    cause = (error.__cause__ or error.__context__) if isinstance(error, SystemError) else error
+    text = str(cause if cause is not None else error).strip()
+    return text.split(" error: ", 1)[-1]
+
+
+@contextmanager
+def _opencv_errors(file: Path, what: str) -> Iterator[None]:
+    """Re-raises OpenCV's errors while ``what`` is read as a :class:`CalibrationFileError`."""
+    import cv2
+
+    try:
+        yield
+    except (cv2.error, SystemError) as error:
+        raise CalibrationFileError(f"{file}: OpenCV cannot read {what}: {_opencv_message(error)}") from None
 
 
 def _open(file: Path) -> Any:
     import cv2
 
-    try:
+    with _opencv_errors(file, "it as a FileStorage file (YAML/XML)"):
         storage = cv2.FileStorage(str(file), cv2.FILE_STORAGE_READ)
-    except cv2.error as error:
-        raise CalibrationFileError(f"{file}: not an OpenCV FileStorage file (YAML/XML): {error}") from None
     if not storage.isOpened():
         raise CalibrationFileError(f"{file}: OpenCV could not open it as a FileStorage file (YAML/XML)")
     return storage
@@ -52,10 +72,11 @@ def _open(file: Path) -> Any:
 def _matrix(file: Path, storage: Any, keys: Sequence[str], shapes: Sequence[tuple[int, ...]]) -> Optional[np.ndarray]:
     """The first of ``keys`` present, checked; ``None`` if none is present."""
     for key in keys:
-        node = storage.getNode(key)
-        if node.empty():
-            continue
-        value = node.mat()
+        with _opencv_errors(file, key):
+            node = storage.getNode(key)
+            if node.empty():
+                continue
+            value = node.mat()
         if value is None:
             raise CalibrationFileError(f"{file}: {key} is not an opencv-matrix")
         value = np.asarray(value, dtype=np.float64)
@@ -81,18 +102,19 @@ def _distortion(file: Path, storage: Any, keys: Sequence[str]) -> np.ndarray:
     return values[:8]
 
 
-def _image_size(file: Path, storage: Any, image_size_px: Optional[tuple[int, int]]) -> tuple[int, int]:
+def _image_size(file: Path, storage: Any, image_size_px: Optional[tuple[int, int]]) -> tuple[float, float]:
+    """(width, height): ``image_size_px``, else the file's (:class:`Camera` checks they are whole)."""
     if image_size_px is not None:
         return (int(image_size_px[0]), int(image_size_px[1]))
-    width, height = storage.getNode("image_width"), storage.getNode("image_height")
-    if not width.empty() and not height.empty():
-        return (int(width.real()), int(height.real()))
-    size = storage.getNode("imageSize")
-    if not size.empty():
-        value = size.mat() if size.isMap() else np.array([size.at(i).real() for i in range(size.size())])
-        if value is not None and np.asarray(value).size == 2:
-            w, h = np.asarray(value).reshape(-1)
-            return (int(w), int(h))
+    with _opencv_errors(file, "image_width / image_height / imageSize"):
+        width, height = storage.getNode("image_width"), storage.getNode("image_height")
+        if not width.empty() and not height.empty():
+            return size_px(file, "FileStorage", "image_width / image_height", [width.real(), height.real()])
+        size = storage.getNode("imageSize")
+        if not size.empty():
+            value = size.mat() if size.isMap() else np.array([size.at(i).real() for i in range(min(size.size(), 3))])
+            if value is not None and np.asarray(value).size == 2:
+                return size_px(file, "FileStorage", "imageSize", np.asarray(value).reshape(-1))
     raise CalibrationFileError(f"{file}: lacks image_width / image_height (or imageSize); pass image_size_px=(width, height)")
 
 
@@ -170,10 +192,7 @@ def read_opencv_stereo(
     finally:
         storage.release()
     if rotation.shape == (3, 3):
-        try:
-            rotation = _rotvec_from_rotation(rotation, names[1])
-        except ArmoError as error:
-            raise CalibrationFileError(f"{extrinsics_file}: R: {error}") from error
+        rotation = rotvec_from_matrix(extrinsics_file, "R", rotation, names[1])
     inferred = unit is None
     if unit is None:
         unit = "mm" if float(np.linalg.norm(translation)) >= MM_INFERENCE_THRESHOLD else "m"

@@ -16,8 +16,12 @@ finite); body parts are named ``keypoint_0`` .. ``keypoint_{K-1}``; frames 0..T-
 
 from __future__ import annotations
 
+import math
+import tokenize
 import zipfile
+import zlib
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 
@@ -30,10 +34,45 @@ __all__ = ["read_numpy", "NPZ_KEYS"]
 NPZ_KEYS = ("keypoints", "names", "frame_indices", "confidence", "individuals", "fps")
 
 
+#: What NumPy and zipfile raise on damaged files: a header its tokenizer cannot parse raises
+#: ``tokenize.TokenError``, a damaged deflate stream ``zlib.error``.
+_DAMAGED = (ValueError, OSError, EOFError, zipfile.BadZipFile, tokenize.TokenError, SyntaxError, zlib.error)
+
+
+def _check_header(path: Path, stream: IO[bytes], size: int, where: str) -> None:
+    """An ``.npy`` header whose array fits in the ``size`` bytes there are: NumPy allocates the
+    array the header claims before reading it (a damaged shape: "Unable to allocate 393 TiB")."""
+    version = np.lib.format.read_magic(stream)
+    if version == (1, 0):
+        shape, _, dtype = np.lib.format.read_array_header_1_0(stream)
+    else:
+        shape, _, dtype = np.lib.format.read_array_header_2_0(stream)
+    needed = math.prod(shape) * dtype.itemsize
+    if any(n < 0 for n in shape) or needed > size - stream.tell():
+        raise KeypointFileError(f"{path}: {where} claims a {dtype} array of shape {shape} ({needed} bytes) in {size} bytes; the file is damaged")
+
+
+def _check_headers(path: Path) -> None:
+    with open(path, "rb") as file:
+        zipped = file.read(4) in (b"PK\x03\x04", b"PK\x05\x06")
+        if not zipped:
+            file.seek(0)
+            _check_header(path, file, path.stat().st_size, "the header")
+            return
+    with zipfile.ZipFile(path) as archive:
+        for member in archive.infolist():
+            if member.filename.endswith(".npy"):
+                with archive.open(member) as stream:
+                    _check_header(path, stream, member.file_size, f"member {member.filename!r}")
+
+
 def read_numpy(path: Path, individual: Individual) -> KeypointTable:
     try:
+        _check_headers(path)
         loaded = np.load(path, allow_pickle=False)
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as error:
+    except KeypointFileError:
+        raise
+    except _DAMAGED as error:
         raise KeypointFileError(f"{path}: not a readable NumPy file, or truncated ({type(error).__name__}: {error})") from error
     if isinstance(loaded, np.ndarray):
         return _table(path, {"keypoints": loaded}, individual)
@@ -49,7 +88,7 @@ def read_numpy(path: Path, individual: Individual) -> KeypointTable:
             raise KeypointFileError(f"{path}: unknown arrays {unknown}; accepted keys: {list(NPZ_KEYS)}")
         try:
             arrays = {key: loaded[key] for key in keys}
-        except (ValueError, OSError, EOFError, zipfile.BadZipFile) as error:
+        except _DAMAGED as error:
             raise KeypointFileError(f"{path}: a damaged array in the .npz ({type(error).__name__}: {error})") from error
     return _table(path, arrays, individual)
 

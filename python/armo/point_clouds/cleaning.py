@@ -13,7 +13,7 @@ from typing import Iterable, Optional, Sequence, Union
 import numpy as np
 
 from armo.cameras import Camera
-from armo.errors import ShapeError
+from armo.errors import InvalidValueError, ShapeError
 from armo.point_clouds import core
 from armo.point_clouds.depth import points_from_depth
 
@@ -57,6 +57,17 @@ def _world_points(item: CameraInput, camera: Camera, index: int) -> np.ndarray:
     return points @ transform[:3, :3].T + transform[:3, 3]
 
 
+#: Largest count (k-NN neighbours, output points) clean_cloud takes: beyond any cloud.
+_MAX_COUNT = 2**31 - 1
+
+
+def _check_count(name: str, value: object, *, required: bool) -> None:
+    if value is None and not required:
+        return
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 1 <= value <= _MAX_COUNT:
+        raise InvalidValueError(f"clean_cloud: {name} must be an integer in 1..{_MAX_COUNT}{'' if required else ' or None'}, got {value!r}")
+
+
 def clean_cloud(
     per_camera: Sequence[CameraInput],
     cameras: Iterable[Camera],
@@ -95,6 +106,14 @@ def clean_cloud(
     Returns:
         :class:`CleanCloud`.
     """
+    _check_count("outlier_k", outlier_k, required=True)
+    _check_count("max_points", max_points, required=False)
+    for name, value, required in (("voxel_m", voxel_m, True), ("pre_voxel_m", pre_voxel_m, False),
+                                  ("outlier_std_ratio", outlier_std_ratio, False),
+                                  ("outlier_max_mean_distance_m", outlier_max_mean_distance_m, False)):
+        if (value is not None or required) and not (isinstance(value, (int, float, np.integer, np.floating))
+                                                     and not isinstance(value, bool) and np.isfinite(value) and value > 0):
+            raise InvalidValueError(f"clean_cloud: {name} must be a finite number > 0{'' if required else ' or None'}, got {value!r}")
     cameras = list(cameras)
     if len(per_camera) != len(cameras):
         raise ShapeError(f"{len(per_camera)} camera inputs for {len(cameras)} cameras")

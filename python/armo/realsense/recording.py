@@ -7,6 +7,10 @@ iterated. Frames are delivered by librealsense's playback in non-real-time mode
 the file is seen exactly once, in file order. Frames of one capture (same timestamp) are grouped
 into a :class:`Frameset`; armo does not use librealsense's syncer, which may repeat or skip frames.
 
+librealsense reads the file in a child process (:mod:`.playback_process`): a damaged recording
+that would crash it or make it spin raises :class:`RecordingFileError` instead; ``.bag`` indexes
+are checked before it sees them (:mod:`.bag_check`).
+
 Units and frames:
 
 - ``Frameset.timestamp_s`` is librealsense's frame timestamp in seconds (it reports milliseconds),
@@ -20,9 +24,7 @@ Units and frames:
 
 from __future__ import annotations
 
-import queue
 import sqlite3
-import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator, Mapping, Optional, Union
@@ -30,25 +32,15 @@ from typing import Any, Iterator, Mapping, Optional, Union
 import numpy as np
 
 from armo.realsense._import import import_pyrealsense2, pyrealsense2_version
+from armo.realsense._playback_worker import describe, stream_name
+from armo.realsense.bag_check import BAG_MAGIC, check_bag
 from armo.realsense.errors import RecordingFileError, RecordingNotFoundError, StreamNotFoundError
+from armo.realsense.playback_process import PlaybackProcess
 
 __all__ = ["Recording", "Frameset", "Frame", "StreamInfo", "Intrinsics", "Extrinsics", "stream_name"]
 
-#: Stream kinds armo reads from a recording (motion and pose streams are skipped).
-_VIDEO_KINDS = ("depth", "infrared", "color")
-#: Frames decoded ahead of the consumer; playback waits when the queue is full.
-_QUEUE_FRAMES = 32
-
-
-def stream_name(kind: str, index: int) -> str:
-    """armo's name of a stream: ``"depth"``, ``"color"``, ``"infrared_1"``, ``"infrared_2"``...
-
-    Infrared streams always carry their index (librealsense numbers the left imager 1 and the
-    right 2); other kinds carry it only when it is not 0.
-    """
-    if kind == "infrared" or index != 0:
-        return f"{kind}_{index}"
-    return kind
+#: Pixel formats a frame may arrive in (``memoryview`` format codes) and their NumPy types.
+_PIXEL_TYPES = {"B": np.uint8, "H": np.uint16, "b": np.int8, "h": np.int16, "I": np.uint32, "i": np.int32, "f": np.float32}
 
 
 @dataclass(frozen=True)
@@ -197,8 +189,21 @@ class Frameset:
         return self[stream_name("infrared", int(index))]
 
 
-def _enum_name(value: Any) -> str:
-    return str(value).rsplit(".", 1)[-1]
+#: The first bytes of a SQLite database, which a ``.db3`` recording is.
+_SQLITE_MAGIC = b"SQLite format 3\x00"
+
+
+def _check_db3(path: Path) -> None:
+    """librealsense spins forever on a topic name that is not UTF-8, which SQLite reports at once
+    (as it does a file that is not a database); :class:`RecordingFileError` if it does."""
+    try:
+        connection = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+        try:
+            connection.execute("SELECT name, type FROM topics").fetchall()
+        finally:
+            connection.close()
+    except sqlite3.Error as error:
+        raise RecordingFileError(f"{str(path)!r}: not a readable .db3 recording (SQLite: {error})") from None
 
 
 def _db3_frame_counts(path: Path) -> Optional[dict[str, int]]:
@@ -216,7 +221,7 @@ def _db3_frame_counts(path: Path) -> Optional[dict[str, int]]:
         # /device_0/sensor_0/Infrared_1/image/data/compressed
         label = topic.split("/")[3]
         kind, _, index = label.rpartition("_")
-        if not index.isdigit():
+        if not (index.isascii() and index.isdigit()):
             continue
         counts[stream_name(kind.lower(), int(index))] = int(count)
     return counts
@@ -279,46 +284,22 @@ def describe_device(
     A recording has one profile per stream; a connected device offers many, so ``width``,
     ``height`` and ``fps`` pick the ones to describe (the first match per stream wins).
     """
-    serial = device.get_info(rs.camera_info.serial_number) if device.supports(rs.camera_info.serial_number) else ""
-    device_name = device.get_info(rs.camera_info.name) if device.supports(rs.camera_info.name) else ""
-    depth_scale: Optional[float] = None
-    streams: dict[str, StreamInfo] = {}
-    intrinsics: dict[str, Intrinsics] = {}
-    profiles: dict[str, Any] = {}
-    for sensor in device.query_sensors():
-        if sensor.is_depth_sensor() and depth_scale is None:
-            depth_scale = float(sensor.as_depth_sensor().get_depth_scale())
-        for profile in sensor.get_stream_profiles():
-            kind = _enum_name(profile.stream_type())
-            if kind not in _VIDEO_KINDS or not profile.is_video_stream_profile():
-                continue
-            video = profile.as_video_stream_profile()
-            if (width, height, fps) != (None, None, None) and (
-                (width is not None and video.width() != width)
-                or (height is not None and video.height() != height)
-                or (fps is not None and profile.fps() != fps)
-            ):
-                continue
-            name = stream_name(kind, profile.stream_index())
-            if name in streams and (width, height, fps) != (None, None, None):
-                continue
-            intr = video.get_intrinsics()
-            streams[name] = StreamInfo(name, kind, profile.stream_index(), video.width(), video.height(), profile.fps(), _enum_name(profile.format()))
-            intrinsics[name] = Intrinsics(
-                intr.width, intr.height, float(intr.fx), float(intr.fy), float(intr.ppx), float(intr.ppy),
-                _enum_name(intr.model), tuple(float(c) for c in intr.coeffs),
-            )
-            profiles[name] = profile
-    extrinsics: dict[tuple[str, str], Extrinsics] = {}
-    for a, profile_a in profiles.items():
-        for b, profile_b in profiles.items():
-            try:
-                e = profile_a.get_extrinsics_to(profile_b)
-            except RuntimeError:
-                continue  # the device does not relate these two streams
-            rotation = np.array(e.rotation, dtype=np.float64).reshape(3, 3).T  # librealsense: column-major
-            extrinsics[(a, b)] = Extrinsics(rotation, np.array(e.translation, dtype=np.float64))
-    return DeviceDescription(serial, device_name, depth_scale, streams, intrinsics, extrinsics)
+    return _description(describe(rs, device, width=width, height=height, fps=fps))
+
+
+def _description(plain: dict) -> DeviceDescription:
+    """A :class:`DeviceDescription` from :func:`._playback_worker.describe`'s plain values."""
+    streams = {name: StreamInfo(name, *values) for name, values in plain["streams"].items()}
+    intrinsics = {
+        name: Intrinsics(width, height, fx, fy, ppx, ppy, model, tuple(coeffs))
+        for name, (width, height, fx, fy, ppx, ppy, model, coeffs) in plain["intrinsics"].items()
+    }
+    extrinsics = {
+        # librealsense stores the rotation column-major
+        (a, b): Extrinsics(np.array(rotation, dtype=np.float64).reshape(3, 3).T, np.array(translation, dtype=np.float64))
+        for a, b, rotation, translation in plain["extrinsics"]
+    }
+    return DeviceDescription(plain["serial"], plain["device_name"], plain["depth_scale"], streams, intrinsics, extrinsics)
 
 
 def connected_device_description(serial: Optional[str] = None, *, width: int = 640, height: int = 480, fps: int = 60) -> DeviceDescription:
@@ -368,11 +349,18 @@ class Recording:
         self.path = Path(path)
         if not self.path.is_file():
             raise RecordingNotFoundError(f"RealSense recording {str(self.path)!r} does not exist")
-        self._rs = import_pyrealsense2()
-        device, context = self._load()
-        rs = self._rs
-        self.duration_s = device.as_playback().get_duration().total_seconds()
-        description = describe_device(rs, device)
+        import_pyrealsense2()  # here, for its message when the package or libusb is missing
+        with open(self.path, "rb") as file:
+            head = file.read(16)
+        if self.path.suffix.lower() == ".bag" or head.startswith(BAG_MAGIC[:7]):
+            check_bag(self.path)  # rosbag trusts the file's index: see bag_check
+        elif head.startswith(_SQLITE_MAGIC):
+            _check_db3(self.path)
+        with PlaybackProcess(self.path, "describe") as process:  # librealsense may crash: see playback_process
+            header, _ = process.next()
+        _raise_if_error(self.path, header)
+        self.duration_s = float(header["duration_s"])
+        description = _description(header["description"])
         if not description.streams:
             raise RecordingFileError(f"RealSense recording {str(self.path)!r} holds no depth, infrared or color stream")
         self.serial = description.serial
@@ -383,21 +371,8 @@ class Recording:
         self.extrinsics: Mapping[tuple[str, str], Extrinsics] = description.extrinsics
         self._description = description
         self.frame_counts = _db3_frame_counts(self.path) if self.path.suffix == ".db3" else None
-        del device, context
         self._closed = False
         self._active: Optional[_Pass] = None
-
-    def _load(self) -> tuple[Any, Any]:
-        context = self._rs.context()
-        try:
-            device = context.load_device(str(self.path))
-        except RuntimeError as error:
-            raise RecordingFileError(
-                f"{str(self.path)!r} is not a RealSense recording librealsense {pyrealsense2_version()} can read "
-                f"(.bag or .db3): {error}"
-            ) from None
-        device.as_playback().set_real_time(False)
-        return device, context
 
     def __len__(self) -> int:
         """Frames of the stream with the most frames; only for files that index them (``.db3``)."""
@@ -449,76 +424,47 @@ class Recording:
         return f"Recording({str(self.path)!r}, serial={self.serial!r}, streams={list(self.streams)})"
 
 
-_END = object()
+def _raise_if_error(path: Path, header: dict) -> None:
+    """A :class:`RecordingFileError` for the child's ``error`` message (librealsense refused the file)."""
+    if header.get("kind") == "error":
+        raise RecordingFileError(
+            f"{str(path)!r} is not a RealSense recording librealsense {pyrealsense2_version()} can read "
+            f"(.bag or .db3): {header.get('message')}"
+        )
 
 
 class _Pass:
-    """One playback of the file from its start: sensor callbacks feed a bounded queue."""
+    """One playback of the file from its start, in a child process (:class:`PlaybackProcess`)."""
 
     def __init__(self, recording: Recording) -> None:
         self._recording = recording
-        self._rs = recording._rs
-        self._device, self._context = recording._load()
-        self._queue: "queue.Queue[Any]" = queue.Queue(maxsize=_QUEUE_FRAMES)
-        self._stopping = threading.Event()
-        self._sensors: list[Any] = []
-        self._started = False
+        self._process = PlaybackProcess(recording.path, "play")
 
-    def _put(self, item: Any) -> None:
-        while not self._stopping.is_set():
-            try:
-                self._queue.put(item, timeout=0.05)
-                return
-            except queue.Full:
-                continue
-
-    def _on_frame(self, frame: Any) -> None:
-        if self._stopping.is_set():
-            return
-        profile = frame.get_profile()
-        kind = _enum_name(profile.stream_type())
-        if kind not in _VIDEO_KINDS:
-            return
-        item = Frame(
-            stream=stream_name(kind, profile.stream_index()),
-            frame_number=int(frame.get_frame_number()),
-            timestamp_s=float(frame.get_timestamp()) / 1000.0,
-            timestamp_domain=_enum_name(frame.get_frame_timestamp_domain()),
-            data=np.array(frame.get_data(), copy=True),
+    def _frame(self, header: dict, pixels: bytes) -> Frame:
+        shape = tuple(int(n) for n in header["shape"])
+        dtype = _PIXEL_TYPES.get(header["format"])
+        if dtype is None or int(np.prod(shape)) * np.dtype(dtype).itemsize != len(pixels):
+            raise RecordingFileError(
+                f"{str(self._recording.path)!r}: a {header['stream_kind']} frame of format {header['format']!r}, "
+                f"shape {shape} and {len(pixels)} bytes cannot be read"
+            )
+        return Frame(
+            stream=stream_name(header["stream_kind"], int(header["index"])),
+            frame_number=int(header["frame_number"]),
+            timestamp_s=float(header["timestamp_ms"]) / 1000.0,
+            timestamp_domain=str(header["domain"]),
+            data=np.frombuffer(pixels, dtype=dtype).reshape(shape),  # read-only: the bytes are immutable
         )
-        item.data.setflags(write=False)
-        self._put(item)
-
-    def _on_status(self, status: Any) -> None:
-        if status == self._rs.playback_status.stopped and self._started:
-            self._put(_END)
 
     def framesets(self) -> Iterator[Frameset]:
-        playback = self._device.as_playback()
-        playback.set_status_changed_callback(self._on_status)
-        for sensor in self._device.query_sensors():
-            profiles = [p for p in sensor.get_stream_profiles() if _enum_name(p.stream_type()) in _VIDEO_KINDS]
-            if profiles:
-                sensor.open(profiles)
-                self._sensors.append(sensor)
-        self._started = True
-        for sensor in self._sensors:
-            sensor.start(self._on_frame)
         scale = self._recording.depth_scale
         group: dict[str, Frame] = {}
         while True:
-            item = self._queue.get()
-            if item is _END:
-                # frames delivered on another thread just before the end
-                while True:
-                    try:
-                        item = self._queue.get(timeout=0.02)
-                    except queue.Empty:
-                        break
-                    if item is not _END:
-                        group = yield from self._add(group, item, scale)
+            header, pixels = self._process.next()
+            _raise_if_error(self._recording.path, header)
+            if header.get("kind") != "frame":
                 break
-            group = yield from self._add(group, item, scale)
+            group = yield from self._add(group, self._frame(header, pixels), scale)
         if group:
             yield Frameset(group, scale)
 
@@ -533,18 +479,4 @@ class _Pass:
         return group  # type: ignore[return-value]
 
     def stop(self) -> None:
-        if self._stopping.is_set():
-            return
-        self._stopping.set()
-        for sensor in self._sensors:
-            try:
-                sensor.stop()
-            except RuntimeError:
-                pass
-            try:
-                sensor.close()
-            except RuntimeError:
-                pass
-        self._sensors = []
-        self._device = None
-        self._context = None
+        self._process.close()
