@@ -36,9 +36,9 @@ fn internal_error(payload: &(dyn std::any::Any + Send)) -> PyErr {
     })
 }
 
-/// Panics inside [`guarded`] with `message`: lets the tests see that a panic reaches Python as
-/// `armo.errors.ArmoError` (nothing else in armo is meant to panic).
+/// Unwinds inside [`guarded`] with `message` as a panic's payload: lets the tests see that a
+/// panic reaches Python as `armo.errors.ArmoError` (nothing else in armo is meant to panic).
 #[pyfunction]
 pub fn _panic_inside_guard(message: &str) -> PyResult<()> {
-    guarded(|| panic!("{message}"))
+    guarded(|| std::panic::resume_unwind(Box::new(message.to_string())))
 }
