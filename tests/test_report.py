@@ -454,3 +454,16 @@ def test_a_file_that_is_not_a_results_store_is_a_clear_error(tmp_path, capsys) -
     assert not (tmp_path / "out").exists()
     with pytest.raises(ValueError, match="unknown figure format"):
         report(not_a_store, tmp_path / "out", formats=("png", "gif"))
+
+
+def test_armo_report_is_callable_and_import_armo_stays_light(tmp_path, results) -> None:
+    import subprocess
+    import sys
+
+    import armo
+
+    written = armo.report(results, tmp_path / "called", formats=("png",))
+    assert written.page.is_file()
+    light = subprocess.run([sys.executable, "-c", "import sys, armo; assert 'matplotlib' not in sys.modules, 'matplotlib'"],
+                           capture_output=True, text=True, timeout=120)
+    assert light.returncode == 0, light.stderr

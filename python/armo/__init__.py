@@ -31,6 +31,15 @@ from armo.session import Session
 
 __version__ = "0.1.0"
 
+
+def __getattr__(name: str) -> object:
+    # `armo.report(results, folder)` without importing matplotlib at `import armo`.
+    if name == "report":
+        import importlib
+
+        return importlib.import_module("armo.report")
+    raise AttributeError(f"module 'armo' has no attribute {name!r}")
+
 __all__ = [
     "ArmoError",
     "FitDivergedError",
@@ -57,4 +66,5 @@ __all__ = [
     "Session",
     "ShapeError",
     "UnitWarning",
+    "report",
 ]

@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import json
 import os
+import sys
+import types
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Mapping, Optional, Sequence, Union
@@ -236,3 +238,14 @@ def report(
         output_dir=output, page=page, summary=summary, figures=written, figure_sizes_px=sizes,
         numbers=numbers, warnings=data.warnings, notes=data.notes,
     )
+
+
+class _CallableModule(types.ModuleType):
+    """Makes ``armo.report(results, output_dir, ...)`` call :func:`report`: the package and its
+    main function share the name, and a user reaches for the shorter one."""
+
+    def __call__(self, *args: Any, **kwargs: Any) -> ReportFiles:
+        return report(*args, **kwargs)
+
+
+sys.modules[__name__].__class__ = _CallableModule
