@@ -15,7 +15,12 @@ pub fn to_py_err(error: ArmoError) -> PyErr {
         ArmoError::Diverged(_) => "FitDivergedError",
         ArmoError::Cancelled(_) => "CancelledError",
     };
-    let message = error.to_string();
+    armo_exception(class, error.to_string())
+}
+
+/// An instance of the exception class `class` of `armo.errors` carrying `message` (a
+/// `RuntimeError` if that module cannot be imported).
+pub fn armo_exception(class: &str, message: String) -> PyErr {
     Python::attach(|py| {
         match py.import("armo.errors").and_then(|m| m.getattr(class)) {
             Ok(cls) => match cls.call1((message.clone(),)) {

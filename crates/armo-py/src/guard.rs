@@ -4,7 +4,7 @@
 //! `PanicException`, a `BaseException`. Inputs are validated before the core sees them; this
 //! only catches what validation missed.
 
-use pyo3::exceptions::PyRuntimeError;
+use crate::error::armo_exception;
 use pyo3::prelude::*;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 
@@ -27,13 +27,7 @@ fn internal_error(payload: &(dyn std::any::Any + Send)) -> PyErr {
     let message = format!(
         "internal error in armo's native core: {what} (this is a bug; please report it with the input that caused it)"
     );
-    Python::attach(|py| match py.import("armo.errors").and_then(|m| m.getattr("ArmoError")) {
-        Ok(class) => match class.call1((message.clone(),)) {
-            Ok(instance) => PyErr::from_value(instance),
-            Err(e) => e,
-        },
-        Err(_) => PyRuntimeError::new_err(message),
-    })
+    armo_exception("ArmoError", message)
 }
 
 /// Unwinds inside [`guarded`] with `message` as a panic's payload: lets the tests see that a
