@@ -45,6 +45,7 @@ if TYPE_CHECKING:
     from armo.cameras import CameraGroup
     from armo.fitting import FitOptions
     from armo.results.results import Results
+    from armo.keypoint_files.aligned_file import AlignedKeypointFile
     from armo.results.stored_fit import FitProgress
 
 __all__ = ["Session", "SessionError", "SessionInputs", "frames_between"]
@@ -141,7 +142,8 @@ class SessionInputs:
     Attributes:
         model: the body model (with the keypoint map's new keypoints).
         cameras: the cameras that have keypoint files, in the order of ``[keypoints.files]``.
-        keypoints: (T, C, K, 3) x px, y px, confidence, in the model's keypoint order.
+        keypoint_file: the aligned keypoints of every camera on disk (read range by range).
+        rows: the positions in ``keypoint_file`` of the session's frames (all, or ``--frames``).
         frame_indices: (T,) int64 recording frame numbers.
         fps: frames per second (None when unknown).
         clouds: the cloud file's reader, or None.
@@ -150,23 +152,41 @@ class SessionInputs:
 
     model: "BodyModel"
     cameras: "CameraGroup"
-    keypoints: np.ndarray
+    keypoint_file: "AlignedKeypointFile"
+    rows: range
     frame_indices: np.ndarray
     fps: Optional[float]
     clouds: Any
     cloud_positions: Optional[np.ndarray]
 
+    def keypoints(self, start: int = 0, stop: Optional[int] = None) -> np.ndarray:
+        """(n, C, K, 3) x px, y px, confidence of the session's frames ``start:stop``, in the
+        model's keypoint order (read from disk)."""
+        stop = len(self.rows) if stop is None else stop
+        return self.keypoint_file.read(self.rows.start + start, self.rows.start + stop)
+
+    def close(self) -> None:
+        """Closes the cloud file and removes the aligned keypoint file."""
+        self.keypoint_file.close()
+        if self.clouds is not None:
+            self.clouds.close()
+
+
+#: Frames hashed at a time for the fingerprint (the hash of the whole array, read in pieces).
+_HASH_CHUNK_FRAMES = 4096
+
 
 class _FileObservations:
-    """Observations of a session: keypoints in memory, clouds read range by range from a file."""
+    """Observations of a session: keypoints and clouds read range by range from files."""
 
     def __init__(self, inputs: SessionInputs, hashes: Mapping[str, str]) -> None:
         self._inputs = inputs
         self._hashes = dict(hashes)
-        self.n_frames = int(inputs.keypoints.shape[0])
+        self.n_frames = len(inputs.rows)
+        self.n_cameras = len(inputs.cameras)
 
-    def keypoints(self) -> np.ndarray:
-        return self._inputs.keypoints
+    def keypoints(self, start: int, stop: int) -> np.ndarray:
+        return self._inputs.keypoints(start, stop)
 
     def clouds(self, positions: Sequence[int]) -> list[np.ndarray]:
         positions = [int(t) for t in positions]
@@ -175,7 +195,10 @@ class _FileObservations:
         return self._inputs.clouds.read_frames(self._inputs.cloud_positions[positions])
 
     def fingerprint(self) -> str:
-        h = hashlib.sha256(np.ascontiguousarray(self._inputs.keypoints).tobytes())
+        # The same digest as hashing the whole (T, C, K, 3) array at once.
+        h = hashlib.sha256()
+        for start in range(0, self.n_frames, _HASH_CHUNK_FRAMES):
+            h.update(np.ascontiguousarray(self.keypoints(start, min(start + _HASH_CHUNK_FRAMES, self.n_frames))).tobytes())
         if self._inputs.cloud_positions is not None:
             h.update(self._inputs.cloud_positions.tobytes() + self._hashes.get("clouds", "").encode())
         return h.hexdigest()
@@ -276,11 +299,23 @@ class Session:
         )
 
     # ------------------------------------------------------------------ inputs
-    def load_inputs(self, *, frames: Optional[tuple[Optional[int], Optional[int]]] = None) -> SessionInputs:
-        """Reads the model, the calibration, the keypoint files (mapped and aligned) and opens
-        the cloud file; ``frames=(start, stop)`` keeps recording frames ``start <= f < stop``."""
+    def load_inputs(
+        self,
+        *,
+        frames: Optional[tuple[Optional[int], Optional[int]]] = None,
+        keypoint_file: Optional[PathLike] = None,
+    ) -> SessionInputs:
+        """Reads the model and the calibration, aligns the keypoint files (mapped onto the
+        model) into an aligned keypoint file on disk, one camera's file at a time, and opens the
+        cloud file; ``frames=(start, stop)`` keeps recording frames ``start <= f < stop``.
+
+        Args:
+            keypoint_file: where the aligned keypoints go (default: beside the results store,
+                ``<output>.keypoints.h5``); :meth:`SessionInputs.close` removes it.
+        """
         import armo
-        from armo.keypoint_files import KeypointMap, camera_keypoints, read_keypoints
+        from armo.keypoint_files import KeypointMap, read_keypoints
+        from armo.keypoint_files.aligned_file import AlignedKeypointFile
 
         model = armo.BodyModel.load(self.model_path)
         group = armo.CameraGroup.load(self.calibration)
@@ -291,28 +326,36 @@ class Session:
                 f"does not have; its cameras are {list(group.names)}"
             )
         cameras = armo.CameraGroup([group[name] for name in self.keypoint_files], metadata=group.metadata)
-        tables = [read_keypoints(p, individual=self.individual) for p in self.keypoint_files.values()]
         keymap = KeypointMap.load(self.keypoint_map) if self.keypoint_map else None
         offsets = [self.offsets.get(name, 0) for name in self.keypoint_files] if self.offsets else None
-        data = camera_keypoints(tables, model, keymap, how=self.align, offsets=offsets, ignore_fps=self.ignore_fps)
-        keypoints, frame_indices = data.keypoints, np.asarray(data.frame_indices, dtype=np.int64)
-        if frames is not None:
-            start, stop = frames
-            keep = frames_between(frame_indices, start, stop)
-            if not keep.any():
-                raise SessionError(
-                    f"--frames {start}:{stop} holds none of the session's frames "
-                    f"({frame_indices[0]}..{frame_indices[-1]})"
-                )
-            keypoints, frame_indices = keypoints[keep], frame_indices[keep]
-        fps = self.fps if self.fps is not None else data.fps
-        clouds, positions = None, None
-        if self.cloud_file is not None:
-            from armo.point_clouds.cloud_file import CloudFile
+        loaders = [lambda p=p: read_keypoints(p, individual=self.individual) for p in self.keypoint_files.values()]
+        where = Path(keypoint_file) if keypoint_file is not None else self.output.with_name(self.output.name + ".keypoints.h5")
+        where.parent.mkdir(parents=True, exist_ok=True)
+        aligned = AlignedKeypointFile.build(where, loaders, model, keymap, how=self.align, offsets=offsets, ignore_fps=self.ignore_fps)
+        try:
+            frame_indices = aligned.frame_indices
+            rows = range(len(frame_indices))
+            if frames is not None:
+                start, stop = frames
+                keep = np.flatnonzero(frames_between(frame_indices, start, stop))
+                if not keep.size:
+                    raise SessionError(
+                        f"--frames {start}:{stop} holds none of the session's frames "
+                        f"({frame_indices[0]}..{frame_indices[-1]})"
+                    )
+                rows = range(int(keep[0]), int(keep[-1]) + 1)  # contiguous: frame numbers are sorted
+                frame_indices = frame_indices[keep]
+            fps = self.fps if self.fps is not None else aligned.fps
+            clouds, positions = None, None
+            if self.cloud_file is not None:
+                from armo.point_clouds.cloud_file import CloudFile
 
-            clouds = CloudFile(self.cloud_file)
-            positions = np.asarray(clouds.frame_positions(frame_indices), dtype=np.int64)
-        return SessionInputs(data.model, cameras, keypoints, frame_indices, fps, clouds, positions)
+                clouds = CloudFile(self.cloud_file)
+                positions = np.asarray(clouds.frame_positions(frame_indices), dtype=np.int64)
+        except BaseException:
+            aligned.close()
+            raise
+        return SessionInputs(aligned.model, cameras, aligned, rows, frame_indices, fps, clouds, positions)
 
     def input_hashes(self) -> dict[str, str]:
         """SHA-256 of every input file (recorded in the store, and fingerprinted for resuming)."""
@@ -352,17 +395,25 @@ class Session:
         """
         from armo.results.stored_fit import fit_to_store
 
-        inputs = self.load_inputs(frames=frames)
+        from armo.results.store import ResultsStoreError
+
+        output = Path(output or self.output)
+        working = output.with_name(output.name + ".keypoints.h5")
+        try:
+            inputs = self.load_inputs(frames=frames, keypoint_file=working)
+        except OSError as error:
+            raise ResultsStoreError(
+                f"cannot create the results store {output}: its working copy of the keypoints {working} cannot be written: {error}"
+            ) from error
         hashes = self.input_hashes()
         options = self.options if n_threads is None else self.options.replace(n_threads=n_threads)
         try:
             return fit_to_store(
-                inputs.model, inputs.cameras, _FileObservations(inputs, hashes), Path(output or self.output),
+                inputs.model, inputs.cameras, _FileObservations(inputs, hashes), output,
                 options=options, frame_indices=inputs.frame_indices, fps=inputs.fps,
                 inputs={f"file_sha256.{k}": v for k, v in hashes.items()},
                 metadata={"session": str(self.path)}, overwrite=overwrite, progress=progress,
                 client=client, retries=retries,
             )
         finally:
-            if inputs.clouds is not None:
-                inputs.clouds.close()
+            inputs.close()

@@ -8,8 +8,10 @@ use crate::error::{to_py_err, IntoPyResult};
 use crate::fitting::{clouds_from, fit_options_from, history_list, params_dict};
 use crate::model::{params_from_arrays, Model};
 use crate::threads::run_with_threads;
-use armo_core::fit::{self, ShapeStage};
+use armo_core::fit::init::RootParams;
+use armo_core::fit::{self, InitialRoots, ShapeStage};
 use armo_core::{ArmoError, Params};
+use nalgebra::Vector3;
 use numpy::PyReadonlyArrayDyn;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
@@ -61,9 +63,18 @@ pub fn pose_batches(n_frames: usize, batch_size: usize, overlap: usize) -> PyRes
     })
 }
 
+fn initial_roots_dict<'py>(py: Python<'py>, roots: &InitialRoots) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    let t = roots.n_frames();
+    d.set_item("root_rotvecs", to_numpy(py, flatten(&roots.root_rotvecs), &[t, 3])?)?;
+    d.set_item("translations", to_numpy(py, flatten(&roots.translations), &[t, 3])?)?;
+    d.set_item("scale", roots.scale)?;
+    Ok(d)
+}
+
 fn shape_stage_dict<'py>(py: Python<'py>, stage: &ShapeStage) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
-    d.set_item("initial", params_dict(py, &stage.initial)?)?;
+    d.set_item("initial", initial_roots_dict(py, &stage.initial)?)?;
     d.set_item("shape", params_dict(py, &stage.shape)?)?;
     d.set_item("shape_frames", stage.shape_frames.clone())?;
     d.set_item("mean_pose", to_numpy(py, flatten(&stage.mean_pose), &[stage.mean_pose.len(), 3])?)?;
@@ -72,15 +83,73 @@ fn shape_stage_dict<'py>(py: Python<'py>, stage: &ShapeStage) -> PyResult<Bound<
     Ok(d)
 }
 
-/// Initialisation and shape stage. `keypoints` (T, C, K, 3) of every frame; `shape_points` the
-/// clouds of the frames `shape_frame_subset(T, shape_frames, seed)`, in that order.
+/// The initialisation's first part, on any range of frames: each frame's root from its
+/// triangulated keypoints `(T', C, K, 3)`. Returns `{"root_rotvecs" (T', 3), "scales" (T',),
+/// "translations" (T', 3)}`, NaN in every value of a frame that could not be aligned.
 #[pyfunction]
-#[pyo3(signature = (model, cameras, keypoints, shape_points, options, cancel=None))]
-pub fn fit_shape<'py>(
+pub fn initial_frame_roots<'py>(
     py: Python<'py>,
     model: &Model,
     cameras: CameraArrays<'py>,
     keypoints: PyReadonlyArrayDyn<'py, f64>,
+    options: &Bound<'py, PyDict>,
+) -> PyResult<Bound<'py, PyDict>> {
+    crate::guard::guarded(|| {
+        let cameras = cameras.cameras()?;
+        let m = model.inner.clone();
+        let (shape, kp) = flat("keypoints", &keypoints, &[None, Some(cameras.len()), Some(m.n_keypoints()), Some(3)])?;
+        let (options, n_threads) = fit_options_from(options)?;
+        options.validate().into_py_result()?;
+        let roots = py.detach(|| run_with_threads(n_threads, || fit::frame_roots(&m, &cameras, &kp, shape[0], &options.triangulation)))?;
+        let roots = roots.into_py_result()?;
+        let none = (Vector3::repeat(f64::NAN), f64::NAN, Vector3::repeat(f64::NAN));
+        let (thetas, rest): (Vec<Vector3<f64>>, Vec<(f64, Vector3<f64>)>) =
+            roots.iter().map(|r| r.unwrap_or(none)).map(|(theta, sigma, gamma)| (theta, (sigma, gamma))).unzip();
+        let (scales, gammas): (Vec<f64>, Vec<Vector3<f64>>) = rest.into_iter().unzip();
+        let d = PyDict::new(py);
+        d.set_item("root_rotvecs", to_numpy(py, flatten(&thetas), &[roots.len(), 3])?)?;
+        d.set_item("scales", to_numpy(py, scales, &[roots.len()])?)?;
+        d.set_item("translations", to_numpy(py, flatten(&gammas), &[roots.len(), 3])?)?;
+        Ok(d)
+    })
+}
+
+/// The initialisation's second part: every frame's `initial_frame_roots` (concatenated) →
+/// `{"root_rotvecs" (T, 3), "translations" (T, 3), "scale"}` (σ the median; unaligned frames
+/// take the nearest aligned frame's root).
+#[pyfunction]
+pub fn initial_roots<'py>(
+    py: Python<'py>,
+    root_rotvecs: PyReadonlyArrayDyn<'py, f64>,
+    scales: PyReadonlyArrayDyn<'py, f64>,
+    translations: PyReadonlyArrayDyn<'py, f64>,
+) -> PyResult<Bound<'py, PyDict>> {
+    crate::guard::guarded(|| {
+        let (shape, thetas) = flat("root_rotvecs", &root_rotvecs, &[None, Some(3)])?;
+        let (_, sigmas) = flat("scales", &scales, &[Some(shape[0])])?;
+        let (_, gammas) = flat("translations", &translations, &[Some(shape[0]), Some(3)])?;
+        let per_frame: Vec<Option<RootParams>> = vectors(&thetas)
+            .into_iter()
+            .zip(sigmas)
+            .zip(vectors(&gammas))
+            .map(|((theta, sigma), gamma)| sigma.is_finite().then_some((theta, sigma, gamma)))
+            .collect();
+        initial_roots_dict(py, &fit::initial_roots(&per_frame).into_py_result()?)
+    })
+}
+
+/// The shape stage from an initialisation (`initial_roots`' dict, T frames), given the
+/// keypoints `(S, C, K, 3)` and clouds of the frames `shape_frame_subset(T, shape_frames, seed)`
+/// only, in that order.
+#[pyfunction]
+#[pyo3(signature = (model, cameras, initial, shape_keypoints, shape_points, options, cancel=None))]
+#[allow(clippy::too_many_arguments)]
+pub fn fit_shape<'py>(
+    py: Python<'py>,
+    model: &Model,
+    cameras: CameraArrays<'py>,
+    initial: &Bound<'py, PyDict>,
+    shape_keypoints: PyReadonlyArrayDyn<'py, f64>,
     shape_points: &Bound<'py, PyList>,
     options: &Bound<'py, PyDict>,
     cancel: Option<Py<CancelToken>>,
@@ -88,13 +157,30 @@ pub fn fit_shape<'py>(
     crate::guard::guarded(|| {
         let cameras = cameras.cameras()?;
         let m = model.inner.clone();
-        let (shape, kp) = flat("keypoints", &keypoints, &[None, Some(cameras.len()), Some(m.n_keypoints()), Some(3)])?;
+        let (_, kp) = flat("shape_keypoints", &shape_keypoints, &[None, Some(cameras.len()), Some(m.n_keypoints()), Some(3)])?;
+        let initial = initial_roots_from_dict(initial)?;
         let clouds = clouds_from(shape_points)?;
         let (options, n_threads) = fit_options_from(options)?;
         let flag = flag_of(&cancel);
-        let stage = py.detach(|| run_with_threads(n_threads, || fit::fit_shape(&m, &cameras, &kp, shape[0], &clouds, &options, &flag)))?;
+        let stage =
+            py.detach(|| run_with_threads(n_threads, || fit::fit_shape_from(&m, &cameras, initial, &kp, &clouds, &options, &flag)))?;
         shape_stage_dict(py, &stage.into_py_result()?)
     })
+}
+
+fn initial_roots_from_dict(d: &Bound<'_, PyDict>) -> PyResult<InitialRoots> {
+    let get = |key: &str| -> PyResult<Bound<'_, PyAny>> {
+        d.get_item(key)?.ok_or_else(|| to_py_err(ArmoError::Value(format!("the initialisation lacks {key}"))))
+    };
+    let thetas: PyReadonlyArrayDyn<'_, f64> = get("root_rotvecs")?.extract()?;
+    let gammas: PyReadonlyArrayDyn<'_, f64> = get("translations")?.extract()?;
+    let (shape, thetas) = flat("root_rotvecs", &thetas, &[None, Some(3)])?;
+    let (_, gammas) = flat("translations", &gammas, &[Some(shape[0]), Some(3)])?;
+    let scale: f64 = get("scale")?.extract()?;
+    if !(scale.is_finite() && scale > 0.0) {
+        return Err(to_py_err(ArmoError::Value(format!("the initialisation's scale must be finite and > 0, got {scale}"))));
+    }
+    Ok(InitialRoots { root_rotvecs: vectors(&thetas), translations: vectors(&gammas), scale })
 }
 
 /// One pose batch from its warm start (`pose_warm_start`). `keypoints` (T', C, K, 3) and

@@ -26,6 +26,8 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<fit_steps::CancelToken>()?;
     m.add_function(wrap_pyfunction!(fit_steps::shape_frame_subset, m)?)?;
     m.add_function(wrap_pyfunction!(fit_steps::pose_batches, m)?)?;
+    m.add_function(wrap_pyfunction!(fit_steps::initial_frame_roots, m)?)?;
+    m.add_function(wrap_pyfunction!(fit_steps::initial_roots, m)?)?;
     m.add_function(wrap_pyfunction!(fit_steps::fit_shape, m)?)?;
     m.add_function(wrap_pyfunction!(fit_steps::fit_pose_batch, m)?)?;
     m.add_function(wrap_pyfunction!(fit_steps::pose_warm_start, m)?)?;

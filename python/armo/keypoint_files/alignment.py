@@ -67,11 +67,7 @@ def align_cameras(
         raise KeypointFileError("align_cameras needs at least one keypoint table")
     if how not in ALIGNMENTS:
         raise KeypointFileError(f"how={how!r}: alignments are {list(ALIGNMENTS)}")
-    if offsets is None:
-        offsets = [0] * len(tables)
-    offsets = list(offsets)
-    if len(offsets) != len(tables) or not all(isinstance(o, (int, np.integer)) and not isinstance(o, bool) for o in offsets):
-        raise KeypointFileError(f"offsets must be one integer per table ({len(tables)}), got {offsets!r}")
+    offsets = checked_offsets(offsets, len(tables))
     names = tables[0].names
     for t in tables[1:]:
         if set(t.names) != set(names):
@@ -80,12 +76,34 @@ def align_cameras(
                 f"cameras' files must name the same body parts (or map each onto the model first)"
             )
     tables = [t if t.names == names else t.select(names) for t in tables]
-    fps = _common_fps(tables, ignore_fps)
+    fps = common_fps(tables, ignore_fps)
     frames = [t.frame_indices + int(o) for t, o in zip(tables, offsets)]
+    common = common_frames(frames, [t.source for t in tables], how)
+    out = np.full((len(common), len(tables), len(names), 3), np.nan)
+    out[..., 2] = 0.0
+    for c, (t, f) in enumerate(zip(tables, frames)):
+        rows = np.searchsorted(common, f)
+        inside = (rows < len(common)) & (common[np.minimum(rows, len(common) - 1)] == f)
+        out[rows[inside], c] = t.keypoints[inside]
+    return AlignedKeypoints(common, out, tuple(names), fps)
+
+
+def checked_offsets(offsets: Optional[Sequence[int]], n_tables: int) -> list[int]:
+    """``offsets`` (None: zeros) as one integer per table, or a KeypointFileError."""
+    offsets = [0] * n_tables if offsets is None else list(offsets)
+    if len(offsets) != n_tables or not all(isinstance(o, (int, np.integer)) and not isinstance(o, bool) for o in offsets):
+        raise KeypointFileError(f"offsets must be one integer per table ({n_tables}), got {offsets!r}")
+    return [int(o) for o in offsets]
+
+
+def common_frames(frames: Sequence[np.ndarray], sources: Sequence[str], how: str) -> np.ndarray:
+    """The common frame numbers of the cameras' (offset) frame numbers under ``how`` (see the
+    module's documentation); raises KeypointFileError where ``exact`` frames differ or an
+    intersection is empty."""
     if how == "exact":
         reference = frames[0]
         problems = []
-        for t, f in zip(tables, frames):
+        for source, f in zip(sources, frames):
             if f.shape == reference.shape and np.array_equal(f, reference):
                 continue
             n = min(len(f), len(reference))
@@ -95,10 +113,10 @@ def align_cameras(
                 first = f"first difference at row {i}: frame {int(f[i])} vs {int(reference[i])}"
             else:
                 first = f"the same frames up to row {n}"
-            problems.append(f"{t.source}: {len(f)} frames ({first})")
+            problems.append(f"{source}: {len(f)} frames ({first})")
         if problems:
             raise KeypointFileError(
-                f"the cameras' files have different frames; {tables[0].source} has {len(reference)} "
+                f"the cameras' files have different frames; {sources[0]} has {len(reference)} "
                 f"frames {_span(reference)}, but " + "; ".join(problems)
                 + ". Say how to align them: how='intersection' or 'union', and/or offsets=[...]"
             )
@@ -109,20 +127,13 @@ def align_cameras(
             common = np.intersect1d(common, f)
         if common.size == 0:
             raise KeypointFileError(
-                "the cameras' files share no frame: " + "; ".join(f"{t.source} {_span(f)}" for t, f in zip(tables, frames))
+                "the cameras' files share no frame: " + "; ".join(f"{s} {_span(f)}" for s, f in zip(sources, frames))
             )
     else:
         common = frames[0]
         for f in frames[1:]:
             common = np.union1d(common, f)
-    common = np.asarray(common, dtype=np.int64)
-    out = np.full((len(common), len(tables), len(names), 3), np.nan)
-    out[..., 2] = 0.0
-    for c, (t, f) in enumerate(zip(tables, frames)):
-        rows = np.searchsorted(common, f)
-        inside = (rows < len(common)) & (common[np.minimum(rows, len(common) - 1)] == f)
-        out[rows[inside], c] = t.keypoints[inside]
-    return AlignedKeypoints(common, out, tuple(names), fps)
+    return np.asarray(common, dtype=np.int64)
 
 
 def camera_keypoints(
@@ -156,7 +167,7 @@ def camera_keypoints(
     return CameraKeypoints(mapped[0].model, aligned.keypoints, aligned.names, aligned.frame_indices, aligned.fps)
 
 
-def _common_fps(tables: Sequence[KeypointTable], ignore: bool) -> Optional[float]:
+def common_fps(tables: Sequence[KeypointTable], ignore: bool) -> Optional[float]:
     known = [(t.source, t.fps) for t in tables if t.fps is not None]
     if not known:
         return None

@@ -26,7 +26,7 @@ import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Mapping, Optional, Sequence
+from typing import TYPE_CHECKING, Any, Mapping, Optional, Protocol, Sequence
 
 import numpy as np
 
@@ -41,6 +41,19 @@ __all__ = ["ResultsStore", "ResultsStoreError", "StoreLayout", "FORMAT_VERSION"]
 FORMAT_VERSION = 1
 
 #: Columns of a stored loss history: L, then the unweighted term means.
+#: Frames of the input keypoints copied into a new store at a time.
+_COPY_CHUNK_FRAMES = 4096
+
+
+class KeypointRanges(Protocol):
+    """(T, C, K, 3) keypoints read range by range (e.g. :class:`armo.results.Observations`)."""
+
+    n_frames: int
+    n_cameras: int
+
+    def keypoints(self, start: int, stop: int) -> np.ndarray: ...
+
+
 HISTORY_COLUMNS = ("total", "keypoints", "point_cloud", "rotvec_bounds", "rest_pose", "temporal", "bone_scale_bounds")
 
 
@@ -112,14 +125,15 @@ class ResultsStore:
         attributes: Mapping[str, Any],
         blobs: Mapping[str, bytes],
         frame_indices: np.ndarray,
-        keypoints_2d: Optional[np.ndarray],
+        keypoints_2d: Optional["KeypointRanges"],
     ) -> "ResultsStore":
         """Creates every dataset of ``layout`` at its final size and flushes the file.
 
         ``inputs``: what the numbers depend on (name → description or hash), fingerprinted;
         ``attributes``: root attributes (version, fps, ...); ``blobs``: byte strings stored as
         uint8 datasets (the model's glb, the calibration and options as JSON);
-        ``keypoints_2d``: (T, C, K, 3) inputs copied for reports and exports, or None.
+        ``keypoints_2d``: the (T, C, K, 3) inputs, copied range by range for reports and
+        exports (anything with ``n_frames``, ``n_cameras`` and ``keypoints(start, stop)``), or None.
         """
         import h5py
 
@@ -148,7 +162,7 @@ class ResultsStore:
         attributes: Mapping[str, Any],
         blobs: Mapping[str, bytes],
         frame_indices: np.ndarray,
-        keypoints_2d: Optional[np.ndarray],
+        keypoints_2d: Optional["KeypointRanges"],
     ) -> None:
         t, j, k = layout.n_frames, layout.n_joints, layout.n_keypoints
         n_batches = len(layout.batches)
@@ -165,7 +179,12 @@ class ResultsStore:
             f.create_dataset(name, data=np.frombuffer(data, dtype=np.uint8))
         f.create_dataset("frames/frame_indices", data=np.asarray(frame_indices, dtype=np.int64))
         if keypoints_2d is not None:
-            f.create_dataset("inputs/keypoints_2d", data=np.asarray(keypoints_2d, dtype=np.float32))
+            c = keypoints_2d.n_cameras
+            copy = f.create_dataset("inputs/keypoints_2d", shape=(t, c, k, 3), dtype=np.float32,
+                                    chunks=(max(1, min(t, 256)), c, k, 3))
+            for start in range(0, t, _COPY_CHUNK_FRAMES):
+                stop = min(start + _COPY_CHUNK_FRAMES, t)
+                copy[start:stop] = np.asarray(keypoints_2d.keypoints(start, stop), dtype=np.float32)
         # The shape stage.
         empty("shape/done", (), np.uint8, 0)
         empty("shape/bone_scales", (j,))
@@ -255,7 +274,7 @@ class ResultsStore:
         f["shape/rotvecs"][:n] = shape["rotvecs"]
         f["shape/translations"][:n] = shape["translations"]
         f["shape/mean_pose"][...] = stage["mean_pose"]
-        f["shape/initial_root_rotvecs"][...] = stage["initial"]["rotvecs"][:, 0]
+        f["shape/initial_root_rotvecs"][...] = stage["initial"]["root_rotvecs"]
         f["shape/initial_translations"][...] = stage["initial"]["translations"]
         f["shape/initial_scale"][()] = stage["initial"]["scale"]
         f["shape/seconds"][...] = stage["seconds"]
@@ -345,7 +364,7 @@ class ResultsStore:
             self.file.close()
 
 
-def _estimated_bytes(layout: StoreLayout, blobs: Mapping[str, bytes], keypoints_2d: Optional[np.ndarray]) -> int:
+def _estimated_bytes(layout: StoreLayout, blobs: Mapping[str, bytes], keypoints_2d: Optional["KeypointRanges"]) -> int:
     """Bytes of a store of ``layout``: its values plus room for HDF5's own structures."""
     t, j, k, b = layout.n_frames, layout.n_joints, layout.n_keypoints, len(layout.batches)
     floats = (
@@ -354,7 +373,7 @@ def _estimated_bytes(layout: StoreLayout, blobs: Mapping[str, bytes], keypoints_
         + (b * 2 * layout.max_pose_iterations + layout.shape_phases * layout.max_shape_iterations) * len(HISTORY_COLUMNS)
         + layout.n_shape_frames * (3 * j + 3)
     )
-    extra = sum(len(v) for v in blobs.values()) + (0 if keypoints_2d is None else keypoints_2d.size * 4)
+    extra = sum(len(v) for v in blobs.values()) + (0 if keypoints_2d is None else keypoints_2d.n_frames * keypoints_2d.n_cameras * layout.n_keypoints * 12)
     return 8 * floats + 9 * t + extra + (1 << 20)
 
 

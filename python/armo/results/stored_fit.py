@@ -1,7 +1,7 @@
 """A fit that writes its results store as it goes and resumes where it stopped: :func:`fit_to_store`.
 
 The steps are those of :func:`armo.fit` (the same core functions, so the numbers are the same):
-shape stage, then pose batches in parallel worker threads, each committed to the store the
+initialisation (chunk by chunk) and shape stage, then pose batches in parallel worker threads, each committed to the store the
 moment it finishes; the final values of a batch's frames (joined across overlaps, posed joints
 and keypoints, exact per-frame losses on every cloud point) are committed as soon as every batch
 they depend on is. Observations are read batch by batch from an :class:`Observations` source.
@@ -34,15 +34,15 @@ __all__ = ["Observations", "ArrayObservations", "fit_to_store", "FitProgress"]
 
 
 class Observations(Protocol):
-    """Where a stored fit reads its observations, range by range.
-
-    ``keypoints`` (T, C, K, 3) in the model's keypoint order are read whole (the initialisation
-    triangulates every frame); clouds are read only for the frames being fitted.
+    """Where a stored fit reads its observations, range by range: ``keypoints(start, stop)``
+    (n, C, K, 3) in the model's keypoint order and the clouds of given frames. Nothing is read
+    whole: the initialisation and the store's copy of the keypoints go chunk by chunk.
     """
 
     n_frames: int
+    n_cameras: int
 
-    def keypoints(self) -> np.ndarray: ...
+    def keypoints(self, start: int, stop: int) -> np.ndarray: ...
 
     def clouds(self, positions: Sequence[int]) -> list[np.ndarray]: ...
 
@@ -54,13 +54,16 @@ class ArrayObservations:
 
     def __init__(self, keypoints: np.ndarray, points: Optional[Sequence[np.ndarray]] = None) -> None:
         self._keypoints = np.ascontiguousarray(keypoints, dtype=np.float64)
+        if self._keypoints.ndim != 4:
+            raise ShapeError(f"keypoints must be (T, C, K, 3); got shape {self._keypoints.shape}")
         self.n_frames = int(self._keypoints.shape[0])
+        self.n_cameras = int(self._keypoints.shape[1])
         if points is not None and len(points) != self.n_frames:
             raise ShapeError(f"points holds {len(points)} clouds but keypoints has {self.n_frames} frames")
         self._points = None if points is None else [np.ascontiguousarray(p, dtype=np.float64).reshape(-1, 3) for p in points]
 
-    def keypoints(self) -> np.ndarray:
-        return self._keypoints
+    def keypoints(self, start: int, stop: int) -> np.ndarray:
+        return self._keypoints[start:stop]
 
     def clouds(self, positions: Sequence[int]) -> list[np.ndarray]:
         if self._points is None:
@@ -72,6 +75,11 @@ class ArrayObservations:
         for p in self._points or []:
             h.update(len(p).to_bytes(8, "little") + p.tobytes())
         return h.hexdigest()
+
+
+#: Frames per call of the initialisation (and per write of the store's keypoint copy): memory
+#: depends on this, not on the session's length.
+INIT_CHUNK_FRAMES = 4096
 
 
 #: Called as ``progress(stage, done, total, **info)``: stage "shape" (0 or 1 of 1) or "pose"
@@ -155,10 +163,11 @@ def fit_to_store(
 
     path = Path(path)
     n_frames = observations.n_frames
-    keypoints = observations.keypoints()
-    if keypoints.ndim != 4 or keypoints.shape[1:] != (len(cameras), model.n_keypoints, 3):
+    first = observations.keypoints(0, min(1, n_frames))
+    if first.ndim != 4 or first.shape[1:] != (len(cameras), model.n_keypoints, 3):
         raise ShapeError(
-            f"keypoints must be (T, C={len(cameras)}, K={model.n_keypoints}, 3) in the model's keypoint order; got {keypoints.shape}"
+            f"keypoints must be (T, C={len(cameras)}, K={model.n_keypoints}, 3) in the model's keypoint order; "
+            f"got ({n_frames}, {', '.join(map(str, first.shape[1:]))})"
         )
     frame_indices = np.arange(n_frames, dtype=np.int64) if frame_indices is None else np.asarray(frame_indices, dtype=np.int64)
     if frame_indices.shape != (n_frames,):
@@ -190,10 +199,10 @@ def fit_to_store(
         blobs = {"model/glb": glb, "calibration/json": calibration.encode(), "options/json": options_json.encode()}
         store = ResultsStore.create(
             path, layout, inputs=fingerprinted, attributes=attributes, blobs=blobs, frame_indices=frame_indices,
-            keypoints_2d=keypoints if store_keypoints_2d else None,
+            keypoints_2d=observations if store_keypoints_2d else None,
         )
     try:
-        _run(model, cameras, observations, keypoints, store, layout, options, progress, max_workers, FRAME_TERMS, client, retries)
+        _run(model, cameras, observations, store, layout, options, progress, max_workers, FRAME_TERMS, client, retries)
     finally:
         store.close()
     return load_results(path)
@@ -219,7 +228,6 @@ def _run(
     model: "BodyModel",
     cameras: "CameraGroup",
     observations: Observations,
-    keypoints: np.ndarray,
     store: ResultsStore,
     layout: StoreLayout,
     options: "FitOptions",
@@ -235,15 +243,20 @@ def _run(
     token = _native.CancelToken()
     n_frames = layout.n_frames
 
-    # Shape stage.
+    # Initialisation (chunk by chunk) and shape stage.
     if not store.shape_done:
         report("shape", 0, 1)
+        clock = time.perf_counter()
+        initial = _call_cancellable(token, lambda: _initialise(model, camera_arrays, observations, native_options, token))
+        init_seconds = time.perf_counter() - clock
         shape_frames = _native.shape_frame_subset(n_frames, options.shape_frames, options.seed)
+        shape_keypoints = np.concatenate([observations.keypoints(t, t + 1) for t in shape_frames])
         shape_clouds = observations.clouds(shape_frames)
         stage = _call_cancellable(
             token,
-            lambda: _native.fit_shape(model._native, camera_arrays, keypoints, shape_clouds, native_options, token),
+            lambda: _native.fit_shape(model._native, camera_arrays, initial, shape_keypoints, shape_clouds, native_options, token),
         )
+        stage["seconds"][0] = init_seconds
         store.write_shape(stage, stage["history"])
     report("shape", 1, 1)
     shape = store.read_shape()
@@ -271,7 +284,7 @@ def _run(
         cs, ce, _, _ = batches[core]
         fitted = [store.read_batch(d) if d in needs[core] else None for d in range(len(batches))]
         rotvecs, translations = _native.join_frames(batches, fitted, cs, ce, shape["bone_scales"], shape["scale"])
-        args = (model, camera_arrays, keypoints[cs:ce], observations.clouds(range(cs, ce)), rotvecs, translations,
+        args = (model, camera_arrays, observations.keypoints(cs, ce), observations.clouds(range(cs, ce)), rotvecs, translations,
                 shape["bone_scales"], shape["scale"], weights)
         in_flight[runner.submit_final_frames(core, args)] = ("frames", core)
         finalising.add(core)
@@ -285,7 +298,7 @@ def _run(
         # Transitions between two final frames that no core's task covered (cores' boundaries).
         for t in np.flatnonzero(done[:-1] & done[1:] & ~temporal_done):
             rot, trans = store.read_frames(int(t), int(t) + 2)
-            store.write_temporal(int(t), _temporal(model, camera_arrays, keypoints[t : t + 2], rot, trans, shape, weights))
+            store.write_temporal(int(t), _temporal(model, camera_arrays, observations.keypoints(int(t), int(t) + 2), rot, trans, shape, weights))
             temporal_done[t] = True
 
     def batch_args(b: int) -> tuple:
@@ -294,7 +307,7 @@ def _run(
             shape["bone_scales"], shape["scale"], shape["mean_pose"],
             shape["initial_root_rotvecs"][s:e], shape["initial_translations"][s:e],
         )
-        return (model, camera_arrays, keypoints[s:e], observations.clouds(range(s, e)), warm, native_options, b, s)
+        return (model, camera_arrays, observations.keypoints(s, e), observations.clouds(range(s, e)), warm, native_options, b, s)
 
     queue = [b for b in range(len(batches)) if not committed[b]]
     try:
@@ -330,6 +343,20 @@ def _run(
         raise
     finally:
         runner.close()
+
+
+def _initialise(model: "BodyModel", camera_arrays: tuple, observations: Observations, native_options: Mapping[str, Any],
+                token: Any) -> dict[str, Any]:
+    """The initialisation, :data:`INIT_CHUNK_FRAMES` at a time: each frame's root (a function
+    of that frame alone), then σ and the roots of unaligned frames from all frames' roots."""
+    pieces = []
+    for start in range(0, observations.n_frames, INIT_CHUNK_FRAMES):
+        if token.cancelled:
+            raise KeyboardInterrupt
+        chunk = observations.keypoints(start, min(start + INIT_CHUNK_FRAMES, observations.n_frames))
+        pieces.append(_native.initial_frame_roots(model._native, camera_arrays, np.ascontiguousarray(chunk), native_options))
+    joined = {key: np.concatenate([p[key] for p in pieces]) for key in ("root_rotvecs", "scales", "translations")}
+    return _native.initial_roots(joined["root_rotvecs"], joined["scales"], joined["translations"])
 
 
 def _temporal(model: "BodyModel", camera_arrays: tuple, keypoints: np.ndarray, rotvecs: np.ndarray, translations: np.ndarray,

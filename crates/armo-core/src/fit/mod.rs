@@ -25,21 +25,23 @@
 
 pub mod batches;
 pub mod init;
+pub mod initial;
 pub mod layout;
 pub mod phase;
 pub mod pose_stage;
 pub mod shape_stage;
 
 pub use batches::{batches, join_frames};
+pub use initial::{frame_roots, initial_params, initial_roots, initialise, InitialRoots, MAX_INITIAL_SCALE, MIN_INITIAL_SCALE};
 pub use pose_stage::{fit_pose_batch, pose_warm_start};
-pub use shape_stage::{fit_shape, shape_frame_subset, ShapeStage};
+pub use shape_stage::{fit_shape, fit_shape_from, shape_frame_subset, ShapeStage};
 
 use crate::body_model::BodyModel;
 use crate::camera::Camera;
 use crate::error::{ArmoError, Result};
 use crate::objective::{FrameData, FrameTerms, Objective, ObjectiveWeights};
 use crate::params::Params;
-use crate::triangulation::{triangulate_frames, TriangulationOptions};
+use crate::triangulation::TriangulationOptions;
 use layout::LearningRates;
 use nalgebra::Vector3;
 use batches::join_batches;
@@ -212,84 +214,6 @@ pub fn subsample_cloud(points: &[Vector3<f64>], max: usize) -> Vec<Vector3<f64>>
     (0..max).map(|i| points[i * points.len() / max]).collect()
 }
 
-/// Bounds of the overall scale σ found by the initialisation: the data are within 20× of the
-/// model's size either way, or the fit refuses them (units that disagree).
-pub const MIN_INITIAL_SCALE: f64 = 0.05;
-/// See [`MIN_INITIAL_SCALE`].
-pub const MAX_INITIAL_SCALE: f64 = 20.0;
-
-/// Initial parameters from triangulated keypoints (see [`init`]): root per frame, σ the median.
-///
-/// # Errors
-/// [`ArmoError::Value`] when no frame can be aligned, or σ falls outside
-/// [`MIN_INITIAL_SCALE`]..=[`MAX_INITIAL_SCALE`].
-///
-/// # Shapes
-/// - `keypoints_px`: `(T, C, K, 3)` flat with `T = t_frames`
-pub fn initial_params(model: &BodyModel, cameras: &[Camera], keypoints_px: &[f64], t_frames: usize, options: &FitOptions) -> Result<Params> {
-    let k = model.n_keypoints();
-    let tri = triangulate_frames(cameras, keypoints_px, t_frames, k, &options.triangulation)?;
-    let rest = crate::pose::pose(model, &Params::rest(model.n_joints(), 1), crate::pose::PoseRequest::KEYPOINTS)?;
-    let source: Vec<Vector3<f64>> = rest.keypoints.chunks_exact(3).map(|c| Vector3::new(c[0], c[1], c[2])).collect();
-    let per_frame: Vec<Option<init::RootParams>> = (0..t_frames)
-        .into_par_iter()
-        .map(|t| {
-            let target: Vec<Vector3<f64>> = (0..k)
-                .map(|i| {
-                    let p = &tri.points[(t * k + i) * 3..(t * k + i) * 3 + 3];
-                    Vector3::new(p[0], p[1], p[2])
-                })
-                .collect();
-            let weights: Vec<f64> = target.iter().map(|p| if p.iter().all(|x| x.is_finite()) { 1.0 } else { 0.0 }).collect();
-            let target: Vec<Vector3<f64>> = target.iter().map(|p| if p.iter().all(|x| x.is_finite()) { *p } else { Vector3::zeros() }).collect();
-            init::align_trimmed(&source, &target, &weights).map(|s| init::root_params_from_similarity(model, &s))
-        })
-        .collect();
-    let valid: Vec<usize> = (0..t_frames).filter(|&t| per_frame[t].is_some()).collect();
-    if valid.is_empty() {
-        return Err(ArmoError::Value(
-            "no frame has 3 or more keypoints seen by 2 or more cameras; the fit cannot be initialised \
-             (check that the keypoint names match the model and that the cameras are calibrated)"
-                .into(),
-        ));
-    }
-    let mut scales: Vec<f64> = valid.iter().filter_map(|&t| per_frame[t].map(|p| p.1)).collect();
-    scales.sort_by(f64::total_cmp);
-    let mut params = Params::rest(model.n_joints(), t_frames);
-    params.scale = scales[scales.len() / 2];
-    if !(MIN_INITIAL_SCALE..=MAX_INITIAL_SCALE).contains(&params.scale) {
-        // The triangulated keypoints are σ times the size of the model's: so far off, the model
-        // and the calibration are in different units (or the model is not of this animal).
-        return Err(ArmoError::Value(format!(
-            "the triangulated keypoints are {:.3e} times the size of the model's rest pose; armo expects a \
-             ratio between {MIN_INITIAL_SCALE} and {MAX_INITIAL_SCALE}: are the model and the calibration in the same \
-             unit (metres)?",
-            params.scale
-        )));
-    }
-    for t in 0..t_frames {
-        // Frames that could not be aligned take the nearest aligned frame's root.
-        let source_frame = match valid.binary_search(&t) {
-            Ok(_) => t,
-            Err(i) => {
-                let after = valid.get(i).copied();
-                let before = i.checked_sub(1).map(|i| valid[i]);
-                match (before, after) {
-                    (Some(b), Some(a)) => if t - b <= a - t { b } else { a },
-                    (Some(b), None) => b,
-                    (None, Some(a)) => a,
-                    (None, None) => t,
-                }
-            }
-        };
-        if let Some((theta, _, gamma)) = per_frame[source_frame] {
-            params.rotvecs[t][0] = theta;
-            params.translations[t] = gamma;
-        }
-    }
-    Ok(params)
-}
-
 /// Fits shape and pose to a session. See the module docs for the procedure.
 ///
 /// # Shapes
@@ -341,7 +265,6 @@ pub fn fit_cancellable(
 
     // Pose stage, batches in parallel.
     let batch_ranges = batches(t_frames, options.batch_size, options.batch_overlap);
-    let initial_roots: Vec<Vector3<f64>> = stage.initial.rotvecs.iter().map(|r| r[0]).collect();
     let results: Vec<Result<(Params, Vec<StageHistory>)>> = batch_ranges
         .par_iter()
         .enumerate()
@@ -350,7 +273,7 @@ pub fn fit_cancellable(
                 &stage.shape.bone_scales,
                 stage.shape.scale,
                 &stage.mean_pose,
-                &initial_roots[start..end],
+                &stage.initial.root_rotvecs[start..end],
                 &stage.initial.translations[start..end],
             );
             let fitted = fit_pose_batch(
@@ -386,7 +309,7 @@ pub fn fit_cancellable(
         history,
         frame_terms,
         temporal,
-        initial: stage.initial,
+        initial: stage.initial.params_of(model.n_joints(), 0..t_frames),
         stage_seconds: [stage.seconds[0], stage.seconds[1], pose_seconds, clock.elapsed().as_secs_f64()],
     })
 }

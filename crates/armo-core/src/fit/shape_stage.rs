@@ -5,7 +5,7 @@
 
 use super::layout::VariableKind;
 use super::phase::run_phase;
-use super::{initial_params, subsample_cloud, FitOptions, StageHistory};
+use super::{initialise, subsample_cloud, FitOptions, InitialRoots, StageHistory};
 use crate::body_model::BodyModel;
 use crate::camera::Camera;
 use crate::error::{ArmoError, Result};
@@ -17,9 +17,8 @@ use std::sync::atomic::AtomicBool;
 /// The outcome of the initialisation and the shape stage.
 #[derive(Clone, Debug)]
 pub struct ShapeStage {
-    /// Initial parameters of every frame, from the data: root rotation and translation per frame,
-    /// σ the median over frames, rest elsewhere.
-    pub initial: Params,
+    /// The initialisation: root rotation and translation per frame, σ the median over frames.
+    pub initial: InitialRoots,
     /// Frames of the shape stage's subset, sorted (from [`shape_frame_subset`]).
     pub shape_frames: Vec<usize>,
     /// Fitted parameters of the shape frames: α and σ are the session's shape.
@@ -55,7 +54,7 @@ pub fn shape_frame_subset(n_frames: usize, count: usize, seed: u64) -> Vec<usize
     subset
 }
 
-/// Initialises from the data and fits the shape.
+/// Initialises from the data ([`initialise`]) and fits the shape ([`fit_shape_from`]).
 ///
 /// # Shapes
 /// - `keypoints_px`: `(T, C, K, 3)` flat, every frame of the session (the initialisation uses all)
@@ -83,7 +82,52 @@ pub fn fit_shape(
             model.n_keypoints()
         )));
     }
+    let clock = std::time::Instant::now();
+    let initial = initialise(model, cameras, keypoints_px, n_frames, options)?;
+    let init_seconds = clock.elapsed().as_secs_f64();
     let shape_frames = shape_frame_subset(n_frames, options.shape_frames, options.seed);
+    let shape_keypoints: Vec<f64> =
+        shape_frames.iter().flat_map(|&t| keypoints_px[t * per_frame..(t + 1) * per_frame].iter().copied()).collect();
+    let mut stage = fit_shape_from(model, cameras, initial, &shape_keypoints, shape_clouds, options, cancelled)?;
+    stage.seconds[0] = init_seconds;
+    Ok(stage)
+}
+
+/// Fits the shape from an initialisation made elsewhere (e.g. chunk by chunk with
+/// [`frame_roots`](super::frame_roots)), given the observations of the shape frames only.
+/// `seconds[0]` of the outcome (the initialisation's) is 0: the caller timed it.
+///
+/// # Shapes
+/// - `initial`: `T` frames; `shape_keypoints_px`: `(S, C, K, 3)` flat and `shape_clouds`
+///   `(S,)`, of the frames `shape_frame_subset(T, options.shape_frames, options.seed)` in order
+pub fn fit_shape_from(
+    model: &BodyModel,
+    cameras: &[Camera],
+    initial: InitialRoots,
+    shape_keypoints_px: &[f64],
+    shape_clouds: &[Vec<Vector3<f64>>],
+    options: &FitOptions,
+    cancelled: &AtomicBool,
+) -> Result<ShapeStage> {
+    options.validate()?;
+    let per_frame = cameras.len() * model.n_keypoints() * 3;
+    if initial.n_frames() == 0 || initial.translations.len() != initial.n_frames() {
+        return Err(ArmoError::Shape(format!(
+            "the initialisation holds {} root rotations and {} translations; it needs one of each per frame (at least one)",
+            initial.n_frames(),
+            initial.translations.len()
+        )));
+    }
+    let shape_frames = shape_frame_subset(initial.n_frames(), options.shape_frames, options.seed);
+    if shape_keypoints_px.len() != shape_frames.len() * per_frame {
+        return Err(ArmoError::Shape(format!(
+            "shape keypoints have {} values; expected (S={}, C={}, K={}, 3) for the frames of the shape stage",
+            shape_keypoints_px.len(),
+            shape_frames.len(),
+            cameras.len(),
+            model.n_keypoints()
+        )));
+    }
     if shape_clouds.len() != shape_frames.len() {
         return Err(ArmoError::Shape(format!(
             "{} clouds given for the {} frames of the shape stage",
@@ -92,23 +136,15 @@ pub fn fit_shape(
         )));
     }
     let clock = std::time::Instant::now();
-    let initial = initial_params(model, cameras, keypoints_px, n_frames, options)?;
-    let init_seconds = clock.elapsed().as_secs_f64();
-
     let clouds: Vec<Vec<Vector3<f64>>> = shape_clouds.iter().map(|p| subsample_cloud(p, options.max_points_per_frame)).collect();
     let shape_weights = ObjectiveWeights { temporal: 0.0, ..options.weights.clone() };
-    let frames: Vec<FrameData<'_>> = shape_frames
+    let frames: Vec<FrameData<'_>> = clouds
         .iter()
-        .zip(&clouds)
-        .map(|(&t, points)| FrameData { keypoints_px: &keypoints_px[t * per_frame..(t + 1) * per_frame], points })
+        .enumerate()
+        .map(|(i, points)| FrameData { keypoints_px: &shape_keypoints_px[i * per_frame..(i + 1) * per_frame], points })
         .collect();
     let objective = Objective::new(model, cameras, frames, shape_weights)?.skipping_zero_weight_terms();
-    let mut shape = Params {
-        bone_scales: initial.bone_scales.clone(),
-        rotvecs: shape_frames.iter().map(|&t| initial.rotvecs[t].clone()).collect(),
-        translations: shape_frames.iter().map(|&t| initial.translations[t]).collect(),
-        scale: initial.scale,
-    };
+    let mut shape = initial.params_of(model.n_joints(), shape_frames.iter().copied());
     use VariableKind::*;
     let phase_kinds: [&[VariableKind]; 2] =
         [&[Scale, Translations, RootRotation], &[BoneScales, Translations, RootRotation, JointRotations]];
@@ -130,8 +166,8 @@ pub fn fit_shape(
             *m += r / shape.rotvecs.len() as f64;
         }
     }
-    let shape_seconds = clock.elapsed().as_secs_f64() - init_seconds;
-    Ok(ShapeStage { initial, shape_frames, shape, mean_pose, history, seconds: [init_seconds, shape_seconds] })
+    let seconds = [0.0, clock.elapsed().as_secs_f64()];
+    Ok(ShapeStage { initial, shape_frames, shape, mean_pose, history, seconds })
 }
 
 #[cfg(test)]

@@ -1,0 +1,160 @@
+"""A session's aligned keypoints on disk, read range by range: :class:`AlignedKeypointFile`.
+
+An hour at 60 fps from 8 cameras is about 1.7 GB of keypoints (T, C, K, 3): a fit of any
+length must not hold them. :meth:`AlignedKeypointFile.build` reads the cameras' files one at a
+time (each mapped onto the model and written to a staging dataset), then writes the aligned
+(T, C, K, 3) float64 array chunk by chunk of common frames, with the rules of
+:func:`armo.keypoint_files.align_cameras` (the same values, bit for bit). Memory then holds at
+most one camera's table while building, and only the frame numbers (8 bytes a frame) after.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from types import SimpleNamespace
+from typing import TYPE_CHECKING, Callable, Optional, Sequence, Union
+
+import numpy as np
+
+from armo.errors import KeypointFileError
+from armo.keypoint_files.alignment import ALIGNMENTS, checked_offsets, common_fps, common_frames
+from armo.keypoint_files.keypoint_map import KeypointMap, map_keypoints
+from armo.keypoint_files.table import KeypointTable
+
+if TYPE_CHECKING:
+    from armo.body_model import BodyModel
+
+__all__ = ["AlignedKeypointFile", "CHUNK_FRAMES"]
+
+#: Common frames written (and staged rows read) at a time while building.
+CHUNK_FRAMES = 4096
+
+
+class AlignedKeypointFile:
+    """(T, C, K, 3) x px, y px, confidence on the model's keypoints, in an HDF5 file.
+
+    Attributes:
+        path: the file. model: the body model (with the keypoint map's new keypoints).
+        frame_indices: (T,) int64 common frame numbers. fps: the files' frame rate or None.
+        sources: the keypoint files, one per camera.
+    """
+
+    def __init__(self, path: Path, model: "BodyModel", frame_indices: np.ndarray, fps: Optional[float], sources: Sequence[str]) -> None:
+        import h5py
+
+        self.path = Path(path)
+        self.model = model
+        self.frame_indices = frame_indices
+        self.fps = fps
+        self.sources = tuple(sources)
+        self._file = h5py.File(self.path, "r")
+        self._aligned = self._file["aligned"]
+
+    @property
+    def n_frames(self) -> int:
+        return int(self._aligned.shape[0])
+
+    @property
+    def n_cameras(self) -> int:
+        return int(self._aligned.shape[1])
+
+    def read(self, start: int, stop: int) -> np.ndarray:
+        """Frames ``start:stop`` (positions, not frame numbers) as (n, C, K, 3) float64."""
+        if not (0 <= start <= stop <= self.n_frames):
+            raise IndexError(f"frames {start}:{stop} outside the {self.n_frames} frames of {self.path}")
+        return np.asarray(self._aligned[start:stop], dtype=np.float64)
+
+    def close(self, *, remove: bool = True) -> None:
+        """Closes the file (and deletes it: it is a working copy of the keypoint files)."""
+        if self._file.id.valid:
+            self._file.close()
+        if remove:
+            self.path.unlink(missing_ok=True)
+
+    def __enter__(self) -> "AlignedKeypointFile":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @classmethod
+    def build(
+        cls,
+        path: Union[str, "os.PathLike[str]"],
+        tables: Sequence[Callable[[], KeypointTable]],
+        model: "BodyModel",
+        keypoint_map: Optional[KeypointMap] = None,
+        *,
+        how: str = "exact",
+        offsets: Optional[Sequence[int]] = None,
+        ignore_fps: bool = False,
+    ) -> "AlignedKeypointFile":
+        """Reads each camera's table (``tables[c]()``, called once, one at a time), maps it onto
+        ``model`` and aligns the cameras (see :func:`armo.keypoint_files.camera_keypoints`),
+        writing the result to ``path`` (replaced).
+
+        Raises:
+            KeypointFileError: as the readers and :func:`align_cameras` do; nothing is left at ``path``.
+        """
+        import h5py
+
+        if not tables:
+            raise KeypointFileError("an aligned keypoint file needs at least one camera's table")
+        if how not in ALIGNMENTS:
+            raise KeypointFileError(f"how={how!r}: alignments are {list(ALIGNMENTS)}")
+        offsets = checked_offsets(offsets, len(tables))
+        path = Path(path)
+        tmp = path.with_name(path.name + ".building")
+        try:
+            with h5py.File(tmp, "w") as f:
+                staged, model_out = cls._stage(f, tables, model, keypoint_map)
+                fps = common_fps([SimpleNamespace(source=s, fps=r) for s, r, _ in staged], ignore_fps)
+                frames = [rows + o for (_, _, rows), o in zip(staged, offsets)]
+                common = common_frames(frames, [s for s, _, _ in staged], how)
+                cls._align(f, frames, common, model_out.n_keypoints)
+                for c in range(len(staged)):
+                    del f[f"staging/{c}"]
+            os.replace(tmp, path)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
+        return cls(path, model_out, common, fps, [s for s, _, _ in staged])
+
+    @staticmethod
+    def _stage(f, tables, model, keypoint_map):
+        """Each camera's table mapped onto the model, into ``staging/{c}``; returns (source,
+        fps, frame numbers) per camera and the mapped model."""
+        staged, model_out = [], None
+        for c, load in enumerate(tables):
+            table = load()
+            mapped = map_keypoints(table, model, keypoint_map)
+            if model_out is None:
+                model_out = mapped.model
+            # Through KeypointTable, as camera_keypoints does: one convention for missing points.
+            on_model = KeypointTable(keypoints=mapped.keypoints, names=mapped.names, frame_indices=mapped.frame_indices,
+                                     fps=table.fps, source=table.source, format=table.format)
+            f.create_dataset(f"staging/{c}", data=on_model.keypoints)
+            staged.append((table.source, table.fps, on_model.frame_indices))
+            del table, mapped, on_model
+        return staged, model_out
+
+    @staticmethod
+    def _align(f, frames: Sequence[np.ndarray], common: np.ndarray, n_keypoints: int) -> None:
+        c_total = len(frames)
+        chunk = (max(1, min(len(common), 256)), c_total, n_keypoints, 3)
+        aligned = f.create_dataset("aligned", shape=(len(common), c_total, n_keypoints, 3), dtype=np.float64, chunks=chunk)
+        for start in range(0, len(common), CHUNK_FRAMES):
+            wanted = common[start : start + CHUNK_FRAMES]
+            out = np.full((len(wanted), c_total, n_keypoints, 3), np.nan)
+            out[..., 2] = 0.0
+            for c, camera_frames in enumerate(frames):
+                # The camera's rows of these frames are contiguous: its frame numbers are sorted.
+                lo, hi = np.searchsorted(camera_frames, [wanted[0], wanted[-1] + 1])
+                if hi <= lo:
+                    continue
+                rows = camera_frames[lo:hi]
+                where = np.searchsorted(wanted, rows)
+                inside = (where < len(wanted)) & (wanted[np.minimum(where, len(wanted) - 1)] == rows)
+                out[where[inside], c] = f[f"staging/{c}"][lo:hi][inside]
+            aligned[start : start + len(wanted)] = out
