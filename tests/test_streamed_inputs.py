@@ -112,3 +112,85 @@ def test_a_stored_fit_reads_its_keypoints_chunk_by_chunk_and_gives_the_same_numb
     expected = armo.fit(synthetic.model, synthetic.cameras, keypoints=synthetic.keypoints, points=synthetic.points, options=OPTIONS)
     assert results.params() == expected.params
     assert np.array_equal(results.keypoints_2d(), synthetic.keypoints.astype(np.float32), equal_nan=True)
+
+
+# ---------------------------------------------------------------------------- pieces of files
+from armo.keypoint_files.pieces import NotStreamable, read_keypoint_pieces  # noqa: E402
+from keypoint_file_writers import dlc_frame, write_dlc, write_lightning_pose  # noqa: E402
+
+
+def _points(n_frames: int, n_parts: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    points = np.concatenate([rng.uniform(0, 640, (n_frames, n_parts, 2)), rng.uniform(0, 1, (n_frames, n_parts, 1))], axis=-1)
+    points[rng.random((n_frames, n_parts)) < 0.1, :2] = np.nan
+    return points
+
+
+def _joined(pieces) -> KeypointTable:
+    pieces = list(pieces)
+    first = pieces[0]
+    return KeypointTable(np.concatenate([p.keypoints for p in pieces]), first.names,
+                         np.concatenate([p.frame_indices for p in pieces]), fps=first.fps, source=first.source,
+                         format=first.format, individual=first.individual)
+
+
+def _same(a: KeypointTable, b: KeypointTable) -> None:
+    assert a.names == b.names and a.format == b.format and a.individual == b.individual and a.fps == b.fps
+    assert np.array_equal(a.frame_indices, b.frame_indices)
+    assert np.array_equal(a.keypoints, b.keypoints, equal_nan=True)
+
+
+@pytest.mark.parametrize("kind", ["dlc.csv", "dlc.h5", "dlc-multi.h5", "lightning-pose.csv", "keypoints.npy"])
+def test_files_read_in_pieces_equal_the_whole_table(tmp_path, kind) -> None:
+    parts = ["snout", "left_ear", "right_ear", "tail_base"]
+    n = 53
+    index = np.arange(100, 100 + n)
+    path = tmp_path / kind
+    if kind == "dlc-multi.h5":
+        points = np.stack([_points(n, 4, 1), _points(n, 4, 2)], axis=1)
+        write_dlc(path, dlc_frame(points, parts, individuals=["m1", "m2"], index=index))
+        individual = "m2"
+    elif kind.startswith("dlc"):
+        write_dlc(path, dlc_frame(_points(n, 4), parts, index=index))
+        individual = None
+    elif kind.startswith("lightning"):
+        write_lightning_pose(path, _points(n, 4), parts)
+        individual = None
+    else:
+        np.save(path, _points(n, 4))
+        individual = None
+    pieces = list(read_keypoint_pieces(path, individual=individual, rows=10))
+    assert len(pieces) == 6 and max(p.n_frames for p in pieces) == 10
+    _same(_joined(pieces), armo.read_keypoints(path, individual=individual))
+
+
+@pytest.mark.parametrize("name", ["CollectedData_Pranav.csv", "CollectedData_Pranav.h5"])
+def test_real_labelled_data_indexed_by_image_names_are_read_whole(shared_data, tmp_path, model, name) -> None:
+    # The real DeepLabCut project's labelled frames: rows are image paths, numbered by name.
+    from armo.keypoint_files import KeypointMap, KeypointTarget
+
+    table = shared_data / "dlc_openfield" / "labeled-data" / "m4s1" / name
+    with pytest.raises(NotStreamable):
+        list(read_keypoint_pieces(table, rows=5))
+    # ... so the aligned file, given the path, reads it whole instead: the same values.
+    whole = armo.read_keypoints(table)
+    keymap = KeypointMap({"snout": KeypointTarget("nose"), "leftear": KeypointTarget("left_ear"), "rightear": KeypointTarget("right_ear"),
+                        "tailbase": KeypointTarget("tail_base")})
+    expected = camera_keypoints([whole], model, keymap)
+    with AlignedKeypointFile.build(tmp_path / "a.h5", [table], model, keymap) as got:
+        assert np.array_equal(got.read(0, got.n_frames), expected.keypoints, equal_nan=True)
+        assert np.array_equal(got.frame_indices, expected.frame_indices)
+
+
+def test_pieces_out_of_order_fall_back_to_the_whole_file(synthetic, tmp_path, monkeypatch) -> None:
+    import armo.keypoint_files.pieces as pieces_module
+
+    monkeypatch.setattr(pieces_module, "ROWS_PER_PIECE", 10)
+    n = 30
+    index = np.r_[np.arange(15, 30), np.arange(0, 15)]  # a file whose rows are not in frame order
+    path = write_dlc(tmp_path / "unordered.h5", dlc_frame(synthetic.keypoints[index, 0], synthetic.model.keypoint_names, index=index))
+    assert len(list(read_keypoint_pieces(path))) == 3
+    expected = camera_keypoints([armo.read_keypoints(path)], synthetic.model)
+    with AlignedKeypointFile.build(tmp_path / "a.h5", [path], synthetic.model) as got:
+        assert np.array_equal(got.read(0, got.n_frames), expected.keypoints, equal_nan=True)
+        assert np.array_equal(got.frame_indices, np.arange(n))

@@ -306,7 +306,8 @@ class Session:
         keypoint_file: Optional[PathLike] = None,
     ) -> SessionInputs:
         """Reads the model and the calibration, aligns the keypoint files (mapped onto the
-        model) into an aligned keypoint file on disk, one camera's file at a time, and opens the
+        model) into an aligned keypoint file on disk, one camera's file at a time and in pieces
+        of rows where the format allows (:mod:`armo.keypoint_files.pieces`), and opens the
         cloud file; ``frames=(start, stop)`` keeps recording frames ``start <= f < stop``.
 
         Args:
@@ -314,7 +315,7 @@ class Session:
                 ``<output>.keypoints.h5``); :meth:`SessionInputs.close` removes it.
         """
         import armo
-        from armo.keypoint_files import KeypointMap, read_keypoints
+        from armo.keypoint_files import KeypointMap
         from armo.keypoint_files.aligned_file import AlignedKeypointFile
 
         model = armo.BodyModel.load(self.model_path)
@@ -328,10 +329,10 @@ class Session:
         cameras = armo.CameraGroup([group[name] for name in self.keypoint_files], metadata=group.metadata)
         keymap = KeypointMap.load(self.keypoint_map) if self.keypoint_map else None
         offsets = [self.offsets.get(name, 0) for name in self.keypoint_files] if self.offsets else None
-        loaders = [lambda p=p: read_keypoints(p, individual=self.individual) for p in self.keypoint_files.values()]
         where = Path(keypoint_file) if keypoint_file is not None else self.output.with_name(self.output.name + ".keypoints.h5")
         where.parent.mkdir(parents=True, exist_ok=True)
-        aligned = AlignedKeypointFile.build(where, loaders, model, keymap, how=self.align, offsets=offsets, ignore_fps=self.ignore_fps)
+        aligned = AlignedKeypointFile.build(where, list(self.keypoint_files.values()), model, keymap, individual=self.individual,
+                                            how=self.align, offsets=offsets, ignore_fps=self.ignore_fps)
         try:
             frame_indices = aligned.frame_indices
             rows = range(len(frame_indices))

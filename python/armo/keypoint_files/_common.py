@@ -54,6 +54,10 @@ def choose_individual(path: Path, available: Sequence[str], individual: Individu
 _TRAILING_NUMBER = re.compile(r"(\d+)\D*$")
 
 
+class NotStreamable(Exception):
+    """A file that cannot be read in pieces of rows (the reader then reads it whole)."""
+
+
 def frames_from_image_names(names: Sequence[str]) -> Optional[np.ndarray]:
     """Frame numbers from image file names (``img0042.png`` → 42), or None when any does not
     parse or two give the same number."""

@@ -2,10 +2,12 @@
 
 An hour at 60 fps from 8 cameras is about 1.7 GB of keypoints (T, C, K, 3): a fit of any
 length must not hold them. :meth:`AlignedKeypointFile.build` reads the cameras' files one at a
-time (each mapped onto the model and written to a staging dataset), then writes the aligned
+time, in pieces of rows where the format allows (each mapped onto the model and written to a
+staging dataset), then writes the aligned
 (T, C, K, 3) float64 array chunk by chunk of common frames, with the rules of
-:func:`armo.keypoint_files.align_cameras` (the same values, bit for bit). Memory then holds at
-most one camera's table while building, and only the frame numbers (8 bytes a frame) after.
+:func:`armo.keypoint_files.align_cameras` (the same values, bit for bit). Memory then holds a
+piece of one camera's file while building (the whole file for formats read whole, see
+:mod:`armo.keypoint_files.pieces`) and the frame numbers (8 bytes a frame per camera).
 """
 
 from __future__ import annotations
@@ -13,11 +15,12 @@ from __future__ import annotations
 import os
 from pathlib import Path
 from types import SimpleNamespace
-from typing import TYPE_CHECKING, Callable, Optional, Sequence, Union
+from typing import TYPE_CHECKING, Callable, Iterable, Optional, Sequence, Union
 
 import numpy as np
 
 from armo.errors import KeypointFileError
+from armo.keypoint_files._common import Individual, NotStreamable
 from armo.keypoint_files.alignment import ALIGNMENTS, checked_offsets, common_fps, common_frames
 from armo.keypoint_files.keypoint_map import KeypointMap, map_keypoints
 from armo.keypoint_files.table import KeypointTable
@@ -82,62 +85,53 @@ class AlignedKeypointFile:
     def build(
         cls,
         path: Union[str, "os.PathLike[str]"],
-        tables: Sequence[Callable[[], KeypointTable]],
+        sources: Sequence[Source],
         model: "BodyModel",
         keypoint_map: Optional[KeypointMap] = None,
         *,
+        individual: Individual = None,
         how: str = "exact",
         offsets: Optional[Sequence[int]] = None,
         ignore_fps: bool = False,
     ) -> "AlignedKeypointFile":
-        """Reads each camera's table (``tables[c]()``, called once, one at a time), maps it onto
-        ``model`` and aligns the cameras (see :func:`armo.keypoint_files.camera_keypoints`),
-        writing the result to ``path`` (replaced).
+        """Reads each camera's keypoints, one camera at a time, maps them onto ``model`` and
+        aligns the cameras (see :func:`armo.keypoint_files.camera_keypoints`), writing the
+        result to ``path`` (replaced).
+
+        Args:
+            sources: per camera, a keypoint file (read in pieces where its format allows,
+                :func:`armo.keypoint_files.pieces.read_keypoint_pieces`, with ``individual``) or
+                a callable returning a :class:`KeypointTable` or consecutive ones.
 
         Raises:
             KeypointFileError: as the readers and :func:`align_cameras` do; nothing is left at ``path``.
         """
         import h5py
 
-        if not tables:
+        if not sources:
             raise KeypointFileError("an aligned keypoint file needs at least one camera's table")
         if how not in ALIGNMENTS:
             raise KeypointFileError(f"how={how!r}: alignments are {list(ALIGNMENTS)}")
-        offsets = checked_offsets(offsets, len(tables))
+        offsets = checked_offsets(offsets, len(sources))
         path = Path(path)
         tmp = path.with_name(path.name + ".building")
         try:
             with h5py.File(tmp, "w") as f:
-                staged, model_out = cls._stage(f, tables, model, keypoint_map)
+                staged, model_out = [], model
+                for c, source in enumerate(sources):
+                    model_c, staged_c = _stage_camera(f, f"staging/{c}", source, individual, model, keypoint_map)
+                    model_out = model_c if c == 0 else model_out
+                    staged.append(staged_c)
                 fps = common_fps([SimpleNamespace(source=s, fps=r) for s, r, _ in staged], ignore_fps)
                 frames = [rows + o for (_, _, rows), o in zip(staged, offsets)]
                 common = common_frames(frames, [s for s, _, _ in staged], how)
                 cls._align(f, frames, common, model_out.n_keypoints)
-                for c in range(len(staged)):
-                    del f[f"staging/{c}"]
+                del f["staging"]
             os.replace(tmp, path)
         except BaseException:
             tmp.unlink(missing_ok=True)
             raise
         return cls(path, model_out, common, fps, [s for s, _, _ in staged])
-
-    @staticmethod
-    def _stage(f, tables, model, keypoint_map):
-        """Each camera's table mapped onto the model, into ``staging/{c}``; returns (source,
-        fps, frame numbers) per camera and the mapped model."""
-        staged, model_out = [], None
-        for c, load in enumerate(tables):
-            table = load()
-            mapped = map_keypoints(table, model, keypoint_map)
-            if model_out is None:
-                model_out = mapped.model
-            # Through KeypointTable, as camera_keypoints does: one convention for missing points.
-            on_model = KeypointTable(keypoints=mapped.keypoints, names=mapped.names, frame_indices=mapped.frame_indices,
-                                     fps=table.fps, source=table.source, format=table.format)
-            f.create_dataset(f"staging/{c}", data=on_model.keypoints)
-            staged.append((table.source, table.fps, on_model.frame_indices))
-            del table, mapped, on_model
-        return staged, model_out
 
     @staticmethod
     def _align(f, frames: Sequence[np.ndarray], common: np.ndarray, n_keypoints: int) -> None:
@@ -158,3 +152,56 @@ class AlignedKeypointFile:
                 inside = (where < len(wanted)) & (wanted[np.minimum(where, len(wanted) - 1)] == rows)
                 out[where[inside], c] = f[f"staging/{c}"][lo:hi][inside]
             aligned[start : start + len(wanted)] = out
+
+
+#: A camera's keypoints: a file, or a callable giving a table or consecutive tables.
+Source = Union[str, "os.PathLike[str]", Callable[[], Union[KeypointTable, Iterable[KeypointTable]]]]
+
+
+class _OutOfOrder(Exception):
+    """A piece whose frames do not follow the previous piece's."""
+
+
+def _stage_camera(f, name: str, source: Source, individual: Individual, model: "BodyModel",
+                  keypoint_map: Optional[KeypointMap]) -> tuple["BodyModel", tuple[str, Optional[float], np.ndarray]]:
+    """One camera's keypoints mapped onto the model into dataset ``name``, piece by piece;
+    returns the mapped model and (source, fps, frame numbers). A file that cannot be read in
+    pieces (or whose pieces are out of order) is staged again, read whole."""
+    from armo.keypoint_files import read_keypoints
+    from armo.keypoint_files.pieces import read_keypoint_pieces
+
+    if callable(source):
+        produced = source()
+        pieces = lambda: [produced] if isinstance(produced, KeypointTable) else produced  # noqa: E731
+        return _stage_pieces(f, name, pieces(), model, keypoint_map)
+    try:
+        return _stage_pieces(f, name, read_keypoint_pieces(source, individual=individual), model, keypoint_map)
+    except (NotStreamable, _OutOfOrder):
+        if name in f:
+            del f[name]
+        return _stage_pieces(f, name, [read_keypoints(source, individual=individual)], model, keypoint_map)
+
+
+def _stage_pieces(f, name: str, pieces: Iterable[KeypointTable], model: "BodyModel", keypoint_map: Optional[KeypointMap]):
+    staged, frames, model_out, first, last_frame = None, [], model, None, None
+    for piece in pieces:
+        mapped = map_keypoints(piece, model, keypoint_map)
+        # Through KeypointTable, as camera_keypoints does: one convention for missing points.
+        on_model = KeypointTable(keypoints=mapped.keypoints, names=mapped.names, frame_indices=mapped.frame_indices,
+                                 fps=piece.fps, source=piece.source, format=piece.format)
+        if staged is None:
+            model_out, first = mapped.model, piece
+            k = on_model.n_keypoints
+            staged = f.create_dataset(name, shape=(0, k, 3), maxshape=(None, k, 3), dtype=np.float64, chunks=(1024, k, 3))
+        if on_model.n_frames == 0:
+            continue
+        if last_frame is not None and on_model.frame_indices[0] <= last_frame:
+            raise _OutOfOrder
+        last_frame = on_model.frame_indices[-1]
+        n = staged.shape[0]
+        staged.resize(n + on_model.n_frames, axis=0)
+        staged[n:] = on_model.keypoints
+        frames.append(on_model.frame_indices)
+    if first is None:
+        raise KeypointFileError("a keypoint source gave no table")
+    return model_out, (first.source, first.fps, np.concatenate(frames) if frames else np.zeros(0, np.int64))

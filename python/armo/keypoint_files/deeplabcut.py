@@ -25,15 +25,29 @@ from __future__ import annotations
 import csv
 import io
 from pathlib import Path
-from typing import Optional
+from typing import Any, Iterator, Optional
 
 import numpy as np
 
 from armo.errors import KeypointFileError
-from armo.keypoint_files._common import Individual, choose_individual, frames_from_image_names, integer_frames, require
+from armo.keypoint_files._common import (
+    Individual,
+    NotStreamable,
+    choose_individual,
+    frames_from_image_names,
+    integer_frames,
+    require,
+)
 from armo.keypoint_files.table import KeypointTable
 
-__all__ = ["read_deeplabcut_csv", "read_deeplabcut_h5", "csv_header", "is_lightning_pose_scorer"]
+__all__ = [
+    "read_deeplabcut_csv",
+    "read_deeplabcut_h5",
+    "deeplabcut_csv_pieces",
+    "deeplabcut_h5_pieces",
+    "csv_header",
+    "is_lightning_pose_scorer",
+]
 
 _LEVELS_SINGLE = ["scorer", "bodyparts", "coords"]
 _LEVELS_MULTI = ["scorer", "individuals", "bodyparts", "coords"]
@@ -71,6 +85,17 @@ def csv_header(text: str) -> Optional[tuple[list[str], int, str]]:
 def read_deeplabcut_csv(path: Path, individual: Individual, format_name: str) -> KeypointTable:
     """A DeepLabCut or Lightning Pose CSV."""
     pd = require("pandas", "DeepLabCut and Lightning Pose CSV files")
+    head, levels, n_index = _csv_header_of(path)
+    _check_last_row(path, head, n_levels=len(levels))
+    try:
+        # no index_col: pandas would take an empty first row ("img0000.png,,,") for index names
+        df = pd.read_csv(path, header=list(range(len(levels))), low_memory=False, encoding="utf-8-sig")
+    except (ValueError, pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as error:
+        raise KeypointFileError(f"{path}: not a readable DeepLabCut-style CSV ({type(error).__name__}: {error})") from error
+    return _table_from_frame(path, *_split_csv_index(df, levels, n_index), individual, format_name)
+
+
+def _csv_header_of(path: Path) -> tuple[str, list[str], int]:
     try:
         with open(path, encoding="utf-8-sig", newline="") as file:
             head = "".join(file.readline() for _ in range(6))
@@ -82,22 +107,59 @@ def read_deeplabcut_csv(path: Path, individual: Individual, format_name: str) ->
             f"{path}: not a DeepLabCut-style CSV: the first rows must be 'scorer', optionally "
             f"'individuals', then 'bodyparts' and 'coords' (first column)"
         )
-    levels, n_index, _ = header
-    _check_last_row(path, head, n_levels=len(levels))
-    try:
-        # no index_col: pandas would take an empty first row ("img0000.png,,,") for index names
-        df = pd.read_csv(path, header=list(range(len(levels))), low_memory=False, encoding="utf-8-sig")
-    except (ValueError, pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as error:
-        raise KeypointFileError(f"{path}: not a readable DeepLabCut-style CSV ({type(error).__name__}: {error})") from error
+    return head, header[0], header[1]
+
+
+def _split_csv_index(df, levels: list[str], n_index: int) -> tuple[Any, list]:
+    """The table without its index columns (columns on ``levels``) and its row labels."""
+    pd = require("pandas", "DeepLabCut and Lightning Pose CSV files")
     index_columns = list(df.columns[:n_index])
     index = df[index_columns]
     df = df.drop(columns=index_columns)
     df.columns = pd.MultiIndex.from_tuples(list(df.columns), names=levels)
     if n_index == 1:
-        row_labels = list(index.iloc[:, 0])
-    else:
-        row_labels = [str(v) for v in index.iloc[:, -1]]  # the image name
-    return _table_from_frame(path, df, row_labels, individual, format_name)
+        return df, list(index.iloc[:, 0])
+    return df, [str(v) for v in index.iloc[:, -1]]  # the image name
+
+
+def deeplabcut_csv_pieces(path: Path, individual: Individual, format_name: str, rows: int) -> Iterator[KeypointTable]:
+    """A DeepLabCut or Lightning Pose CSV of predictions (rows indexed by frame number) in
+    tables of at most ``rows`` rows; :class:`NotStreamable` where rows are not so indexed."""
+    pd = require("pandas", "DeepLabCut and Lightning Pose CSV files")
+    head, levels, n_index = _csv_header_of(path)
+    if n_index != 1:
+        raise NotStreamable(f"{path}: rows indexed by image names")
+    _check_last_row(path, head, n_levels=len(levels))
+    try:
+        with pd.read_csv(path, header=list(range(len(levels))), low_memory=False, encoding="utf-8-sig", chunksize=rows) as reader:
+            for df in reader:
+                yield _table_from_frame(path, *_split_csv_index(df, levels, n_index), individual, format_name, integer_rows=True)
+    except (ValueError, pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as error:
+        raise KeypointFileError(f"{path}: not a readable DeepLabCut-style CSV ({type(error).__name__}: {error})") from error
+
+
+def deeplabcut_h5_pieces(path: Path, individual: Individual, rows: int) -> Iterator[KeypointTable]:
+    """A DeepLabCut HDF5 table of predictions written in pandas' ``table`` format (as DeepLabCut
+    writes them) in tables of at most ``rows`` rows; :class:`NotStreamable` otherwise."""
+    pd = require("pandas", "DeepLabCut HDF5 files")
+    require("tables", "DeepLabCut HDF5 files (pandas.read_hdf)")
+    try:
+        with pd.HDFStore(path, mode="r") as store:
+            keys = list(store.keys())
+            if keys != ["/df_with_missing"] or not store.get_storer("/df_with_missing").is_table:
+                raise NotStreamable(f"{path}: not one table-format df_with_missing")
+            n_rows = int(store.get_storer("/df_with_missing").nrows)
+            for start in range(0, n_rows, rows):
+                df = store.select("/df_with_missing", start=start, stop=min(start + rows, n_rows))
+                if not isinstance(df.columns, pd.MultiIndex) or isinstance(df.index, pd.MultiIndex):
+                    raise NotStreamable(f"{path}: not a table of predictions")
+                if list(df.columns.names) not in (_LEVELS_SINGLE, _LEVELS_MULTI):
+                    raise NotStreamable(f"{path}: column levels {list(df.columns.names)}")
+                yield _table_from_frame(path, df, list(df.index), individual, "deeplabcut-h5", integer_rows=True)
+    except (KeypointFileError, NotStreamable):
+        raise
+    except Exception as error:  # PyTables/pandas raise many types for damaged files
+        raise KeypointFileError(f"{path}: not a readable DeepLabCut HDF5 table ({type(error).__name__}: {error})") from error
 
 
 def read_deeplabcut_h5(path: Path, individual: Individual) -> KeypointTable:
@@ -149,7 +211,11 @@ def _check_last_row(path: Path, head: str, n_levels: int) -> None:
         )
 
 
-def _table_from_frame(path: Path, df, row_labels: list, individual: Individual, format_name: str) -> KeypointTable:
+def _table_from_frame(path: Path, df, row_labels: list, individual: Individual, format_name: str, *,
+                      integer_rows: bool = False) -> KeypointTable:
+    """The table of ``df``; ``integer_rows``: a piece of a longer file, whose rows must be
+    indexed by frame number (:class:`NotStreamable` otherwise: other rules number rows by
+    their place in the whole file)."""
     pd = require("pandas", "DeepLabCut files")
     if df.shape[0] == 0:
         raise KeypointFileError(f"{path}: the table has no rows")
@@ -201,6 +267,8 @@ def _table_from_frame(path: Path, df, row_labels: list, individual: Individual, 
         if "likelihood" in have:
             keypoints[:, k, 2] = block[:, where[have["likelihood"]]]
     frames = integer_frames(path, row_labels)
+    if frames is None and integer_rows:
+        raise NotStreamable(f"{path}: rows not indexed by frame number")
     if frames is None:
         frames = frames_from_image_names([str(v) for v in row_labels])
     if frames is None:
