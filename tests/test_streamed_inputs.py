@@ -194,3 +194,20 @@ def test_pieces_out_of_order_fall_back_to_the_whole_file(synthetic, tmp_path, mo
     with AlignedKeypointFile.build(tmp_path / "a.h5", [path], synthetic.model) as got:
         assert np.array_equal(got.read(0, got.n_frames), expected.keypoints, equal_nan=True)
         assert np.array_equal(got.frame_indices, np.arange(n))
+
+
+def test_malloc_arenas_are_limited_in_a_process_of_its_own_unless_the_user_says() -> None:
+    import os
+    import subprocess
+    import sys
+
+    from armo.malloc_arenas import limit_malloc_arenas
+
+    code = "from armo.malloc_arenas import limit_malloc_arenas; print(limit_malloc_arenas())"
+    env = {k: v for k, v in os.environ.items() if k != "MALLOC_ARENA_MAX"}
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=60)
+    assert done.stdout.strip() == ("True" if sys.platform.startswith("linux") else "False"), done.stderr
+    said = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env={**env, "MALLOC_ARENA_MAX": "4"}, timeout=60)
+    assert said.stdout.strip() == "False", said.stderr
+    with pytest.raises(ValueError, match="at least 1"):
+        limit_malloc_arenas(0)

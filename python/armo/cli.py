@@ -269,6 +269,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     from armo.results.batch_runners import BatchFailedError
 
     args = _parser().parse_args(argv)
+    if argv is None:  # a process of its own: its allocator is ours to set (armo.malloc_arenas)
+        from armo.malloc_arenas import limit_malloc_arenas
+
+        limit_malloc_arenas()
     # SIGTERM (a cluster's scheduler, `kill`) stops the fit like Ctrl-C: committed work stays.
     previous = signal.signal(signal.SIGTERM, signal.default_int_handler) if _on_main_thread() else None
     try:
