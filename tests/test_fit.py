@@ -314,3 +314,37 @@ def test_an_exception_in_the_progress_callback_stops_the_fit_and_is_raised(sessi
                  options=BATCHED, progress=stop_after_the_shape_stage)
     # The shape stage reported, and the batches stopped instead of all reporting.
     assert calls[0] == "shape" and len(calls) < 1 + 3, calls
+
+
+def test_phases_at_their_cap_are_reported_and_warned_about_naming_the_setting(model) -> None:
+    import warnings as warnings_module
+
+    from armo.errors import FitConvergenceWarning
+
+    session = armo.synth.make_session(n_frames=12, seed=2, model=model)
+    options = armo.FitOptions(shape_frames=6, shape_iterations=(4, 5), pose_iterations=(3, 200), batch_size=12,
+                              early_stop_window=2, relative_tolerance=0.5, n_threads=2)
+    with pytest.warns(FitConvergenceWarning) as caught:
+        result = armo.fit(model, session.cameras, keypoints=session.keypoints, points=session.points, options=options)
+    messages = [str(w.message) for w in caught if issubclass(w.category, FitConvergenceWarning)]
+    assert any("shape_iterations[0]" in m for m in messages) and any("shape_iterations[1]" in m for m in messages)
+    assert not any("pose_iterations[1]" in m for m in messages), "a phase that settled is not warned about"
+    by_phase = {(c.stage, c.phase): c for c in result.convergence}
+    assert by_phase[("shape", 1)].iterations == 4 and not by_phase[("shape", 1)].converged
+    assert by_phase[("pose", 2)].converged and by_phase[("pose", 2)].iterations < 200
+    assert by_phase[("shape", 2)].cap == 5
+    with warnings_module.catch_warnings():
+        warnings_module.simplefilter("error", FitConvergenceWarning)
+        generous = options.replace(shape_iterations=(300, 300), pose_iterations=(300, 300))
+        settled = armo.fit(model, session.cameras, keypoints=session.keypoints, points=session.points, options=generous)
+    assert all(c.converged for c in settled.convergence)
+
+
+def test_a_stored_fit_warns_like_armo_fit(model, tmp_path) -> None:
+    from armo.errors import FitConvergenceWarning
+    from armo.results import ArrayObservations, fit_to_store
+
+    session = armo.synth.make_session(n_frames=12, seed=2, model=model)
+    options = armo.FitOptions(shape_frames=6, shape_iterations=(4, 5), pose_iterations=(3, 4), batch_size=12, n_threads=2)
+    with pytest.warns(FitConvergenceWarning, match=r"pose_iterations\[1\]"):
+        fit_to_store(model, session.cameras, ArrayObservations(session.keypoints, session.points), tmp_path / "r.h5", options=options)

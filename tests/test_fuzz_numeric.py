@@ -19,7 +19,7 @@ import armo
 from fuzz_mutations import FUZZ
 
 # warnings about units and overflow are answers too: the property is about errors
-pytestmark = pytest.mark.filterwarnings("ignore::armo.errors.UnitWarning", "ignore::RuntimeWarning")
+pytestmark = pytest.mark.filterwarnings("ignore::armo.errors.UnitWarning", "ignore::armo.errors.FitConvergenceWarning", "ignore::RuntimeWarning")
 
 #: What a numeric entry point may raise on bad input.
 ALLOWED = (armo.ArmoError, ValueError, TypeError)

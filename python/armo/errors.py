@@ -15,6 +15,7 @@ __all__ = [
     "CalibrationError",
     "MissingDependencyError",
     "UnitWarning",
+    "FitConvergenceWarning",
     "KeypointFileError",
     "KeypointFileNotFoundError",
     "KeypointMapError",
@@ -94,6 +95,12 @@ class CloudFileError(ArmoError, ValueError):
 
 class CloudFileNotFoundError(CloudFileError, FileNotFoundError):
     """A point-cloud file does not exist."""
+
+
+class FitConvergenceWarning(UserWarning):
+    """A fit that deserves a second look: a phase that ran to its iteration cap before its loss
+    settled, bone scales or rotations at their bounds (:mod:`armo.convergence`); the message
+    names the phase and setting, or the bone group, and the frames."""
 
 
 class UnitWarning(UserWarning):

@@ -31,6 +31,7 @@ from armo.params import Params
 
 if TYPE_CHECKING:
     from armo.cameras import CameraGroup
+    from armo.convergence import PhaseConvergence
 
 __all__ = ["FitOptions", "FitResult", "LossHistory", "Objective", "ObjectiveValue", "fit", "FRAME_TERMS"]
 
@@ -360,6 +361,7 @@ class FitResult:
             of the final exact per-frame terms (every cloud point): "initialisation", "shape",
             "pose", "final_terms".
         model: the model that was fitted.
+        options: the options it was fitted with.
     """
 
     params: Params
@@ -372,6 +374,17 @@ class FitResult:
     initial: Params
     stage_seconds: dict[str, float]
     model: BodyModel = field(repr=False)
+    options: Optional["FitOptions"] = field(default=None, repr=False)
+
+    @property
+    def convergence(self) -> tuple["PhaseConvergence", ...]:
+        """How every phase of every stage and batch ended (:class:`armo.convergence.PhaseConvergence`:
+        iterations, cap, converged or stopped at the cap, the loss's last relative change)."""
+        from armo.convergence import convergence_of
+
+        if self.options is None:
+            raise ValueError("this FitResult does not record its options; convergence needs the iteration caps")
+        return convergence_of(self.history, asdict(self.options))
 
     def vertices(self, frames: Optional[Sequence[int] | slice] = None) -> np.ndarray:
         """(T', N, 3) posed vertices of ``frames`` (all when None), computed on demand, metres."""
@@ -429,7 +442,7 @@ def fit(
         )
         for h in raw["history"]
     )
-    return FitResult(
+    result = FitResult(
         params=params,
         joints=posed.joints,
         keypoints=posed.keypoints,
@@ -440,4 +453,11 @@ def fit(
         initial=Params(**raw["initial"]),
         stage_seconds=dict(zip(("initialisation", "shape", "pose", "final_terms"), raw["stage_seconds"])),
         model=model,
+        options=options,
     )
+    from armo.convergence import warn_about_fit
+
+    warn_about_fit(model, history, asdict(options), bone_scales=params.bone_scales, rotvecs=params.rotvecs,
+                   batches=_native.pose_batches(params.n_frames, options.batch_size, options.batch_overlap),
+                   shape_frames=result.shape_frames, frame_indices=np.arange(params.n_frames))
+    return result

@@ -101,6 +101,8 @@ class Results:
 
         from armo.fitting import FRAME_TERMS
 
+        if options is None:
+            options = result.options
         if options is not None and is_dataclass(options):
             options = asdict(options)
 

@@ -205,7 +205,24 @@ def fit_to_store(
         _run(model, cameras, observations, store, layout, options, progress, max_workers, FRAME_TERMS, client, retries)
     finally:
         store.close()
-    return load_results(path)
+    results = load_results(path)
+    _warn_about(results, layout)
+    return results
+
+
+#: Frames whose rotations are checked against their bounds after a stored fit (evenly spaced).
+WARNING_SAMPLE_FRAMES = 20_000
+
+
+def _warn_about(results: "Results", layout: StoreLayout) -> None:
+    """The convergence warnings of :func:`armo.fit` (armo.convergence), rotations checked on at
+    most :data:`WARNING_SAMPLE_FRAMES` frames so that memory does not grow with the session."""
+    from armo.convergence import warn_about_fit
+
+    sample = np.unique(np.linspace(0, results.n_frames - 1, min(results.n_frames, WARNING_SAMPLE_FRAMES)).astype(np.int64))
+    warn_about_fit(results.model, results.history, results.options, bone_scales=results.bone_scales,
+                   rotvecs=results.rotvecs(sample), batches=layout.batches, shape_frames=results.shape_frames,
+                   frame_indices=results.frame_indices, rotvec_positions=sample, stacklevel=4)
 
 
 def _call_cancellable(token: Any, work: Callable[[], Any]) -> Any:

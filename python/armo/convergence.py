@@ -1,0 +1,105 @@
+"""How each phase of a fit ended, and warnings when it did not settle: :class:`PhaseConvergence`.
+
+A phase stops early when its loss fell by less than ``relative_tolerance`` (relative) over the
+last ``early_stop_window`` iterations, checked on the iterations that refresh the cloud's
+nearest triangles (every ``nearest_refresh_every``), as the core's ``fit::phase`` checks it;
+otherwise it runs to its cap (``shape_iterations`` / ``pose_iterations``). A phase at its cap
+has not settled: its frames may be under-fitted, and :func:`armo.fit` and
+:meth:`armo.Session.fit` say so with a :class:`~armo.errors.FitConvergenceWarning`, as they do
+for bone scales at their bounds and rotations at their bounds in many frames (the checks of
+:mod:`armo.report.fit_warnings`).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Mapping, Optional, Sequence
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from armo.body_model import BodyModel
+    from armo.fitting import LossHistory
+
+__all__ = ["PhaseConvergence", "convergence_of", "warn_about_fit"]
+
+
+@dataclass(frozen=True)
+class PhaseConvergence:
+    """How one phase of one stage (and batch) ended.
+
+    Attributes:
+        stage: "shape" or "pose". batch: the pose batch (the round for the shape stage). phase: 1 or 2.
+        iterations: iterations run. cap: the most it could run.
+        converged: it stopped because the loss settled (False: it ran to the cap).
+        relative_change: the loss's fall over the last ``early_stop_window`` iterations,
+            relative to the loss then (NaN when the phase ran fewer iterations than that).
+    """
+
+    stage: str
+    batch: int
+    phase: int
+    iterations: int
+    cap: int
+    converged: bool
+    relative_change: float
+
+
+def convergence_of(history: Sequence["LossHistory"], options: Mapping[str, Any]) -> tuple[PhaseConvergence, ...]:
+    """:class:`PhaseConvergence` of every phase in ``history`` (``options``: the fit options as a
+    mapping, e.g. ``dataclasses.asdict(FitOptions(...))`` or ``Results.options``)."""
+    window = int(options["early_stop_window"])
+    tolerance = float(options["relative_tolerance"])
+    refresh_every = max(1, int(options["nearest_refresh_every"]))
+    caps = {"shape": options["shape_iterations"], "pose": options["pose_iterations"]}
+    out = []
+    for h in history:
+        total = np.asarray(h.total, dtype=np.float64)
+        cap = int(caps[h.stage][h.phase - 1])
+        n = len(total)
+        change = float("nan")
+        settled = False
+        if n > window:
+            then, now = total[n - 1 - window], total[n - 1]
+            change = float((then - now) / abs(then)) if then != 0 else float("nan")
+            settled = (n - 1) % refresh_every == 0 and then - now <= tolerance * abs(then)
+        out.append(PhaseConvergence(h.stage, int(h.batch), int(h.phase), n, cap, n < cap or settled, change))
+    return tuple(out)
+
+
+def warn_about_fit(
+    model: "BodyModel",
+    history: Sequence["LossHistory"],
+    options: Mapping[str, Any],
+    *,
+    bone_scales: np.ndarray,
+    rotvecs: np.ndarray,
+    batches: Sequence[tuple[int, int, int, int]],
+    shape_frames: Sequence[int],
+    frame_indices: np.ndarray,
+    rotvec_positions: Optional[np.ndarray] = None,
+    stacklevel: int = 3,
+) -> list:
+    """Warns (:class:`~armo.errors.FitConvergenceWarning`) about phases that stopped at their
+    iteration cap without settling, bone scales at their bounds and rotations at their bounds
+    in many frames; returns the :class:`~armo.report.fit_warnings.FitWarning` list.
+
+    ``rotvecs`` are of the frames at ``rotvec_positions`` (default: every frame), e.g. a sample
+    of a long session; ``frame_indices`` gives every position's recording frame number.
+    """
+    from armo.errors import FitConvergenceWarning
+    from armo.report.fit_warnings import bone_scale_warnings, iteration_cap_warnings, rotation_bound_warnings
+
+    converged = {(c.stage, c.batch, c.phase) for c in convergence_of(history, options) if c.converged}
+    unsettled = [h for h in history if (h.stage, h.batch, h.phase) not in converged]
+    found = iteration_cap_warnings(unsettled, options, batches=batches, shape_frames=shape_frames, frame_indices=frame_indices)
+    frame_indices = np.asarray(frame_indices, dtype=np.int64)
+    found += bone_scale_warnings(model, np.asarray(bone_scales), shape_frame_numbers=frame_indices[np.asarray(shape_frames, dtype=np.int64)])
+    positions = np.arange(len(frame_indices)) if rotvec_positions is None else np.asarray(rotvec_positions, dtype=np.int64)
+    found += rotation_bound_warnings(model, np.asarray(rotvecs), frame_indices[positions])
+    from armo.report.fit_warnings import describe_frames
+
+    for finding in found:
+        warnings.warn(FitConvergenceWarning(f"{finding.message} (frames {describe_frames(finding.frames)})"), stacklevel=stacklevel)
+    return found
