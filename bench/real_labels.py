@@ -125,7 +125,12 @@ def summary(values) -> dict:
 
 
 def leave_one_camera_out(cameras, names, model, keymap, labels_2d, points_3d, frames, options):
+    import warnings
+
     import armo
+    from armo.report.fit_warnings import bone_scale_warnings
+
+    warnings.simplefilter("ignore", armo.errors.FitConvergenceWarning)  # counted in the table instead
 
     body = np.array([n not in TAIL_POINTS for n in names])
     rows = []
@@ -149,12 +154,15 @@ def leave_one_camera_out(cameras, names, model, keymap, labels_2d, points_3d, fr
             "held_out": cameras[held].name, "fit_seconds": seconds,
             "fit_px": summary(e_fit[:, body]), "triangulation_px": summary(e_tri[:, body]),
             "fit_mm": summary(d_fit[:, body]), "triangulation_mm": summary(d_tri[:, body]),
-            "scale": float(result.params.scale), "bone_scales_at_bounds": int(np.sum(np.abs(result.params.bone_scales - 1.0) >= 0.249)),
+            "scale": float(result.params.scale),
+            "bone_scale_groups_at_bounds": len(bone_scale_warnings(fitted_model, result.params.bone_scales, shape_frame_numbers=frames)),
+            "phases_at_cap": sum(not c.converged for c in result.convergence),
         })
         print(f"  held out {cameras[held].name}: fit {rows[-1]['fit_px']['median']:.2f} / {rows[-1]['fit_px']['mean']:.2f} px, "
               f"triangulation {rows[-1]['triangulation_px']['median']:.2f} / {rows[-1]['triangulation_px']['mean']:.2f} px "
               f"(median / mean, body points); 3D {rows[-1]['fit_mm']['mean']:.2f} vs {rows[-1]['triangulation_mm']['mean']:.2f} mm; "
-              f"{seconds:.1f} s", flush=True)
+              f"{seconds:.1f} s; σ {rows[-1]['scale']:.3f}, {rows[-1]['bone_scale_groups_at_bounds']} bone-scale groups at their bounds, "
+              f"{rows[-1]['phases_at_cap']} phases at their cap", flush=True)
     fit_all, tri_all = np.stack(per_point_fit_mm), np.stack(per_point_tri_mm)
     return {
         "per_camera": rows,
