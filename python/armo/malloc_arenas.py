@@ -4,8 +4,9 @@ glibc gives each thread that allocates concurrently its own heap ("arena"), up t
 A fit allocates from many threads (the core's rayon workers, the batch runner's threads) and
 frees in others, and the arenas' free space fragments: measured on the session path
 (bench/RESULTS.md), the resident set rose by about 200 MB in the first batches and then crept
-up by 1–4 kB per frame for the rest of the session; with one arena it stayed flat from the
-first batches on. ``armo-fit`` therefore limits the arenas when it starts (before any thread
+up by 1–4 kB per frame for the rest of the session; with two arenas the level fell by about
+200 MB but the creep stayed; with one arena it stayed flat from the first batches on, and the
+fit was no slower (the core allocates little inside its loops). ``armo-fit`` therefore limits the arenas when it starts (before any thread
 exists), unless ``MALLOC_ARENA_MAX`` is set, which glibc itself reads and which wins. Python
 programs and notebooks can call this function first thing, or set the variable.
 """
@@ -20,7 +21,7 @@ import sys
 __all__ = ["limit_malloc_arenas", "DEFAULT_ARENAS"]
 
 #: Arenas allowed by ``armo-fit``.
-DEFAULT_ARENAS = 2
+DEFAULT_ARENAS = 1
 
 # mallopt's parameter number for the arena limit (malloc.h: #define M_ARENA_MAX -8).
 _M_ARENA_MAX = -8
