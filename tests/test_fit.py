@@ -348,3 +348,24 @@ def test_a_stored_fit_warns_like_armo_fit(model, tmp_path) -> None:
     options = armo.FitOptions(shape_frames=6, shape_iterations=(4, 5), pose_iterations=(3, 4), batch_size=12, n_threads=2)
     with pytest.warns(FitConvergenceWarning, match=r"pose_iterations\[1\]"):
         fit_to_store(model, session.cameras, ArrayObservations(session.keypoints, session.points), tmp_path / "r.h5", options=options)
+
+
+def test_graduated_robust_rounds_run_first_and_store_like_the_others(model, tmp_path) -> None:
+    from armo.errors import InvalidValueError
+    from armo.results import ArrayObservations, fit_to_store
+
+    session = armo.synth.make_session(n_frames=12, seed=2, model=model)
+    options = armo.FitOptions(shape_frames=6, shape_iterations=(4, 5), pose_iterations=(3, 4), batch_size=12, n_threads=2,
+                              shape_robust_scales_px=(80.0, 40.0))
+    result = armo.fit(model, session.cameras, keypoints=session.keypoints, points=session.points, options=options)
+    shape = [(h.batch, h.phase) for h in result.history if h.stage == "shape"]
+    assert shape == [(0, 1), (0, 2), (1, 1), (1, 2), (2, 1), (2, 2)]
+    plain = armo.fit(model, session.cameras, keypoints=session.keypoints, points=session.points,
+                     options=options.replace(shape_robust_scales_px=()))
+    assert result.params.bone_scales.tolist() != plain.params.bone_scales.tolist(), "the wide rounds change the shape"
+    stored = fit_to_store(model, session.cameras, ArrayObservations(session.keypoints, session.points), tmp_path / "r.h5",
+                          options=options)
+    assert stored.params() == result.params
+    for bad in ((0.0,), (float("nan"),), (-5.0,), "80"):
+        with pytest.raises(InvalidValueError, match="shape_robust_scales_px"):
+            armo.FitOptions(shape_robust_scales_px=bad)

@@ -81,6 +81,10 @@ class FitOptions:
         shape_frames: frames in the random subset of the shape stage.
         shape_rounds: times the shape stage runs its two phases; from the second round on, σ is
             re-estimated with the fitted pose instead of the rest pose (1: the paper's procedure).
+        shape_robust_scales_px: Geman–McClure scales (pixels) of extra shape rounds run first,
+            widest first, e.g. ``(80.0, 40.0)``: a graduated robust loss, so that keypoints that
+            are systematically off the model at the start (another lab's placement) shape it
+            instead of being discarded as outliers; () runs none.
         batch_size, batch_overlap: contiguous frames per pose batch, and frames shared with
             each neighbour (cross-faded).
         triangulation_threshold_px: reprojection error above which a view is an outlier in the
@@ -110,6 +114,7 @@ class FitOptions:
     nearest_refresh_every: int = 20
     shape_frames: int = 50
     shape_rounds: int = 1
+    shape_robust_scales_px: tuple[float, ...] = ()
     batch_size: int = 300
     batch_overlap: int = 10
     triangulation_threshold_px: float = 15.0
@@ -151,6 +156,11 @@ class FitOptions:
             integer(name, getattr(self, name), minimum)
         if self.n_threads is not None:
             integer("n_threads", self.n_threads, 1)
+        scales = self.shape_robust_scales_px
+        if not isinstance(scales, (tuple, list)) or not all(
+            not isinstance(v, bool) and isinstance(v, (int, float, np.integer, np.floating)) and math.isfinite(v) and v > 0 for v in scales
+        ):
+            refuse("shape_robust_scales_px", scales, "a tuple of finite scales > 0 (pixels)")
 
     def replace(self, **changes: object) -> FitOptions:
         """A copy with some settings changed."""
@@ -165,6 +175,7 @@ class FitOptions:
         d = asdict(self)
         d["shape_iterations"] = tuple(int(x) for x in self.shape_iterations)
         d["pose_iterations"] = tuple(int(x) for x in self.pose_iterations)
+        d["shape_robust_scales_px"] = [float(x) for x in self.shape_robust_scales_px]
         return d
 
     def _weights(self) -> dict[str, float]:

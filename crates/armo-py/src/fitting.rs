@@ -100,6 +100,7 @@ pub(crate) fn fit_options_from(dict: &Bound<'_, PyDict>) -> PyResult<(FitOptions
         pose_phases: [phase(&mut f, pose.0)?, phase(&mut f, pose.1)?],
         shape_frames: f.get("shape_frames")?,
         shape_rounds: f.get("shape_rounds")?,
+        shape_robust_scales_px: f.get("shape_robust_scales_px")?,
         batch_size: f.get("batch_size")?,
         batch_overlap: f.get("batch_overlap")?,
         triangulation: TriangulationOptions { threshold_px: f.get("triangulation_threshold_px")?, ..Default::default() },

@@ -96,7 +96,7 @@ def _layout(model: "BodyModel", n_frames: int, options: "FitOptions") -> StoreLa
         n_keypoints=model.n_keypoints,
         batches=tuple(tuple(b) for b in _native.pose_batches(n_frames, options.batch_size, options.batch_overlap)),
         n_shape_frames=len(_native.shape_frame_subset(n_frames, options.shape_frames, options.seed)),
-        shape_phases=2 * max(1, options.shape_rounds),
+        shape_phases=2 * (max(1, options.shape_rounds) + len(options.shape_robust_scales_px)),
         max_shape_iterations=max(1, *options.shape_iterations),
         max_pose_iterations=max(1, *options.pose_iterations),
         frame_terms=FRAME_TERMS,

@@ -1,5 +1,5 @@
 //! Step 1 of the fit, the initialisation: each frame's root from its triangulated keypoints
-//! ([`init`](super::init)'s similarity), then the session's σ as the median over frames.
+//! ([`init`]'s similarity), then the session's σ as the median over frames.
 //!
 //! The first part is a function of each frame alone, so it runs chunk by chunk
 //! ([`frame_roots`] on any range of frames gives the same values as on all of them); the

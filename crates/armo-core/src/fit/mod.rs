@@ -6,7 +6,8 @@
 //! 2. **Shape** on a random, non-contiguous subset of frames with λ_time = 0: phase 1 moves σ, γ
 //!    and the root rotations; phase 2 everything but σ (bone scales, all rotations, γ). The two
 //!    phases repeat `shape_rounds` times, so that σ is re-estimated once the pose is no longer
-//!    the rest pose (one round is the paper's procedure).
+//!    the rest pose (one round is the paper's procedure). Optional extra rounds first, at wider
+//!    Geman–McClure scales (`shape_robust_scales_px`), make the robust loss graduated.
 //! 3. **Pose**, shape fixed, batch by batch of contiguous frames: phase 1 moves γ and the root
 //!    rotations, phase 2 γ and all rotations. Batches are independent given the shape (a pure
 //!    function of model, shape, cameras, the batch's observations and the options), so they run
@@ -65,6 +66,10 @@ pub struct FitOptions {
     /// Times the shape stage runs its two phases (σ is re-estimated with the pose of the
     /// previous round in place of the rest pose); 1 is the paper's procedure.
     pub shape_rounds: usize,
+    /// Geman–McClure scales (pixels) of extra shape rounds run first, in this order (widest
+    /// first): a graduated robust loss, so that keypoints systematically off the model at the
+    /// start shape it instead of being discarded as outliers. Empty: none (the paper's).
+    pub shape_robust_scales_px: Vec<f64>,
     /// Contiguous frames per pose batch.
     pub batch_size: usize,
     /// Frames added on each side of a batch and cross-faded with the neighbour.
@@ -87,6 +92,7 @@ impl Default for FitOptions {
             pose_phases: [phase(30), phase(200)],
             shape_frames: 50,
             shape_rounds: 1,
+            shape_robust_scales_px: Vec::new(),
             batch_size: 300,
             batch_overlap: 10,
             triangulation: TriangulationOptions::default(),
@@ -103,6 +109,9 @@ impl FitOptions {
         self.triangulation.validate()?;
         if self.batch_size == 0 {
             return Err(ArmoError::Value("batch_size must be at least 1".into()));
+        }
+        if let Some(bad) = self.shape_robust_scales_px.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
+            return Err(ArmoError::Value(format!("shape_robust_scales_px holds {bad}; each scale must be finite and > 0")));
         }
         if self.shape_frames == 0 {
             return Err(ArmoError::Value("shape_frames must be at least 1".into()));

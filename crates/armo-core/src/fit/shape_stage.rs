@@ -137,20 +137,32 @@ pub fn fit_shape_from(
     }
     let clock = std::time::Instant::now();
     let clouds: Vec<Vec<Vector3<f64>>> = shape_clouds.iter().map(|p| subsample_cloud(p, options.max_points_per_frame)).collect();
-    let shape_weights = ObjectiveWeights { temporal: 0.0, ..options.weights.clone() };
-    let frames: Vec<FrameData<'_>> = clouds
-        .iter()
-        .enumerate()
-        .map(|(i, points)| FrameData { keypoints_px: &shape_keypoints_px[i * per_frame..(i + 1) * per_frame], points })
-        .collect();
-    let objective = Objective::new(model, cameras, frames, shape_weights)?.skipping_zero_weight_terms();
+    let final_scale = options.weights.geman_mcclure_scale_px;
+    // The rounds' Geman–McClure scales: the graduated ones first, then the final scale.
+    let round_scales: Vec<f64> =
+        options.shape_robust_scales_px.iter().copied().chain(std::iter::repeat_n(final_scale, options.shape_rounds.max(1))).collect();
+    let frames = || -> Vec<FrameData<'_>> {
+        clouds
+            .iter()
+            .enumerate()
+            .map(|(i, points)| FrameData { keypoints_px: &shape_keypoints_px[i * per_frame..(i + 1) * per_frame], points })
+            .collect()
+    };
+    let objective_at = |scale_px: f64| -> Result<Objective<'_>> {
+        let weights = ObjectiveWeights { temporal: 0.0, geman_mcclure_scale_px: scale_px, ..options.weights.clone() };
+        Ok(Objective::new(model, cameras, frames(), weights)?.skipping_zero_weight_terms())
+    };
     let mut shape = initial.params_of(model.n_joints(), shape_frames.iter().copied());
     use VariableKind::*;
     let phase_kinds: [&[VariableKind]; 2] =
         [&[Scale, Translations, RootRotation], &[BoneScales, Translations, RootRotation, JointRotations]];
+    let mut objective = objective_at(round_scales[0])?;
     let mut cache = objective.new_cache();
     let mut history = Vec::new();
-    for round in 0..options.shape_rounds.max(1) {
+    for (round, &scale_px) in round_scales.iter().enumerate() {
+        if round > 0 && scale_px != round_scales[round - 1] {
+            objective = objective_at(scale_px)?; // the nearest-triangle cache does not depend on the weights
+        }
         for (phase, kinds) in phase_kinds.iter().enumerate() {
             let label = format!("the shape stage, round {}, phase {}", round + 1, phase + 1);
             let iterations = run_phase(
