@@ -22,7 +22,7 @@ where the names agree, new keypoints at joints elsewhere (spine, limbs). The fra
 contiguous, so the temporal term is off; there are no clouds. Fit options: the defaults
 (``--fast`` for smaller iteration caps while developing).
 
-    python bench/real_labels.py [--data ../shared/data] [--fast] [--json bench/results/real_labels.json]
+    python bench/real_labels.py [--data ../shared/data] [--fast] [--options JSON] [--json bench/results/real_labels.json]
 """
 
 from __future__ import annotations
@@ -212,6 +212,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--data", type=Path, default=Path(os.environ.get("ARMO_TEST_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data")))
     parser.add_argument("--fast", action="store_true", help="small iteration caps (development)")
+    parser.add_argument("--options", type=json.loads, default={},
+                        help='FitOptions settings as JSON, e.g. \'{"shape_robust_scales_px": [80, 40]}\'')
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--noise-px", type=float, nargs="+", default=[0.0, 2.0],
                         help="Gaussian noise added to the 2D labels (the labels are exact reprojections of the 3D ones)")
@@ -225,7 +227,10 @@ def main() -> None:
     options = armo.FitOptions(temporal_weight=0.0, n_threads=args.threads)
     if args.fast:
         options = options.replace(shape_iterations=(40, 60), pose_iterations=(10, 40))
-    print(f"{len(frames)} frames, {len(cameras)} cameras, {len(names)} points; options: {'fast' if args.fast else 'defaults'}, "
+    if args.options:
+        options = options.replace(**{k: tuple(v) if isinstance(v, list) else v for k, v in args.options.items()})
+    print(f"{len(frames)} frames, {len(cameras)} cameras, {len(names)} points; options: {'fast' if args.fast else 'defaults'} "
+          f"{args.options or ''}, "
           f"temporal weight 0, {args.threads} threads", flush=True)
     runs = {}
     for noise_px in args.noise_px:
@@ -244,7 +249,7 @@ def main() -> None:
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps({
         "machine": platform.processor() or platform.machine(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-        "options": "fast" if args.fast else "defaults", "runs": runs,
+        "options": "fast" if args.fast else "defaults", "option_changes": args.options, "runs": runs,
     }, indent=1))
 
 
