@@ -211,3 +211,11 @@ def test_malloc_arenas_are_limited_in_a_process_of_its_own_unless_the_user_says(
     assert said.stdout.strip() == "False", said.stderr
     with pytest.raises(ValueError, match="at least 1"):
         limit_malloc_arenas(0)
+
+
+def test_tables_given_out_of_order_are_a_clear_error(synthetic, tmp_path) -> None:
+    n = len(synthetic.keypoints)
+    later, earlier = _tables(synthetic, [np.arange(n // 2, n)])[0], _tables(synthetic, [np.arange(0, n // 2)])[0]
+    with pytest.raises(KeypointFileError, match="not in frame order"):
+        AlignedKeypointFile.build(tmp_path / "a.h5", [lambda: [later, earlier]], synthetic.model)
+    assert list(tmp_path.iterdir()) == []

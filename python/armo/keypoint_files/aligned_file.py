@@ -172,8 +172,12 @@ def _stage_camera(f, name: str, source: Source, individual: Individual, model: "
 
     if callable(source):
         produced = source()
-        pieces = lambda: [produced] if isinstance(produced, KeypointTable) else produced  # noqa: E731
-        return _stage_pieces(f, name, pieces(), model, keypoint_map)
+        pieces = [produced] if isinstance(produced, KeypointTable) else produced
+        try:
+            return _stage_pieces(f, name, pieces, model, keypoint_map)
+        except _OutOfOrder:
+            camera = int(name.rsplit("/", 1)[1]) + 1
+            raise KeypointFileError(f"camera {camera}: the tables given are not in frame order, one after the other") from None
     try:
         return _stage_pieces(f, name, read_keypoint_pieces(source, individual=individual), model, keypoint_map)
     except (NotStreamable, _OutOfOrder):
