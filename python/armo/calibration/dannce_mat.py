@@ -20,14 +20,13 @@ The file stores no image size: pass ``image_size_px`` (one (width, height) or on
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 from typing import Any, Optional, Sequence, Union
 
 import numpy as np
 
 from armo.calibration._common import METRES_PER_UNIT, PathLike, check_unit, existing_file, field_array, make_camera, rotvec_from_matrix
-from armo.calibration.mat5_check import check_mat5
+from armo.calibration.mat5_check import load_mat5
 from armo.cameras import Camera, CameraGroup
 from armo.errors import CalibrationFileError
 
@@ -105,18 +104,12 @@ def read_label3d_mat(
         A :class:`CameraGroup`, metres, 0-based pixels; ``metadata`` records ``source_unit`` and
         ``pixel_origin``.
     """
-    from scipy.io import loadmat
-
     file = existing_file(path)
     check_unit(unit, file)
     if unit is None:
         raise CalibrationFileError(f"{file}: unit must be 'mm' or 'm', got None")
-    data = file.read_bytes()
-    check_mat5(file, data, _VARIABLES)  # corrupt files crash scipy's reader: see mat5_check
-    try:
-        contents = loadmat(io.BytesIO(data), squeeze_me=False, struct_as_record=True, variable_names=list(_VARIABLES))
-    except Exception as error:  # scipy raises many types on damaged files (ValueError, OSError, zlib.error...)
-        raise CalibrationFileError(f"{file}: not a MATLAB .mat file scipy can read: {type(error).__name__}: {error}") from None
+    # corrupt files crash scipy's reader: load_mat5 checks them first (see mat5_check)
+    contents = load_mat5(file, _VARIABLES, squeeze_me=False, struct_as_record=True)
     structs = _structs(file, contents)
     if image_size_px is None:
         raise CalibrationFileError(f"{file}: a Label3D .mat stores no image size; pass image_size_px=(width, height)")

@@ -24,12 +24,13 @@ does; only their headers when they are not read.
 
 from __future__ import annotations
 
+import io
 import struct
 import zlib
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
-from armo.errors import CalibrationFileError
+from armo.errors import ArmoError, CalibrationFileError
 
 __all__ = ["check_mat5"]
 
@@ -262,3 +263,21 @@ def check_mat5(file: Path, data: bytes, variable_names: Sequence[str]) -> None:
             where = f"byte {pos}"
     except _Corrupt as error:
         raise CalibrationFileError(f"{file}: a corrupt MATLAB .mat file, {where}: {error}") from None
+
+
+def load_mat5(file: Path, variable_names: Sequence[str], error: type[ArmoError] = CalibrationFileError, **options: Any) -> dict:
+    """``scipy.io.loadmat`` of ``variable_names`` from ``file``, after :func:`check_mat5`; any
+    failure of either is ``error`` naming the file (``options`` go to ``loadmat``)."""
+    from scipy.io import loadmat
+
+    data = file.read_bytes()
+    try:
+        check_mat5(file, data, variable_names)
+    except CalibrationFileError as refused:
+        if error is CalibrationFileError:
+            raise
+        raise error(str(refused)) from None
+    try:
+        return loadmat(io.BytesIO(data), variable_names=list(variable_names), **options)
+    except Exception as failure:  # scipy raises many types on damaged files (ValueError, OSError, zlib.error...)
+        raise error(f"{file}: not a MATLAB .mat file scipy can read: {type(failure).__name__}: {failure}") from None

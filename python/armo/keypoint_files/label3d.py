@@ -13,7 +13,6 @@ principal point), millimetres to metres, and a confidence of 1 for every labelle
 
 from __future__ import annotations
 
-import io
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -55,21 +54,11 @@ class Label3DLabels:
 
 
 def _loadmat(file: Path, variables: Sequence[str]) -> dict:
-    from scipy.io import loadmat
-
-    from armo.calibration.mat5_check import check_mat5
-    from armo.errors import CalibrationFileError
+    from armo.calibration.mat5_check import load_mat5
 
     if not file.is_file():
         raise KeypointFileError(f"no Label3D file at {file}")
-    data = file.read_bytes()
-    try:
-        check_mat5(file, data, list(variables))  # corrupt files crash scipy's reader
-        return loadmat(io.BytesIO(data), squeeze_me=True, struct_as_record=False, variable_names=list(variables))
-    except CalibrationFileError as error:
-        raise KeypointFileError(str(error)) from None
-    except Exception as error:  # scipy raises many types on damaged files
-        raise KeypointFileError(f"{file}: not a MATLAB .mat file scipy can read: {type(error).__name__}: {error}") from None
+    return load_mat5(file, variables, KeypointFileError, squeeze_me=True, struct_as_record=False)
 
 
 def read_label3d_labels(path: PathLike, *, skeleton: Optional[PathLike] = None, names: Optional[Sequence[str]] = None) -> Label3DLabels:
