@@ -21,7 +21,7 @@ import tokenize
 import zipfile
 import zlib
 from pathlib import Path
-from typing import IO
+from typing import IO, Optional
 
 import numpy as np
 
@@ -66,14 +66,19 @@ def _check_headers(path: Path) -> None:
                     _check_header(path, stream, member.file_size, f"member {member.filename!r}")
 
 
-def read_numpy(path: Path, individual: Individual) -> KeypointTable:
+def load_checked(path: Path, mmap_mode: Optional[str] = None):
+    """``np.load`` (no pickles) after the headers are checked; a damaged file is a KeypointFileError."""
     try:
         _check_headers(path)
-        loaded = np.load(path, allow_pickle=False)
+        return np.load(path, mmap_mode=mmap_mode, allow_pickle=False)
     except KeypointFileError:
         raise
     except _DAMAGED as error:
         raise KeypointFileError(f"{path}: not a readable NumPy file, or truncated ({type(error).__name__}: {error})") from error
+
+
+def read_numpy(path: Path, individual: Individual) -> KeypointTable:
+    loaded = load_checked(path)
     if isinstance(loaded, np.ndarray):
         return _table(path, {"keypoints": loaded}, individual)
     with loaded:

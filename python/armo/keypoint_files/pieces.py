@@ -70,15 +70,9 @@ def read_keypoint_pieces(
 
 
 def _npy_pieces(path: Path, individual: Individual, rows: int) -> Iterator[KeypointTable]:
-    from armo.keypoint_files.numpy_files import _DAMAGED, _check_headers, _table
+    from armo.keypoint_files.numpy_files import _table, load_checked
 
-    try:
-        _check_headers(path)
-        mapped = np.load(path, mmap_mode="r", allow_pickle=False)
-    except KeypointFileError:
-        raise
-    except _DAMAGED as error:
-        raise KeypointFileError(f"{path}: not a readable NumPy file, or truncated ({type(error).__name__}: {error})") from error
+    mapped = load_checked(path, mmap_mode="r")
     if mapped.ndim < 1 or mapped.shape[0] == 0:
         raise NotStreamable(f"{path}: no rows")
     for start in range(0, mapped.shape[0], rows):
