@@ -18,6 +18,7 @@ from armo.calibration import (
     write_opencv_stereo,
 )
 from armo.errors import CalibrationFileError, CalibrationFileNotFoundError
+from calibration_texts import ONE_CAMERA_TOML
 
 ANIPOSE_FILES = {
     # path under anipose_calib/: (cameras, image size, unit the file uses)
@@ -234,11 +235,7 @@ def test_label3d_mat_projects_like_label3d_with_skew(tmp_path: Path) -> None:
 
 
 def _toml_without(tmp_path: Path, field: str) -> Path:
-    text = (
-        '[cam_0]\nname = "a"\nsize = [640, 480]\nmatrix = [[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]]\n'
-        "distortions = [0.0, 0.0, 0.0, 0.0, 0.0]\nrotation = [0.0, 0.0, 0.0]\ntranslation = [0.0, 0.0, 1.0]\n"
-    )
-    lines = [line for line in text.splitlines() if not line.startswith(field + " ")]
+    lines = [line for line in ONE_CAMERA_TOML.splitlines() if not line.startswith(field + " ")]
     path = tmp_path / "bad.toml"
     path.write_text("\n".join(lines) + "\n")
     return path

@@ -20,6 +20,7 @@ import armo
 import corrupt_files as cf
 from armo.calibration import read_anipose_toml, read_opencv_intrinsics, read_opencv_stereo
 from armo.errors import CalibrationFileError, KeypointFileError
+from calibration_texts import ONE_CAMERA_TOML
 from isolated_reads import read_isolated
 
 BAG_V2_57 = Path(__file__).parent / "data" / "realsense_v2.57.7.bag"
@@ -180,10 +181,6 @@ def test_an_opencv_image_size_that_is_not_a_pixel_count_is_refused(tmp_path: Pat
 
 
 # --------------------------------------------------------------------------- Anipose TOML
-CAMERA_TOML = (
-    '[cam_0]\nname = "a"\nsize = [640, 480]\nmatrix = [[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]]\n'
-    "distortions = [0.0, 0.0, 0.0, 0.0, 0.0]\nrotation = [0.0, 0.0, 0.0]\ntranslation = [0.0, 0.0, 1.0]\n"
-)
 
 
 @pytest.mark.parametrize(
@@ -207,14 +204,14 @@ CAMERA_TOML = (
 )
 def test_wrong_types_and_values_in_anipose_toml_name_the_file_and_key(tmp_path: Path, old: str, new: str, expected: str) -> None:
     path = tmp_path / "calibration.toml"
-    path.write_text(CAMERA_TOML.replace(old, new, 1) if old else CAMERA_TOML + new, encoding="utf-8")
+    path.write_text(ONE_CAMERA_TOML.replace(old, new, 1) if old else ONE_CAMERA_TOML + new, encoding="utf-8")
     with pytest.raises(CalibrationFileError, match=r"calibration\.toml: " + expected):
         read_anipose_toml(path)
 
 
 def test_a_non_ascii_camera_table_name_is_read_in_file_order(tmp_path: Path) -> None:
     path = tmp_path / "calibration.toml"
-    path.write_text(CAMERA_TOML.replace("[cam_0]", '["kamera_é"]') + CAMERA_TOML.replace('"a"', '"b"'), encoding="utf-8")
+    path.write_text(ONE_CAMERA_TOML.replace("[cam_0]", '["kamera_é"]') + ONE_CAMERA_TOML.replace('"a"', '"b"'), encoding="utf-8")
     assert read_anipose_toml(path).names == ("b", "a")  # [cam_0] first, then other tables in file order
 
 
