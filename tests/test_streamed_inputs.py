@@ -4,6 +4,8 @@ equals the whole one, and a stored fit never asks its observations for more than
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 import pytest
 
@@ -51,6 +53,8 @@ def test_the_aligned_file_equals_camera_keypoints_across_its_chunks(synthetic, t
         assert np.array_equal(got.read(0, got.n_frames), expected.keypoints, equal_nan=True)
         assert np.array_equal(got.read(5, 9), expected.keypoints[5:9], equal_nan=True)
         assert got.fps == expected.fps and got.n_cameras == len(tables)
+        assert got.sha256 == hashlib.sha256(np.ascontiguousarray(expected.keypoints).tobytes()).hexdigest()
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["aligned.h5"], "the staged rows are gone"
         with pytest.raises(IndexError):
             got.read(0, got.n_frames + 1)
     assert not path.exists(), "closing removes the working copy"

@@ -172,10 +172,6 @@ class SessionInputs:
             self.clouds.close()
 
 
-#: Frames hashed at a time for the fingerprint (the hash of the whole array, read in pieces).
-_HASH_CHUNK_FRAMES = 4096
-
-
 class _FileObservations:
     """Observations of a session: keypoints and clouds read range by range from files."""
 
@@ -195,10 +191,9 @@ class _FileObservations:
         return self._inputs.clouds.read_frames(self._inputs.cloud_positions[positions])
 
     def fingerprint(self) -> str:
-        # The same digest as hashing the whole (T, C, K, 3) array at once.
-        h = hashlib.sha256()
-        for start in range(0, self.n_frames, _HASH_CHUNK_FRAMES):
-            h.update(np.ascontiguousarray(self.keypoints(start, min(start + _HASH_CHUNK_FRAMES, self.n_frames))).tobytes())
+        # The aligned keypoints (hashed while they were written) and which of their rows are fitted.
+        rows = self._inputs.rows
+        h = hashlib.sha256(f"{self._inputs.keypoint_file.sha256}:{rows.start}:{rows.stop}".encode())
         if self._inputs.cloud_positions is not None:
             h.update(self._inputs.cloud_positions.tobytes() + self._hashes.get("clouds", "").encode())
         return h.hexdigest()

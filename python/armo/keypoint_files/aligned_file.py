@@ -12,6 +12,7 @@ piece of one camera's file while building (the whole file for formats read whole
 
 from __future__ import annotations
 
+import hashlib
 import os
 from pathlib import Path
 from types import SimpleNamespace
@@ -53,6 +54,8 @@ class AlignedKeypointFile:
         self.sources = tuple(sources)
         self._file = h5py.File(self.path, "r")
         self._aligned = self._file["aligned"]
+        #: SHA-256 of the whole aligned array (T, C, K, 3) float64, computed while building.
+        self.sha256 = str(self._file.attrs["sha256"])
 
     @property
     def n_frames(self) -> int:
@@ -115,26 +118,33 @@ class AlignedKeypointFile:
         offsets = checked_offsets(offsets, len(sources))
         path = Path(path)
         tmp = path.with_name(path.name + ".building")
+        # Staged rows go to a file of their own, deleted after aligning: HDF5 does not give back
+        # the space of deleted datasets, so staging in the aligned file would double its size.
+        staging = path.with_name(path.name + ".staging")
         try:
-            with h5py.File(tmp, "w") as f:
+            with h5py.File(staging, "w") as stage, h5py.File(tmp, "w") as f:
                 staged, model_out = [], model
                 for c, source in enumerate(sources):
-                    model_c, staged_c = _stage_camera(f, f"staging/{c}", source, individual, model, keypoint_map)
+                    model_c, staged_c = _stage_camera(stage, f"staging/{c}", source, individual, model, keypoint_map)
                     model_out = model_c if c == 0 else model_out
                     staged.append(staged_c)
                 fps = common_fps([SimpleNamespace(source=s, fps=r) for s, r, _ in staged], ignore_fps)
                 frames = [rows + o for (_, _, rows), o in zip(staged, offsets)]
                 common = common_frames(frames, [s for s, _, _ in staged], how)
-                cls._align(f, frames, common, model_out.n_keypoints)
-                del f["staging"]
+                f.attrs["sha256"] = cls._align(stage, f, frames, common, model_out.n_keypoints)
             os.replace(tmp, path)
         except BaseException:
             tmp.unlink(missing_ok=True)
             raise
+        finally:
+            staging.unlink(missing_ok=True)
         return cls(path, model_out, common, fps, [s for s, _, _ in staged])
 
     @staticmethod
-    def _align(f, frames: Sequence[np.ndarray], common: np.ndarray, n_keypoints: int) -> None:
+    def _align(stage, f, frames: Sequence[np.ndarray], common: np.ndarray, n_keypoints: int) -> str:
+        """Writes ``aligned`` chunk by chunk from the staged rows; returns the SHA-256 of the
+        whole (T, C, K, 3) float64 array, hashed as it is written."""
+        digest = hashlib.sha256()
         c_total = len(frames)
         chunk = (max(1, min(len(common), 256)), c_total, n_keypoints, 3)
         aligned = f.create_dataset("aligned", shape=(len(common), c_total, n_keypoints, 3), dtype=np.float64, chunks=chunk)
@@ -150,8 +160,10 @@ class AlignedKeypointFile:
                 rows = camera_frames[lo:hi]
                 where = np.searchsorted(wanted, rows)
                 inside = (where < len(wanted)) & (wanted[np.minimum(where, len(wanted) - 1)] == rows)
-                out[where[inside], c] = f[f"staging/{c}"][lo:hi][inside]
+                out[where[inside], c] = stage[f"staging/{c}"][lo:hi][inside]
             aligned[start : start + len(wanted)] = out
+            digest.update(out.tobytes())
+        return digest.hexdigest()
 
 
 #: A camera's keypoints: a file, or a callable giving a table or consecutive tables.
