@@ -89,7 +89,7 @@ def warn_about_fit(
     of a long session; ``frame_indices`` gives every position's recording frame number.
     """
     from armo.errors import FitConvergenceWarning
-    from armo.report.fit_warnings import bone_scale_warnings, iteration_cap_warnings, rotation_bound_warnings
+    from armo.report.fit_warnings import bone_scale_warnings, describe_frames, iteration_cap_warnings, rotation_bound_warnings
 
     converged = {(c.stage, c.batch, c.phase) for c in convergence_of(history, options) if c.converged}
     unsettled = [h for h in history if (h.stage, h.batch, h.phase) not in converged]
@@ -98,8 +98,6 @@ def warn_about_fit(
     found += bone_scale_warnings(model, np.asarray(bone_scales), shape_frame_numbers=frame_indices[np.asarray(shape_frames, dtype=np.int64)])
     positions = np.arange(len(frame_indices)) if rotvec_positions is None else np.asarray(rotvec_positions, dtype=np.int64)
     found += rotation_bound_warnings(model, np.asarray(rotvecs), frame_indices[positions])
-    from armo.report.fit_warnings import describe_frames
-
     for finding in found:
         warnings.warn(FitConvergenceWarning(f"{finding.message} (frames {describe_frames(finding.frames)})"), stacklevel=stacklevel)
     return found
