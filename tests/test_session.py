@@ -47,11 +47,15 @@ def _edit(folder: Path, old: str, new: str) -> Path:
 def test_session_fit_reads_the_lab_files_and_equals_armo_fit_on_the_arrays(lab, synthetic, model) -> None:
     session = armo.Session.load(lab / "session.toml")
     results = session.fit(n_threads=2)
+    # A keypoint map means a lab's keypoints: the session places them from the data.
+    assert results.options["place_keypoints"] is True
     expected = armo.fit(model, synthetic.cameras, keypoints=synthetic.keypoints, points=synthetic.points,
-                        options=session.options.replace(n_threads=2))
+                        options=session.options.replace(n_threads=2, place_keypoints=True))
     # The DeepLabCut tables (through the keypoint map) and the cloud file give the same numbers.
     assert results.params() == expected.params
     assert np.array_equal(results.joints(), expected.joints)
+    assert np.array_equal(results.model.keypoint_offsets_m, expected.keypoint_offsets)
+    assert np.abs(expected.keypoint_offsets).max() > 0
     assert results.fps == synthetic.fps
     assert results.metadata["session"] == str(lab / "session.toml")
     assert "file_sha256.keypoints." in results.metadata["inputs"]

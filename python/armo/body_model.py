@@ -40,11 +40,26 @@ class PosedModel(NamedTuple):
 
 
 class KeypointDefinition(NamedTuple):
-    """What a keypoint is: the centroid of ``vertices`` (rest-mesh indices) or the joint ``joint``."""
+    """What a keypoint is: the centroid of ``vertices`` (rest-mesh indices) or the joint ``joint``,
+    displaced by ``offset_m`` (metres, rest pose, model frame, carried rigidly by the bone the
+    keypoint sits on: the joint itself, or the joint of largest skinning weight of the vertices).
+    Offsets are where the data placed a lab's keypoint (``FitOptions.place_keypoints``)."""
 
     name: str
     vertices: Optional[tuple[int, ...]]
     joint: Optional[str]
+    offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def entry(self) -> dict[str, object]:
+        """The entry of a keypoint file (:meth:`BodyModel.with_keypoints`) for this definition."""
+        out: dict[str, object] = {"name": self.name}
+        if self.joint is not None:
+            out["joint"] = self.joint
+        else:
+            out["vertices"] = list(self.vertices or ())
+        if any(self.offset_m):
+            out["offset_m"] = [float(x) for x in self.offset_m]
+        return out
 
 
 def _readonly(array: np.ndarray) -> np.ndarray:
@@ -59,8 +74,10 @@ class BodyModel:
     in the Rust core (``n_threads=None`` uses every core).
     """
 
-    def __init__(self, native: _native.Model, recipe: Optional[tuple[tuple[object, ...], ...]] = None) -> None:
+    def __init__(self, native: _native.Model, recipe: Optional[tuple[tuple[object, ...], ...]] = None,
+                 keypoints_replaced: bool = False) -> None:
         self._native = native
+        self._keypoints_replaced = keypoints_replaced
         # How the model was made (load, from_bytes, with_keypoints), replayed to unpickle it
         # exactly: a glb round trip would round rotations and weights to float32.
         self._recipe = recipe
@@ -85,9 +102,11 @@ class BodyModel:
                 name,
                 None if vertices is None else tuple(int(v) for v in vertices),
                 None if joint is None else self._joint_names[joint],
+                tuple(float(x) for x in offset),  # type: ignore[arg-type]
             )
-            for name, vertices, joint in d["keypoints"]
+            for (name, vertices, joint), offset in zip(d["keypoints"], d["keypoint_offsets_m"])
         )
+        self._keypoint_carriers = tuple(self._joint_names[j] for j in d["keypoint_carriers"])
         self._n_free_params = int(d["n_free_params"])
 
     # ----------------------------------------------------------------- loading and saving
@@ -127,7 +146,12 @@ class BodyModel:
 
         Args:
             keypoints: a JSON file path, a mapping ``{"keypoints": [...]}`` or the list itself;
-                each entry ``{"name": str, "vertices": [int, ...]}`` or ``{"name": str, "joint": str}``.
+                each entry ``{"name": str, "vertices": [int, ...]}`` or ``{"name": str, "joint": str}``,
+                optionally with ``"offset_m": [x, y, z]`` (see :class:`KeypointDefinition`),
+                e.g. a file written by :meth:`write_keypoints`.
+
+        The copy's keypoints count as a lab's set, not the model's own (:attr:`keypoints_replaced`):
+        fits place them from the data by default (``FitOptions.place_keypoints``).
         """
         if isinstance(keypoints, (str, os.PathLike)):
             text = Path(keypoints).read_text()
@@ -144,7 +168,30 @@ class BodyModel:
             spec = {"keypoints": list(keypoints)}
         text = json.dumps(spec)
         recipe = None if self._recipe is None else self._recipe + (("keypoints", text),)
-        return BodyModel(self._native.with_keypoints_json(text), recipe)
+        return BodyModel(self._native.with_keypoints_json(text), recipe, keypoints_replaced=True)
+
+    def with_keypoint_offsets(self, offsets_m: np.ndarray) -> BodyModel:
+        """A copy whose keypoints are moved by ``offsets_m`` (K, 3), added to their offsets
+        (metres, rest pose, model frame, each carried by its keypoint's bone): how a fit's
+        placed keypoints (:attr:`armo.FitResult.keypoint_offsets`) become a model."""
+        offsets = np.asarray(offsets_m, dtype=np.float64)
+        if offsets.shape != (self.n_keypoints, 3):
+            raise ShapeError(f"keypoint offsets have shape {offsets.shape}; expected (K={self.n_keypoints}, 3)")
+        entries = [kp._replace(offset_m=tuple(float(a + b) for a, b in zip(kp.offset_m, d))).entry()
+                   for kp, d in zip(self._keypoints, offsets)]
+        placed = self.with_keypoints(entries)
+        placed._keypoints_replaced = self._keypoints_replaced
+        return placed
+
+    def keypoint_set(self) -> dict[str, object]:
+        """The keypoints as a keypoint set ``{"keypoints": [...]}`` (offsets included), the
+        form :meth:`with_keypoints` takes."""
+        return {"keypoints": [kp.entry() for kp in self._keypoints]}
+
+    def write_keypoints(self, path: PathLike) -> None:
+        """Writes the keypoints as a JSON keypoint file (offsets included), so that a later
+        session of the same lab starts from them: ``BodyModel.load().with_keypoints(path)``."""
+        Path(path).write_text(json.dumps(self.keypoint_set(), indent=2) + "\n")
 
     # ----------------------------------------------------------------- description
     @property
@@ -161,6 +208,22 @@ class BodyModel:
     def keypoints(self) -> tuple[KeypointDefinition, ...]:
         """Keypoint definitions, (K,)."""
         return self._keypoints
+
+    @property
+    def keypoint_carriers(self) -> tuple[str, ...]:
+        """(K,) the joint whose bone carries each keypoint's offset."""
+        return self._keypoint_carriers
+
+    @property
+    def keypoint_offsets_m(self) -> np.ndarray:
+        """(K, 3) the keypoints' offsets from their definitions' sources, metres, rest pose, model frame."""
+        return _readonly(np.array([kp.offset_m for kp in self._keypoints], dtype=np.float64).reshape(-1, 3))
+
+    @property
+    def keypoints_replaced(self) -> bool:
+        """Whether the keypoints are a set given with :meth:`with_keypoints` (a lab's), not
+        the ones the model was loaded with."""
+        return self._keypoints_replaced
 
     @property
     def parents(self) -> np.ndarray:

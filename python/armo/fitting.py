@@ -46,6 +46,7 @@ _WEIGHT_FIELDS = (
     "rotvec_bounds_weight",
     "rest_pose_weight",
     "geman_mcclure_scale_px",
+    "keypoint_offset_weight",
 )
 
 
@@ -66,11 +67,16 @@ class FitOptions:
             per radian; it resolves what the data leave undetermined (e.g. unseen tail tips).
         geman_mcclure_scale_px: scale of the robust function: residuals well above it (gross
             outliers, swapped left/right detections) cost at most its square.
+        keypoint_offset_weight: λ_δ, per m² of squared keypoint offset (summed over keypoints):
+            the prior that holds placed keypoints (``place_keypoints``) near their definitions;
+            1e4 makes a 1 cm offset cost 1, against about 1,600 px² per frame for a 1 cm
+            misplacement seen by one camera at 4 px/mm: it decides only what the data leave open.
 
     Optimiser (Adam; learning rates are step sizes per iteration):
         lr_scale, lr_bone_scales: dimensionless.
         lr_translations_m: metres.
         lr_root_rotation_rad, lr_joint_rotations_rad: radians.
+        lr_keypoint_offsets_m: metres (keypoint offsets, ``place_keypoints``).
         shape_iterations, pose_iterations: most iterations of phases 1 and 2 of each stage.
         relative_tolerance, early_stop_window: a phase stops when its loss fell by less than
             this fraction over that many iterations.
@@ -79,6 +85,14 @@ class FitOptions:
 
     Stages:
         shape_frames: frames in the random subset of the shape stage.
+        place_keypoints: whether the shape stage places the keypoints from the data: it
+            estimates each keypoint's offset from its definition (carried by the keypoint's
+            bone) with the bone scales, under the prior ``keypoint_offset_weight``, and the pose
+            stage fits the model with them (:attr:`FitResult.keypoint_offsets`, and
+            ``FitResult.model``, whose :meth:`~armo.BodyModel.write_keypoints` saves them for
+            the lab's next session). None (the default): on for a lab's keypoint set (a model
+            made by :meth:`~armo.BodyModel.with_keypoints`, or keypoints read through a keypoint
+            map), off for the model's own keypoints; False holds the definitions fixed.
         shape_rounds: times the shape stage runs its two phases; from the second round on, σ is
             re-estimated with the fitted pose instead of the rest pose (1: the paper's procedure).
         shape_robust_scales_px: Geman–McClure scales (pixels) of extra shape rounds run first,
@@ -102,17 +116,20 @@ class FitOptions:
     rotvec_bounds_weight: float = 1e3
     rest_pose_weight: float = 0.5
     geman_mcclure_scale_px: float = 20.0
+    keypoint_offset_weight: float = 1e4
     lr_scale: float = 0.005
     lr_bone_scales: float = 0.005
     lr_translations_m: float = 5e-4
     lr_root_rotation_rad: float = 0.01
     lr_joint_rotations_rad: float = 0.02
+    lr_keypoint_offsets_m: float = 5e-4
     shape_iterations: tuple[int, int] = (150, 300)
     pose_iterations: tuple[int, int] = (30, 200)
     relative_tolerance: float = 1e-3
     early_stop_window: int = 20
     nearest_refresh_every: int = 20
     shape_frames: int = 50
+    place_keypoints: Optional[bool] = None
     shape_rounds: int = 1
     shape_robust_scales_px: tuple[float, ...] = ()
     batch_size: int = 300
@@ -139,7 +156,7 @@ class FitOptions:
                 refuse(name, value, f"an integer >= {minimum}")
 
         for name in _WEIGHT_FIELDS + ("lr_scale", "lr_bone_scales", "lr_translations_m", "lr_root_rotation_rad",
-                                      "lr_joint_rotations_rad", "relative_tolerance", "triangulation_threshold_px"):
+                                      "lr_joint_rotations_rad", "lr_keypoint_offsets_m", "relative_tolerance", "triangulation_threshold_px"):
             if real(name) < 0:
                 refuse(name, getattr(self, name), ">= 0")
         if float(self.geman_mcclure_scale_px) <= 0:
@@ -156,6 +173,8 @@ class FitOptions:
             integer(name, getattr(self, name), minimum)
         if self.n_threads is not None:
             integer("n_threads", self.n_threads, 1)
+        if self.place_keypoints not in (None, True, False):
+            refuse("place_keypoints", self.place_keypoints, "True, False or None (on for a lab's keypoint set)")
         scales = self.shape_robust_scales_px
         if not isinstance(scales, (tuple, list)) or not all(
             not isinstance(v, bool) and isinstance(v, (int, float, np.integer, np.floating)) and math.isfinite(v) and v > 0 for v in scales
@@ -171,8 +190,16 @@ class FitOptions:
         values.update(changes)
         return FitOptions(**values)  # type: ignore[arg-type]
 
+    def for_model(self, model: "BodyModel", *, mapped_keypoints: bool = False) -> FitOptions:
+        """These options with ``place_keypoints`` decided for ``model`` (None → on for a lab's
+        keypoint set: a model whose keypoints were replaced, or ``mapped_keypoints``)."""
+        if self.place_keypoints is not None:
+            return self
+        return self.replace(place_keypoints=bool(model.keypoints_replaced or mapped_keypoints))
+
     def _native(self) -> dict[str, object]:
         d = asdict(self)
+        d["place_keypoints"] = bool(self.place_keypoints)  # callers with a model resolve None first (for_model)
         d["shape_iterations"] = tuple(int(x) for x in self.shape_iterations)
         d["pose_iterations"] = tuple(int(x) for x in self.pose_iterations)
         d["shape_robust_scales_px"] = [float(x) for x in self.shape_robust_scales_px]
@@ -371,8 +398,11 @@ class FitResult:
         stage_seconds: wall-clock seconds of the initialisation, the shape and the pose stage, and
             of the final exact per-frame terms (every cloud point): "initialisation", "shape",
             "pose", "final_terms".
-        model: the model that was fitted.
-        options: the options it was fitted with.
+        model: the model that was fitted: the given one, with the placed keypoints' offsets
+            folded in when ``place_keypoints`` (``model.write_keypoints(path)`` saves them).
+        options: the options it was fitted with (``place_keypoints`` decided).
+        keypoint_offsets: (K, 3) metres, rest pose, model frame: where the shape stage placed
+            each keypoint relative to the given model's definition (zeros unless ``place_keypoints``).
     """
 
     params: Params
@@ -386,6 +416,7 @@ class FitResult:
     stage_seconds: dict[str, float]
     model: BodyModel = field(repr=False)
     options: Optional["FitOptions"] = field(default=None, repr=False)
+    keypoint_offsets: Optional[np.ndarray] = field(default=None, repr=False)
 
     @property
     def convergence(self) -> tuple["PhaseConvergence", ...]:
@@ -439,8 +470,14 @@ def fit(
         FitDivergedError: the loss stopped being finite.
     """
     kp, clouds = _observations(model, cameras, keypoints, points, keypoint_names)
+    options = options.for_model(model)
     raw = _native.fit(model._native, cameras._arrays(), kp, clouds, options._native(), progress)
     params = Params(**raw["params"])
+    offsets = raw["keypoint_offsets"]
+    if len(offsets):
+        model = model.with_keypoint_offsets(offsets)
+    else:
+        offsets = np.zeros((model.n_keypoints, 3))
     posed = model.pose(params, vertices=False, n_threads=options.n_threads)
     assert posed.joints is not None and posed.keypoints is not None
     history = tuple(
@@ -465,6 +502,7 @@ def fit(
         stage_seconds=dict(zip(("initialisation", "shape", "pose", "final_terms"), raw["stage_seconds"])),
         model=model,
         options=options,
+        keypoint_offsets=offsets,
     )
     from armo.convergence import warn_about_fit
 

@@ -403,6 +403,8 @@ class Session:
             ) from error
         hashes = self.input_hashes()
         options = self.options if n_threads is None else self.options.replace(n_threads=n_threads)
+        # A keypoint map means a lab's own keypoints: placed from the data unless the session says not.
+        options = options.for_model(inputs.model, mapped_keypoints=self.keypoint_map is not None)
         try:
             return fit_to_store(
                 inputs.model, inputs.cameras, _FileObservations(inputs, hashes), output,

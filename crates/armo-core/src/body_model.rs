@@ -34,7 +34,26 @@ pub struct Keypoint {
     pub name: String,
     /// What the keypoint is made of.
     pub source: KeypointSource,
+    /// Displacement from the source, metres, rest pose, model frame, carried rigidly by the
+    /// keypoint's carrier joint (see [`KeypointBlend::carrier`]): where a lab's point sits
+    /// off the model's definition, e.g. as placed from data by the shape stage.
+    pub offset_m: Vector3<f64>,
 }
+
+impl Keypoint {
+    /// A keypoint at its source, without offset.
+    pub fn new(name: impl Into<String>, source: KeypointSource) -> Self {
+        Self {
+            name: name.into(),
+            source,
+            offset_m: Vector3::zeros(),
+        }
+    }
+}
+
+/// Largest keypoint offset accepted, metres: a point further than this from its definition
+/// is another point.
+pub const MAX_KEYPOINT_OFFSET_M: f64 = 1.0;
 
 /// The influences of the joints on one vertex: up to [`MAX_INFLUENCES`] `(joint, weight)` pairs.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -88,10 +107,15 @@ pub struct BodyModelParts {
 
 /// A keypoint as a linear combination of the joints' skinning transforms:
 /// `P_k = σ Σ_j A_j [c_kj; w_kj] + γ`, with `A_j = G_j (G*_j)^{-1}`.
+///
+/// An offset δ_k carried by joint b adds `σ RA_b δ_k`: it is folded into `c_kb`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct KeypointBlend {
     /// `(joint, c_kj, w_kj)`: c the weighted rest centroid (metres), w the summed weight.
     pub terms: Vec<(usize, Vector3<f64>, f64)>,
+    /// The joint that carries the keypoint's offset: the joint itself for a joint keypoint,
+    /// the joint of largest summed skinning weight for a vertex set (the bone it sits on).
+    pub carrier: usize,
 }
 
 /// A validated body model with its precomputed rest transforms. See the module docs.
@@ -112,7 +136,9 @@ fn check_finite3(v: &Vector3<f64>, what: &str, i: usize) -> Result<()> {
     if v.iter().all(|x| x.is_finite()) {
         Ok(())
     } else {
-        Err(ArmoError::InvalidModel(format!("{what}[{i}] = {v:?} is not finite")))
+        Err(ArmoError::InvalidModel(format!(
+            "{what}[{i}] = {v:?} is not finite"
+        )))
     }
 }
 
@@ -153,7 +179,9 @@ impl BodyModel {
             }
         }
         // Tree: one root, parents before children (this also excludes cycles).
-        let roots: Vec<usize> = (0..n_joints).filter(|&j| parts.parents[j].is_none()).collect();
+        let roots: Vec<usize> = (0..n_joints)
+            .filter(|&j| parts.parents[j].is_none())
+            .collect();
         if roots != [0] {
             return bad(format!(
                 "the kinematic tree needs exactly one root, joint 0; roots found: {roots:?}"
@@ -207,7 +235,9 @@ impl BodyModel {
         }
         for (f, tri) in parts.faces.iter().enumerate() {
             if let Some(&v) = tri.iter().find(|&&v| v as usize >= n_vertices) {
-                return bad(format!("face {f} uses vertex {v}, but the mesh has {n_vertices}"));
+                return bad(format!(
+                    "face {f} uses vertex {v}, but the mesh has {n_vertices}"
+                ));
             }
         }
         for (i, inf) in parts.skin.iter().enumerate() {
@@ -220,15 +250,21 @@ impl BodyModel {
             let mut sum = 0.0;
             for (j, w) in inf.iter() {
                 if j >= n_joints {
-                    return bad(format!("vertex {i} is weighted to joint {j}, but there are {n_joints}"));
+                    return bad(format!(
+                        "vertex {i} is weighted to joint {j}, but there are {n_joints}"
+                    ));
                 }
                 if !(w.is_finite() && w >= 0.0) {
-                    return bad(format!("vertex {i} has weight {w} for joint {j}; weights must be >= 0"));
+                    return bad(format!(
+                        "vertex {i} has weight {w} for joint {j}; weights must be >= 0"
+                    ));
                 }
                 sum += w;
             }
             if (sum - 1.0).abs() > WEIGHT_SUM_TOLERANCE {
-                return bad(format!("the skinning weights of vertex {i} sum to {sum}, not 1"));
+                return bad(format!(
+                    "the skinning weights of vertex {i} sum to {sum}, not 1"
+                ));
             }
         }
         for kp in &parts.keypoints {
@@ -252,6 +288,15 @@ impl BodyModel {
                         ));
                     }
                 }
+            }
+            if !(kp.offset_m.iter().all(|x| x.is_finite())
+                && kp.offset_m.norm() <= MAX_KEYPOINT_OFFSET_M)
+            {
+                return bad(format!(
+                    "keypoint {:?} has offset {:?} m; offsets must be finite and at most {MAX_KEYPOINT_OFFSET_M} m",
+                    kp.name,
+                    kp.offset_m.as_slice()
+                ));
             }
         }
 
@@ -280,9 +325,16 @@ impl BodyModel {
         let keypoint_blends = parts
             .keypoints
             .iter()
-            .map(|kp| keypoint_blend(&parts, &rest_joint_positions, &kp.source))
+            .map(|kp| keypoint_blend(&parts, &rest_joint_positions, kp))
             .collect();
-        Ok(Self { parts, rest_rotations, rest_world_rotations, rest_joint_positions, keypoint_blends, children })
+        Ok(Self {
+            parts,
+            rest_rotations,
+            rest_world_rotations,
+            rest_joint_positions,
+            keypoint_blends,
+            children,
+        })
     }
 
     /// Returns a copy of this model with its keypoints replaced (validated like [`BodyModel::new`]).
@@ -290,6 +342,31 @@ impl BodyModel {
         let mut parts = self.parts.clone();
         parts.keypoints = keypoints;
         Self::new(parts)
+    }
+
+    /// Returns a copy whose keypoints are moved by `offsets_m` (added to their offsets).
+    ///
+    /// # Shapes
+    /// - `offsets_m`: `(K,)` metres, rest pose, model frame, each carried by its keypoint's carrier
+    pub fn with_keypoint_offsets(&self, offsets_m: &[Vector3<f64>]) -> Result<Self> {
+        if offsets_m.len() != self.n_keypoints() {
+            return Err(ArmoError::Shape(format!(
+                "{} keypoint offsets given; the model has {} keypoints",
+                offsets_m.len(),
+                self.n_keypoints()
+            )));
+        }
+        let keypoints = self
+            .parts
+            .keypoints
+            .iter()
+            .zip(offsets_m)
+            .map(|(kp, d)| Keypoint {
+                offset_m: kp.offset_m + d,
+                ..kp.clone()
+            })
+            .collect();
+        self.with_keypoints(keypoints)
     }
 
     /// The parts this model was built from.
@@ -371,7 +448,12 @@ impl BodyModel {
     /// Number of free parameters of one frame: free rotation components, one bone scale per
     /// group, root translation (3) and overall scale (1).
     pub fn n_free_params(&self) -> usize {
-        let rot: usize = self.parts.dof_masks.iter().map(|m| m.iter().filter(|&&b| b).count()).sum();
+        let rot: usize = self
+            .parts
+            .dof_masks
+            .iter()
+            .map(|m| m.iter().filter(|&&b| b).count())
+            .sum();
         rot + self.parts.bone_group_names.len() + 3 + 1
     }
     /// Index of the joint named `name`.
@@ -383,11 +465,27 @@ impl BodyModel {
 fn keypoint_blend(
     parts: &BodyModelParts,
     rest_joint_positions: &[Vector3<f64>],
+    keypoint: &Keypoint,
+) -> KeypointBlend {
+    let mut blend = source_blend(parts, rest_joint_positions, &keypoint.source);
+    let carrier = blend.carrier;
+    if let Some(term) = blend.terms.iter_mut().find(|(j, _, _)| *j == carrier) {
+        term.1 += keypoint.offset_m;
+    }
+    blend
+}
+
+fn source_blend(
+    parts: &BodyModelParts,
+    rest_joint_positions: &[Vector3<f64>],
     source: &KeypointSource,
 ) -> KeypointBlend {
     match source {
         // A_j applied to the rest joint position gives the posed joint position.
-        KeypointSource::Joint(j) => KeypointBlend { terms: vec![(*j, rest_joint_positions[*j], 1.0)] },
+        KeypointSource::Joint(j) => KeypointBlend {
+            terms: vec![(*j, rest_joint_positions[*j], 1.0)],
+            carrier: *j,
+        },
         KeypointSource::Vertices(vs) => {
             let n_joints = parts.joint_names.len();
             let mut c = vec![Vector3::zeros(); n_joints];
@@ -399,8 +497,22 @@ fn keypoint_blend(
                     w[j] += wij * inv;
                 }
             }
-            let terms = (0..n_joints).filter(|&j| w[j] != 0.0).map(|j| (j, c[j], w[j])).collect();
-            KeypointBlend { terms }
+            let terms: Vec<(usize, Vector3<f64>, f64)> = (0..n_joints)
+                .filter(|&j| w[j] != 0.0)
+                .map(|j| (j, c[j], w[j]))
+                .collect();
+            // Ties go to the lowest joint index, so the carrier is deterministic.
+            let carrier = terms
+                .iter()
+                .fold((0, f64::NEG_INFINITY), |best, &(j, _, wj)| {
+                    if wj > best.1 {
+                        (j, wj)
+                    } else {
+                        best
+                    }
+                })
+                .0;
+            KeypointBlend { terms, carrier }
         }
     }
 }

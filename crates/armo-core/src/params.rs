@@ -1,5 +1,6 @@
 //! Pose and shape parameters of a body model over T frames.
 
+use crate::body_model::MAX_KEYPOINT_OFFSET_M;
 use crate::error::{ArmoError, Result};
 use nalgebra::Vector3;
 
@@ -11,6 +12,10 @@ use nalgebra::Vector3;
 ///   expressed in the parent joint's frame
 /// - `translations`: `(T,)` root translation γ, metres, world frame
 /// - `scale`: overall scale σ, dimensionless
+/// - `keypoint_offsets`: empty, or `(K,)` offsets δ of the keypoints from the model's
+///   definitions, metres, rest pose, model frame (see
+///   [`Keypoint::offset_m`](crate::body_model::Keypoint::offset_m)): estimated by the shape
+///   stage, then folded into the model ([`BodyModel::with_keypoint_offsets`](crate::BodyModel::with_keypoint_offsets))
 #[derive(Clone, Debug, PartialEq)]
 pub struct Params {
     /// α, `(J,)`.
@@ -21,6 +26,8 @@ pub struct Params {
     pub translations: Vec<Vector3<f64>>,
     /// σ.
     pub scale: f64,
+    /// δ, `(K,)` metres, or empty (none).
+    pub keypoint_offsets: Vec<Vector3<f64>>,
 }
 
 /// Largest rotation angle accepted, radians: at 1e6 rad the angle is still known to about
@@ -37,6 +44,7 @@ impl Params {
             rotvecs: vec![vec![Vector3::zeros(); n_joints]; n_frames],
             translations: vec![Vector3::zeros(); n_frames],
             scale: 1.0,
+            keypoint_offsets: Vec::new(),
         }
     }
 
@@ -81,10 +89,18 @@ impl Params {
                 )));
             }
         }
-        if let Some(t) = self.translations.iter().position(|g| !g.iter().all(|x| x.is_finite())) {
+        if let Some(t) = self
+            .translations
+            .iter()
+            .position(|g| !g.iter().all(|x| x.is_finite()))
+        {
             return Err(ArmoError::Value(format!("translations[{t}] is not finite")));
         }
-        if let Some(t) = self.translations.iter().position(|g| g.amax() > MAX_TRANSLATION_M) {
+        if let Some(t) = self
+            .translations
+            .iter()
+            .position(|g| g.amax() > MAX_TRANSLATION_M)
+        {
             return Err(ArmoError::Value(format!(
                 "translations[{t}] is {:?} m; a rig's translations stay within {MAX_TRANSLATION_M:e} m (is it in another unit?)",
                 [self.translations[t].x, self.translations[t].y, self.translations[t].z]
@@ -95,6 +111,16 @@ impl Params {
         }
         if !self.scale.is_finite() {
             return Err(ArmoError::Value(format!("scale is {}", self.scale)));
+        }
+        if let Some(k) = self
+            .keypoint_offsets
+            .iter()
+            .position(|d| !(d.iter().all(|x| x.is_finite()) && d.norm() <= MAX_KEYPOINT_OFFSET_M))
+        {
+            return Err(ArmoError::Value(format!(
+                "keypoint_offsets[{k}] is {:?} m; offsets must be finite and at most {MAX_KEYPOINT_OFFSET_M} m",
+                self.keypoint_offsets[k].as_slice()
+            )));
         }
         Ok(())
     }

@@ -12,6 +12,9 @@
 //! ∂RA_j = σ S_j    ∂tA_j = σ s_j    ∂σ = Σ_j ⟨RA_j, S_j⟩ + tA_j·s_j + Σ_j ∂J_j·tG_j
 //! ∂γ = Σ_i ∂M_i + Σ_j ∂J_j + Σ_k ∂P_k    ∂tG_j = σ ∂J_j
 //! ```
+//!
+//! Keypoint offsets δ_k being estimated (carried by joint b_k) add `σ RA_b δ_k` to `P_k`, so
+//! `∂P_k δ_kᵀ` to `S_b` and `∂δ_k = σ RA_bᵀ ∂P_k`.
 
 use crate::body_model::BodyModel;
 use crate::kinematics::{JointCotangents, JointTransforms};
@@ -29,7 +32,12 @@ pub fn skin_vertices(
     out: &mut [f64],
 ) {
     debug_assert_eq!(out.len(), model.n_vertices() * 3);
-    for ((rest, influences), o) in model.rest_vertices().iter().zip(model.skin()).zip(out.chunks_exact_mut(3)) {
+    for ((rest, influences), o) in model
+        .rest_vertices()
+        .iter()
+        .zip(model.skin())
+        .zip(out.chunks_exact_mut(3))
+    {
         let mut v = Vector3::zeros();
         for (j, w) in influences.iter() {
             v += (transforms.skin_rotations[j] * rest + transforms.skin_translations[j]) * w;
@@ -40,27 +48,67 @@ pub fn skin_vertices(
 }
 
 /// Joint positions: `(J, 3)` flat, metres, world frame.
-pub fn joint_positions(transforms: &JointTransforms, scale: f64, translation: &Vector3<f64>, out: &mut [f64]) {
-    for (tg, o) in transforms.world_translations.iter().zip(out.chunks_exact_mut(3)) {
-        o.copy_from_slice((tg * scale + translation).as_slice());
-    }
-}
-
-/// Keypoints, without skinning the whole mesh: `(K, 3)` flat, metres, world frame.
-pub fn keypoint_positions(
-    model: &BodyModel,
+pub fn joint_positions(
     transforms: &JointTransforms,
     scale: f64,
     translation: &Vector3<f64>,
     out: &mut [f64],
 ) {
-    for (blend, o) in model.keypoint_blends().iter().zip(out.chunks_exact_mut(3)) {
+    for (tg, o) in transforms
+        .world_translations
+        .iter()
+        .zip(out.chunks_exact_mut(3))
+    {
+        o.copy_from_slice((tg * scale + translation).as_slice());
+    }
+}
+
+/// Keypoints, without skinning the whole mesh: `(K, 3)` flat, metres, world frame.
+///
+/// `offsets`: empty, or `(K,)` offsets δ being estimated, on top of the model's own.
+pub fn keypoint_positions(
+    model: &BodyModel,
+    transforms: &JointTransforms,
+    scale: f64,
+    translation: &Vector3<f64>,
+    offsets: &[Vector3<f64>],
+    out: &mut [f64],
+) {
+    for (k, (blend, o)) in model
+        .keypoint_blends()
+        .iter()
+        .zip(out.chunks_exact_mut(3))
+        .enumerate()
+    {
         let mut p = Vector3::zeros();
         for (j, c, w) in &blend.terms {
             p += transforms.skin_rotations[*j] * c + transforms.skin_translations[*j] * *w;
         }
+        if let Some(d) = offsets.get(k) {
+            p += transforms.skin_rotations[blend.carrier] * d;
+        }
         o.copy_from_slice((p * scale + translation).as_slice());
     }
+}
+
+/// `∂δ_k = σ RA_bᵀ ∂P_k` for every keypoint, from the keypoint cotangents `d_keypoints`
+/// (`(K, 3)` flat).
+pub fn keypoint_offset_vjp(
+    model: &BodyModel,
+    transforms: &JointTransforms,
+    scale: f64,
+    d_keypoints: &[f64],
+) -> Vec<Vector3<f64>> {
+    model
+        .keypoint_blends()
+        .iter()
+        .zip(d_keypoints.chunks_exact(3))
+        .map(|(blend, d)| {
+            transforms.skin_rotations[blend.carrier].transpose()
+                * Vector3::new(d[0], d[1], d[2])
+                * scale
+        })
+        .collect()
 }
 
 /// Sums `S_j`, `s_j` of the module docs over the model's vertices and keypoints.
@@ -86,7 +134,12 @@ impl SkinCotangentSums {
 
     /// Adds the vertex cotangents `d_vertices`: `(N, 3)` flat, `∂L/∂M`.
     pub fn add_vertices(&mut self, model: &BodyModel, d_vertices: &[f64]) {
-        for ((rest, influences), d) in model.rest_vertices().iter().zip(model.skin()).zip(d_vertices.chunks_exact(3)) {
+        for ((rest, influences), d) in model
+            .rest_vertices()
+            .iter()
+            .zip(model.skin())
+            .zip(d_vertices.chunks_exact(3))
+        {
             // Point-cloud cotangents touch only the corners of the nearest triangles.
             if d[0] == 0.0 && d[1] == 0.0 && d[2] == 0.0 {
                 continue;
@@ -101,14 +154,28 @@ impl SkinCotangentSums {
         }
     }
 
-    /// Adds the keypoint cotangents `d_keypoints`: `(K, 3)` flat, `∂L/∂P`.
-    pub fn add_keypoints(&mut self, model: &BodyModel, d_keypoints: &[f64]) {
-        for (blend, d) in model.keypoint_blends().iter().zip(d_keypoints.chunks_exact(3)) {
+    /// Adds the keypoint cotangents `d_keypoints`: `(K, 3)` flat, `∂L/∂P`, of keypoints with
+    /// `offsets` being estimated (empty: none).
+    pub fn add_keypoints(
+        &mut self,
+        model: &BodyModel,
+        d_keypoints: &[f64],
+        offsets: &[Vector3<f64>],
+    ) {
+        for (k, (blend, d)) in model
+            .keypoint_blends()
+            .iter()
+            .zip(d_keypoints.chunks_exact(3))
+            .enumerate()
+        {
             let d = Vector3::new(d[0], d[1], d[2]);
             self.d_translation += d;
             for (j, c, w) in &blend.terms {
                 self.rotation_sums[*j] += d * c.transpose();
                 self.translation_sums[*j] += d * *w;
+            }
+            if let Some(offset) = offsets.get(k) {
+                self.rotation_sums[blend.carrier] += d * offset.transpose();
             }
         }
     }
@@ -126,7 +193,9 @@ impl SkinCotangentSums {
         let n = self.rotation_sums.len();
         let mut out = JointCotangents::zeros(n);
         for j in 0..n {
-            d_scale += transforms.skin_rotations[j].component_mul(&self.rotation_sums[j]).sum()
+            d_scale += transforms.skin_rotations[j]
+                .component_mul(&self.rotation_sums[j])
+                .sum()
                 + transforms.skin_translations[j].dot(&self.translation_sums[j]);
             out.skin_rotations[j] = self.rotation_sums[j] * scale;
             out.skin_translations[j] = self.translation_sums[j] * scale;

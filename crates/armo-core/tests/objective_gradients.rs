@@ -32,9 +32,17 @@ fn problem(frames: usize, seed: u64) -> Problem {
     let model = random_model(seed);
     let mut r = rng(seed + 100);
     let cameras = vec![
-        look_at("a", Vector3::new(0.4, 0.1, 0.2), [0.05, -0.01, 0.001, 0.0005, 0.0, 0.0, 0.0, 0.0]),
+        look_at(
+            "a",
+            Vector3::new(0.4, 0.1, 0.2),
+            [0.05, -0.01, 0.001, 0.0005, 0.0, 0.0, 0.0, 0.0],
+        ),
         look_at("b", Vector3::new(-0.3, 0.35, 0.15), [0.0; 8]),
-        look_at("c", Vector3::new(0.05, -0.45, 0.3), [-0.02, 0.0, 0.0, 0.0, 0.001, 0.01, 0.0, 0.0]),
+        look_at(
+            "c",
+            Vector3::new(0.05, -0.45, 0.3),
+            [-0.02, 0.0, 0.0, 0.0, 0.001, 0.01, 0.0, 0.0],
+        ),
     ];
     let mut params = Params::rest(model.n_joints(), frames);
     let groups: Vec<f64> = (0..3).map(|_| r.random_range(0.8..1.2)).collect();
@@ -61,7 +69,9 @@ fn problem(frames: usize, seed: u64) -> Problem {
         for (c, cam) in cameras.iter().enumerate() {
             for i in 0..k {
                 let p = &truth.keypoints[(t * k + i) * 3..(t * k + i) * 3 + 3];
-                let px = cam.project(&Vector3::new(p[0], p[1], p[2])).expect("in front");
+                let px = cam
+                    .project(&Vector3::new(p[0], p[1], p[2]))
+                    .expect("in front");
                 let noise = random_vector(&mut r, 8.0);
                 let mut obs = [px.x + noise.x, px.y + noise.y, r.random_range(0.5..1.0)];
                 if c == 1 && i == 0 {
@@ -96,7 +106,13 @@ fn problem(frames: usize, seed: u64) -> Problem {
             params.rotvecs[t][j] += random_vector(&mut r, 0.05);
         }
     }
-    Problem { model, cameras, keypoints, points, params }
+    Problem {
+        model,
+        cameras,
+        keypoints,
+        points,
+        params,
+    }
 }
 
 fn weights() -> ObjectiveWeights {
@@ -108,11 +124,20 @@ fn weights() -> ObjectiveWeights {
         rotvec_bounds: 7.0,
         rest_pose: 0.3,
         geman_mcclure_scale_px: 20.0,
+        keypoint_offsets: 40.0,
     }
 }
 
 fn objective<'a>(p: &'a Problem, w: ObjectiveWeights) -> Objective<'a> {
-    let frames = p.keypoints.iter().zip(&p.points).map(|(k, x)| FrameData { keypoints_px: k, points: x }).collect();
+    let frames = p
+        .keypoints
+        .iter()
+        .zip(&p.points)
+        .map(|(k, x)| FrameData {
+            keypoints_px: k,
+            points: x,
+        })
+        .collect();
     Objective::new(&p.model, &p.cameras, frames, w).expect("valid objective")
 }
 
@@ -130,18 +155,29 @@ fn check_gradient(p: &Problem, w: ObjectiveWeights, label: &str) {
     };
     let check = |fd: f64, an: f64, what: String| {
         let err = (fd - an).abs() / (1e-6 + fd.abs().max(an.abs()));
-        assert!(err < 1e-6 || (fd - an).abs() < 1e-8, "{label}: {what}: fd {fd} vs analytic {an} (rel {err})");
+        assert!(
+            err < 1e-6 || (fd - an).abs() < 1e-8,
+            "{label}: {what}: fd {fd} vs analytic {an} (rel {err})"
+        );
     };
     for t in 0..p.params.n_frames() {
         for j in 0..p.model.n_joints() {
             for c in 0..3 {
                 let fd = central(&|q: &mut Params, e| q.rotvecs[t][j][c] += e);
-                check(fd, e.gradient.rotvecs[t][j][c], format!("rotvec t={t} j={j} c={c}"));
+                check(
+                    fd,
+                    e.gradient.rotvecs[t][j][c],
+                    format!("rotvec t={t} j={j} c={c}"),
+                );
             }
         }
         for c in 0..3 {
             let fd = central(&|q: &mut Params, e| q.translations[t][c] += e);
-            check(fd, e.gradient.translations[t][c], format!("translation t={t} c={c}"));
+            check(
+                fd,
+                e.gradient.translations[t][c],
+                format!("translation t={t} c={c}"),
+            );
         }
     }
     for j in 0..p.model.n_joints() {
@@ -157,6 +193,133 @@ fn check_gradient(p: &Problem, w: ObjectiveWeights, label: &str) {
     }
     let fd = central(&|q: &mut Params, e| q.scale += e);
     check(fd, e.gradient.scale, "scale".into());
+    assert_eq!(
+        e.gradient.keypoint_offsets.len(),
+        p.params.keypoint_offsets.len()
+    );
+    for k in 0..p.params.keypoint_offsets.len() {
+        for c in 0..3 {
+            let fd = central(&|q: &mut Params, e| q.keypoint_offsets[k][c] += e);
+            check(
+                fd,
+                e.gradient.keypoint_offsets[k][c],
+                format!("keypoint offset k={k} c={c}"),
+            );
+        }
+    }
+}
+
+fn with_offsets(mut p: Problem, seed: u64) -> Problem {
+    let mut r = rng(seed);
+    p.params.keypoint_offsets = (0..p.model.n_keypoints())
+        .map(|_| random_vector(&mut r, 0.01))
+        .collect();
+    p
+}
+
+#[test]
+fn keypoint_offset_gradients_match_finite_differences() {
+    let p = with_offsets(problem(3, 1), 7);
+    let zero = ObjectiveWeights {
+        keypoints: 0.0,
+        point_cloud: 0.0,
+        temporal: 0.0,
+        bone_scale_bounds: 0.0,
+        rotvec_bounds: 0.0,
+        rest_pose: 0.0,
+        geman_mcclure_scale_px: 20.0,
+        keypoint_offsets: 0.0,
+    };
+    check_gradient(
+        &p,
+        ObjectiveWeights {
+            keypoints: 1.0,
+            ..zero.clone()
+        },
+        "keypoints with offsets",
+    );
+    check_gradient(
+        &p,
+        ObjectiveWeights {
+            keypoint_offsets: 30.0,
+            ..zero.clone()
+        },
+        "offset prior",
+    );
+    check_gradient(&p, weights(), "all terms with offsets");
+}
+
+#[test]
+fn estimated_offsets_pose_like_the_same_offsets_folded_into_the_model() {
+    // Two paths to one number: δ as a parameter (σ RA_b δ added at evaluation) and δ folded
+    // into the model's keypoint blends (c_kb += δ), on a model whose keypoints already have offsets.
+    let p = with_offsets(problem(3, 2), 8);
+    let mut r = rng(9);
+    let own: Vec<Vector3<f64>> = (0..p.model.n_keypoints())
+        .map(|_| random_vector(&mut r, 0.005))
+        .collect();
+    let base = p.model.with_keypoint_offsets(&own).expect("valid");
+    let folded = base
+        .with_keypoint_offsets(&p.params.keypoint_offsets)
+        .expect("valid");
+    let mut plain = p.params.clone();
+    plain.keypoint_offsets.clear();
+    let a = pose(&base, &p.params, PoseRequest::ALL).expect("valid");
+    let b = pose(&folded, &plain, PoseRequest::ALL).expect("valid");
+    let largest = a
+        .keypoints
+        .iter()
+        .zip(&b.keypoints)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max);
+    assert!(largest < 1e-12, "keypoints differ by {largest} m");
+    assert_eq!(a.vertices, b.vertices, "offsets move keypoints only");
+    let moved = a
+        .keypoints
+        .iter()
+        .zip(
+            &pose(&p.model, &plain, PoseRequest::ALL)
+                .expect("valid")
+                .keypoints,
+        )
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max);
+    assert!(
+        moved > 1e-3,
+        "the offsets must move the keypoints (moved {moved} m)"
+    );
+    fn frames(q: &Problem) -> Vec<FrameData<'_>> {
+        q.keypoints
+            .iter()
+            .zip(&q.points)
+            .map(|(k, x)| FrameData {
+                keypoints_px: k,
+                points: x,
+            })
+            .collect()
+    }
+    let w = ObjectiveWeights {
+        keypoint_offsets: 0.0,
+        ..weights()
+    };
+    let ea = Objective::new(&base, &p.cameras, frames(&p), w.clone())
+        .expect("valid")
+        .evaluate(&p.params)
+        .expect("evaluates");
+    let eb = Objective::new(&folded, &p.cameras, frames(&p), w)
+        .expect("valid")
+        .evaluate(&plain)
+        .expect("evaluates");
+    assert!(
+        (ea.value - eb.value).abs() < 1e-9 * ea.value.abs().max(1.0),
+        "{} vs {}",
+        ea.value,
+        eb.value
+    );
+    assert!(
+        base.with_keypoint_offsets(&own[1..]).is_err(),
+        "one offset per keypoint"
+    );
 }
 
 #[test]
@@ -170,11 +333,41 @@ fn objective_gradient_matches_finite_differences_for_each_term_and_all_together(
         rotvec_bounds: 0.0,
         rest_pose: 0.0,
         geman_mcclure_scale_px: 20.0,
+        keypoint_offsets: 0.0,
     };
-    check_gradient(&p, ObjectiveWeights { keypoints: 1.0, ..zero.clone() }, "keypoints");
-    check_gradient(&p, ObjectiveWeights { point_cloud: 1e4, ..zero.clone() }, "point cloud");
-    check_gradient(&p, ObjectiveWeights { temporal: 2.0, ..zero.clone() }, "temporal");
-    check_gradient(&p, ObjectiveWeights { rotvec_bounds: 3.0, rest_pose: 0.7, ..zero.clone() }, "rotvec penalties");
+    check_gradient(
+        &p,
+        ObjectiveWeights {
+            keypoints: 1.0,
+            ..zero.clone()
+        },
+        "keypoints",
+    );
+    check_gradient(
+        &p,
+        ObjectiveWeights {
+            point_cloud: 1e4,
+            ..zero.clone()
+        },
+        "point cloud",
+    );
+    check_gradient(
+        &p,
+        ObjectiveWeights {
+            temporal: 2.0,
+            ..zero.clone()
+        },
+        "temporal",
+    );
+    check_gradient(
+        &p,
+        ObjectiveWeights {
+            rotvec_bounds: 3.0,
+            rest_pose: 0.7,
+            ..zero.clone()
+        },
+        "rotvec penalties",
+    );
     check_gradient(&p, weights(), "all terms");
 }
 
@@ -186,17 +379,31 @@ fn bone_scale_bound_penalty_and_its_gradient_are_per_group() {
             p.params.bone_scales[j] = 2.3; // above the upper bound 2.0
         }
     }
-    let w = ObjectiveWeights { bone_scale_bounds: 10.0, ..weights() };
-    let e = objective(&p, w.clone()).evaluate(&p.params).expect("evaluates");
-    assert!((e.bone_scale_bounds - 0.3).abs() < 1e-12, "one group 0.3 above its bound: {}", e.bone_scale_bounds);
+    let w = ObjectiveWeights {
+        bone_scale_bounds: 10.0,
+        ..weights()
+    };
+    let e = objective(&p, w.clone())
+        .evaluate(&p.params)
+        .expect("evaluates");
+    assert!(
+        (e.bone_scale_bounds - 0.3).abs() < 1e-12,
+        "one group 0.3 above its bound: {}",
+        e.bone_scale_bounds
+    );
     check_gradient(&p, w, "bone scale bounds");
 }
 
 #[test]
 fn per_frame_terms_report_missing_data_as_zero_not_errors() {
     let p = problem(3, 3);
-    let e = objective(&p, weights()).evaluate(&p.params).expect("evaluates");
-    assert_eq!(e.frame_terms[1].point_cloud, 0.0, "frame 1 has an empty cloud");
+    let e = objective(&p, weights())
+        .evaluate(&p.params)
+        .expect("evaluates");
+    assert_eq!(
+        e.frame_terms[1].point_cloud, 0.0,
+        "frame 1 has an empty cloud"
+    );
     assert!(e.frame_terms[0].point_cloud > 0.0 && e.frame_terms[0].keypoints > 0.0);
     assert_eq!(e.temporal.len(), 2);
     // A camera that sees nothing at all: every observation missing.
@@ -206,7 +413,9 @@ fn per_frame_terms_report_missing_data_as_zero_not_errors() {
             *v = f64::NAN;
         }
     }
-    let e = objective(&q, weights()).evaluate(&q.params).expect("evaluates");
+    let e = objective(&q, weights())
+        .evaluate(&q.params)
+        .expect("evaluates");
     assert!(e.frame_terms.iter().all(|f| f.keypoints == 0.0));
 }
 
@@ -215,7 +424,11 @@ fn objective_is_identical_on_one_and_two_threads() {
     let p = problem(6, 5);
     let obj = objective(&p, weights());
     let run = |n| {
-        rayon::ThreadPoolBuilder::new().num_threads(n).build().expect("pool").install(|| obj.evaluate(&p.params).expect("ok"))
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .expect("pool")
+            .install(|| obj.evaluate(&p.params).expect("ok"))
     };
     let (a, b) = (run(1), run(2));
     assert_eq!(a.value, b.value);
@@ -226,7 +439,18 @@ fn objective_is_identical_on_one_and_two_threads() {
 fn observations_of_the_wrong_shape_are_errors_naming_the_frame() {
     let p = problem(2, 6);
     let short = vec![0.0; 5];
-    let frames = vec![FrameData { keypoints_px: &p.keypoints[0], points: &p.points[0] }, FrameData { keypoints_px: &short, points: &[] }];
-    let err = Objective::new(&p.model, &p.cameras, frames, weights()).err().expect("must fail");
+    let frames = vec![
+        FrameData {
+            keypoints_px: &p.keypoints[0],
+            points: &p.points[0],
+        },
+        FrameData {
+            keypoints_px: &short,
+            points: &[],
+        },
+    ];
+    let err = Objective::new(&p.model, &p.cameras, frames, weights())
+        .err()
+        .expect("must fail");
     assert!(err.to_string().contains("frame 1"), "{err}");
 }

@@ -209,9 +209,7 @@ def map_keypoints(table: "KeypointTable", model: "BodyModel", keypoint_map: Opti
 
 
 def _existing_definition(d) -> dict:
-    if d.joint is not None:
-        return {"name": d.name, "joint": d.joint}
-    return {"name": d.name, "vertices": list(d.vertices or ())}
+    return d.entry()
 
 
 def _target(source: str, part: str, value: object) -> KeypointTarget:

@@ -10,7 +10,7 @@ from typing import Any, Union
 import numpy as np
 
 from armo.results.results import Results
-from armo.results.store import FORMAT_VERSION, HISTORY_COLUMNS, ResultsStoreError
+from armo.results.store import FORMAT_VERSION, HISTORY_COLUMNS, ResultsStoreError, read_keypoint_offsets
 
 __all__ = ["load_results"]
 
@@ -103,6 +103,9 @@ def load_results(path: Union[str, "os.PathLike[str]"]) -> Results:
             raise ResultsStoreError(f"{path} is a results store of version {version}; this armo reads up to {FORMAT_VERSION}; upgrade armo")
         try:
             model = BodyModel.from_bytes(bytes(f["model/glb"][()]), str(path))
+            offsets = read_keypoint_offsets(f)
+            if offsets is not None:
+                model = model.with_keypoint_offsets(offsets)  # the keypoints as the shape stage placed them
             cameras = CameraGroup.from_dict(json.loads(bytes(f["calibration/json"][()]).decode()))
             options = json.loads(bytes(f["options/json"][()]).decode())
             fps = float(f.attrs["fps"])

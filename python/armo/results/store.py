@@ -193,6 +193,8 @@ class ResultsStore:
         empty("shape/rotvecs", (layout.n_shape_frames, j, 3))
         empty("shape/translations", (layout.n_shape_frames, 3))
         empty("shape/mean_pose", (j, 3))
+        # Where the shape stage placed the keypoints (FitOptions.place_keypoints); zeros if not.
+        empty("shape/keypoint_offsets", (k, 3), np.float64, 0.0)
         empty("shape/initial_root_rotvecs", (t, 3))
         empty("shape/initial_translations", (t, 3))
         empty("shape/initial_scale", ())
@@ -274,6 +276,8 @@ class ResultsStore:
         f["shape/rotvecs"][:n] = shape["rotvecs"]
         f["shape/translations"][:n] = shape["translations"]
         f["shape/mean_pose"][...] = stage["mean_pose"]
+        if len(stage["keypoint_offsets"]):
+            f["shape/keypoint_offsets"][...] = stage["keypoint_offsets"]
         f["shape/initial_root_rotvecs"][...] = stage["initial"]["root_rotvecs"]
         f["shape/initial_translations"][...] = stage["initial"]["translations"]
         f["shape/initial_scale"][()] = stage["initial"]["scale"]
@@ -292,6 +296,7 @@ class ResultsStore:
             "initial_root_rotvecs": f["shape/initial_root_rotvecs"][:],
             "initial_translations": f["shape/initial_translations"][:],
             "shape_frames": f["shape/frames"][:n],
+            "keypoint_offsets": read_keypoint_offsets(f),
         }
 
     def committed_batches(self) -> np.ndarray:
@@ -418,3 +423,12 @@ def _short(value: Optional[str]) -> str:
     if value is None:
         return "(none)"
     return value if len(value) <= 80 else value[:77] + "..."
+
+
+def read_keypoint_offsets(f: "h5py.File") -> Optional[np.ndarray]:
+    """(K, 3) metres: where the shape stage placed the keypoints, or None where it did not
+    (or in a store from before placement existed)."""
+    if "shape/keypoint_offsets" not in f or not int(f["shape/done"][()]):
+        return None
+    offsets = f["shape/keypoint_offsets"][...]
+    return offsets if offsets.any() else None

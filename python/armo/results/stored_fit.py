@@ -162,6 +162,7 @@ def fit_to_store(
     from armo.results.reader import load_results
 
     path = Path(path)
+    options = options.for_model(model)
     n_frames = observations.n_frames
     first = observations.keypoints(0, min(1, n_frames))
     if first.ndim != 4 or first.shape[1:] != (len(cameras), model.n_keypoints, 3):
@@ -277,6 +278,8 @@ def _run(
         store.write_shape(stage, stage["history"])
     report("shape", 1, 1)
     shape = store.read_shape()
+    if shape["keypoint_offsets"] is not None:
+        model = model.with_keypoint_offsets(shape["keypoint_offsets"])  # the pose stage fits the placed keypoints
 
     batches = [tuple(int(x) for x in b) for b in layout.batches]
     committed = store.committed_batches()

@@ -2,6 +2,8 @@
 //!
 //! Bone scales enter once per symmetry group (through the group's first member); their gradient
 //! from [`crate::objective`] is already the derivative with respect to the shared value.
+//! Keypoint offsets are packed only by phases that move them; their [`Params`] must then hold
+//! one offset per keypoint.
 
 use crate::body_model::BodyModel;
 use crate::params::Params;
@@ -19,6 +21,8 @@ pub enum VariableKind {
     RootRotation,
     /// θ of every other joint per frame (free components only).
     JointRotations,
+    /// δ, the keypoints' offsets from their definitions (shared over frames).
+    KeypointOffsets,
 }
 
 /// Learning rates of Adam per kind of variable.
@@ -34,11 +38,20 @@ pub struct LearningRates {
     pub root_rotation_rad: f64,
     /// Other joints' θ, radians per step.
     pub joint_rotations_rad: f64,
+    /// δ, metres per step.
+    pub keypoint_offsets_m: f64,
 }
 
 impl Default for LearningRates {
     fn default() -> Self {
-        Self { scale: 0.005, bone_scales: 0.005, translations_m: 5e-4, root_rotation_rad: 0.01, joint_rotations_rad: 0.02 }
+        Self {
+            scale: 0.005,
+            bone_scales: 0.005,
+            translations_m: 5e-4,
+            root_rotation_rad: 0.01,
+            joint_rotations_rad: 0.02,
+            keypoint_offsets_m: 5e-4,
+        }
     }
 }
 
@@ -50,6 +63,7 @@ impl LearningRates {
             VariableKind::Translations => self.translations_m,
             VariableKind::RootRotation => self.root_rotation_rad,
             VariableKind::JointRotations => self.joint_rotations_rad,
+            VariableKind::KeypointOffsets => self.keypoint_offsets_m,
         }
     }
 }
@@ -58,9 +72,22 @@ impl LearningRates {
 #[derive(Clone, Copy, Debug)]
 enum Slot {
     Scale,
-    Group { first_joint: usize },
-    Translation { frame: usize, axis: usize },
-    Rotvec { frame: usize, joint: usize, axis: usize },
+    Group {
+        first_joint: usize,
+    },
+    Translation {
+        frame: usize,
+        axis: usize,
+    },
+    Rotvec {
+        frame: usize,
+        joint: usize,
+        axis: usize,
+    },
+    Offset {
+        keypoint: usize,
+        axis: usize,
+    },
 }
 
 /// The packing of the variables a phase moves.
@@ -93,14 +120,31 @@ impl Layout {
                 slots.push((Slot::Group { first_joint: j }, VariableKind::BoneScales));
             }
         }
+        if has(VariableKind::KeypointOffsets) {
+            for keypoint in 0..model.n_keypoints() {
+                for axis in 0..3 {
+                    slots.push((
+                        Slot::Offset { keypoint, axis },
+                        VariableKind::KeypointOffsets,
+                    ));
+                }
+            }
+        }
         for frame in 0..n_frames {
             if has(VariableKind::Translations) {
                 for axis in 0..3 {
-                    slots.push((Slot::Translation { frame, axis }, VariableKind::Translations));
+                    slots.push((
+                        Slot::Translation { frame, axis },
+                        VariableKind::Translations,
+                    ));
                 }
             }
             for joint in 0..model.n_joints() {
-                let kind = if joint == 0 { VariableKind::RootRotation } else { VariableKind::JointRotations };
+                let kind = if joint == 0 {
+                    VariableKind::RootRotation
+                } else {
+                    VariableKind::JointRotations
+                };
                 if !has(kind) {
                     continue;
                 }
@@ -111,7 +155,10 @@ impl Layout {
                 }
             }
         }
-        Self { slots, group_of_joint: groups }
+        Self {
+            slots,
+            group_of_joint: groups,
+        }
     }
 
     /// Number of packed variables.
@@ -135,12 +182,16 @@ impl Layout {
             Slot::Group { first_joint } => p.bone_scales[first_joint],
             Slot::Translation { frame, axis } => p.translations[frame][axis],
             Slot::Rotvec { frame, joint, axis } => p.rotvecs[frame][joint][axis],
+            Slot::Offset { keypoint, axis } => p.keypoint_offsets[keypoint][axis],
         }
     }
 
     /// The packed values of `params` (or of a gradient shaped like them).
     pub fn pack(&self, params: &Params) -> Vec<f64> {
-        self.slots.iter().map(|(s, _)| Self::read(*s, params)).collect()
+        self.slots
+            .iter()
+            .map(|(s, _)| Self::read(*s, params))
+            .collect()
     }
 
     /// Writes packed values into `params`; a group's value goes to all its members.
@@ -158,6 +209,7 @@ impl Layout {
                 }
                 Slot::Translation { frame, axis } => params.translations[frame][axis] = value,
                 Slot::Rotvec { frame, joint, axis } => params.rotvecs[frame][joint][axis] = value,
+                Slot::Offset { keypoint, axis } => params.keypoint_offsets[keypoint][axis] = value,
             }
         }
     }

@@ -7,7 +7,8 @@
 //!    and the root rotations; phase 2 everything but σ (bone scales, all rotations, γ). The two
 //!    phases repeat `shape_rounds` times, so that σ is re-estimated once the pose is no longer
 //!    the rest pose (one round is the paper's procedure). Optional extra rounds first, at wider
-//!    Geman–McClure scales (`shape_robust_scales_px`), make the robust loss graduated.
+//!    Geman–McClure scales (`shape_robust_scales_px`), make the robust loss graduated. With
+//!    `place_keypoints`, phase 2 also estimates each keypoint's offset from its definition.
 //! 3. **Pose**, shape fixed, batch by batch of contiguous frames: phase 1 moves γ and the root
 //!    rotations, phase 2 γ and all rotations. Batches are independent given the shape (a pure
 //!    function of model, shape, cameras, the batch's observations and the options), so they run
@@ -33,7 +34,10 @@ pub mod pose_stage;
 pub mod shape_stage;
 
 pub use batches::{batches, join_frames};
-pub use initial::{frame_roots, initial_params, initial_roots, initialise, InitialRoots, MAX_INITIAL_SCALE, MIN_INITIAL_SCALE};
+pub use initial::{
+    frame_roots, initial_params, initial_roots, initialise, InitialRoots, MAX_INITIAL_SCALE,
+    MIN_INITIAL_SCALE,
+};
 pub use pose_stage::{fit_pose_batch, pose_warm_start};
 pub use shape_stage::{fit_shape, fit_shape_from, shape_frame_subset, ShapeStage};
 
@@ -43,9 +47,9 @@ use crate::error::{ArmoError, Result};
 use crate::objective::{FrameData, FrameTerms, Objective, ObjectiveWeights};
 use crate::params::Params;
 use crate::triangulation::TriangulationOptions;
+use batches::join_batches;
 use layout::LearningRates;
 use nalgebra::Vector3;
-use batches::join_batches;
 use phase::{IterationRecord, PhaseLimits};
 use rayon::prelude::*;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -63,6 +67,11 @@ pub struct FitOptions {
     pub pose_phases: [PhaseLimits; 2],
     /// Frames in the random subset of the shape stage.
     pub shape_frames: usize,
+    /// Whether the shape stage places the keypoints from the data: estimates an offset δ_k
+    /// of every keypoint from its definition (carried by its bone), jointly with the bone
+    /// scales in phase 2, under the prior λ_δ‖δ‖². The pose stage then fits the model with
+    /// the offsets folded in ([`BodyModel::with_keypoint_offsets`]).
+    pub place_keypoints: bool,
     /// Times the shape stage runs its two phases (σ is re-estimated with the pose of the
     /// previous round in place of the rest pose); 1 is the paper's procedure.
     pub shape_rounds: usize,
@@ -84,13 +93,19 @@ pub struct FitOptions {
 
 impl Default for FitOptions {
     fn default() -> Self {
-        let phase = |max_iterations| PhaseLimits { max_iterations, relative_tolerance: 1e-3, window: 20, nearest_refresh_every: 20 };
+        let phase = |max_iterations| PhaseLimits {
+            max_iterations,
+            relative_tolerance: 1e-3,
+            window: 20,
+            nearest_refresh_every: 20,
+        };
         Self {
             weights: ObjectiveWeights::default(),
             learning_rates: LearningRates::default(),
             shape_phases: [phase(150), phase(300)],
             pose_phases: [phase(30), phase(200)],
             shape_frames: 50,
+            place_keypoints: false,
             shape_rounds: 1,
             shape_robust_scales_px: Vec::new(),
             batch_size: 300,
@@ -110,8 +125,14 @@ impl FitOptions {
         if self.batch_size == 0 {
             return Err(ArmoError::Value("batch_size must be at least 1".into()));
         }
-        if let Some(bad) = self.shape_robust_scales_px.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
-            return Err(ArmoError::Value(format!("shape_robust_scales_px holds {bad}; each scale must be finite and > 0")));
+        if let Some(bad) = self
+            .shape_robust_scales_px
+            .iter()
+            .find(|s| !(s.is_finite() && **s > 0.0))
+        {
+            return Err(ArmoError::Value(format!(
+                "shape_robust_scales_px holds {bad}; each scale must be finite and > 0"
+            )));
         }
         if self.shape_frames == 0 {
             return Err(ArmoError::Value("shape_frames must be at least 1".into()));
@@ -142,9 +163,12 @@ impl FitOptions {
             ("translations_m", lr.translations_m),
             ("root_rotation_rad", lr.root_rotation_rad),
             ("joint_rotations_rad", lr.joint_rotations_rad),
+            ("keypoint_offsets_m", lr.keypoint_offsets_m),
         ] {
             if !(v.is_finite() && v >= 0.0) {
-                return Err(ArmoError::Value(format!("learning rate {name} is {v}; it must be finite and >= 0")));
+                return Err(ArmoError::Value(format!(
+                    "learning rate {name} is {v}; it must be finite and >= 0"
+                )));
             }
         }
         Ok(())
@@ -179,6 +203,10 @@ pub struct FitResult {
     pub temporal: Vec<f64>,
     /// Initial parameters from the data (before any optimisation).
     pub initial: Params,
+    /// `(K,)` offsets of the keypoints placed by the shape stage (empty unless
+    /// `place_keypoints`); the pose stage, `params` and `frame_terms` are of the model with
+    /// them folded in, `model.with_keypoint_offsets(&keypoint_offsets)`.
+    pub keypoint_offsets: Vec<Vector3<f64>>,
     /// Wall-clock seconds of the initialisation, the shape stage, the pose stage and the final
     /// exact per-frame terms.
     pub stage_seconds: [f64; 4],
@@ -207,11 +235,19 @@ pub struct Session<'a> {
 }
 
 impl<'a> Session<'a> {
-    fn frame<'b>(&self, t: usize, per_frame: usize, points: &'b [Vec<Vector3<f64>>]) -> FrameData<'b>
+    fn frame<'b>(
+        &self,
+        t: usize,
+        per_frame: usize,
+        points: &'b [Vec<Vector3<f64>>],
+    ) -> FrameData<'b>
     where
         'a: 'b,
     {
-        FrameData { keypoints_px: &self.keypoints_px[t * per_frame..(t + 1) * per_frame], points: &points[t] }
+        FrameData {
+            keypoints_px: &self.keypoints_px[t * per_frame..(t + 1) * per_frame],
+            points: &points[t],
+        }
     }
 }
 
@@ -234,7 +270,14 @@ pub fn fit(
     options: &FitOptions,
     progress: &(dyn Fn(Progress) -> bool + Sync),
 ) -> Result<FitResult> {
-    fit_cancellable(model, cameras, session, options, progress, &AtomicBool::new(false))
+    fit_cancellable(
+        model,
+        cameras,
+        session,
+        options,
+        progress,
+        &AtomicBool::new(false),
+    )
 }
 
 /// [`fit`] that also stops ([`ArmoError::Cancelled`]) at the next iteration of every running
@@ -267,10 +310,28 @@ pub fn fit_cancellable(
         )));
     }
     let shape_frames = shape_frame_subset(t_frames, options.shape_frames, options.seed);
-    let shape_clouds: Vec<Vec<Vector3<f64>>> = shape_frames.iter().map(|&t| session.points[t].clone()).collect();
-    let stage = fit_shape(model, cameras, session.keypoints_px, t_frames, &shape_clouds, options, cancelled)?;
+    let shape_clouds: Vec<Vec<Vector3<f64>>> = shape_frames
+        .iter()
+        .map(|&t| session.points[t].clone())
+        .collect();
+    let stage = fit_shape(
+        model,
+        cameras,
+        session.keypoints_px,
+        t_frames,
+        &shape_clouds,
+        options,
+        cancelled,
+    )?;
     report(Progress::ShapeDone);
     let clock = std::time::Instant::now();
+    let placed;
+    let model = if stage.shape.keypoint_offsets.is_empty() {
+        model
+    } else {
+        placed = model.with_keypoint_offsets(&stage.shape.keypoint_offsets)?;
+        &placed
+    };
 
     // Pose stage, batches in parallel.
     let batch_ranges = batches(t_frames, options.batch_size, options.batch_overlap);
@@ -296,7 +357,9 @@ pub fn fit_cancellable(
                 start,
                 cancelled,
             )?;
-            report(Progress::BatchDone { frames: core_end - core_start });
+            report(Progress::BatchDone {
+                frames: core_end - core_start,
+            });
             Ok(fitted)
         })
         .collect();
@@ -319,7 +382,13 @@ pub fn fit_cancellable(
         frame_terms,
         temporal,
         initial: stage.initial.params_of(model.n_joints(), 0..t_frames),
-        stage_seconds: [stage.seconds[0], stage.seconds[1], pose_seconds, clock.elapsed().as_secs_f64()],
+        keypoint_offsets: stage.shape.keypoint_offsets,
+        stage_seconds: [
+            stage.seconds[0],
+            stage.seconds[1],
+            pose_seconds,
+            clock.elapsed().as_secs_f64(),
+        ],
     })
 }
 
@@ -346,14 +415,18 @@ fn exact_frame_terms(
     for start in (0..t_frames).step_by(FINAL_TERMS_CHUNK_FRAMES) {
         let owned_end = (start + FINAL_TERMS_CHUNK_FRAMES).min(t_frames);
         let end = (owned_end + 1).min(t_frames);
-        let frames: Vec<FrameData<'_>> = (start..end).map(|t| session.frame(t, per_frame, session.points)).collect();
+        let frames: Vec<FrameData<'_>> = (start..end)
+            .map(|t| session.frame(t, per_frame, session.points))
+            .collect();
         let chunk = Params {
             bone_scales: params.bone_scales.clone(),
             rotvecs: params.rotvecs[start..end].to_vec(),
             translations: params.translations[start..end].to_vec(),
             scale: params.scale,
+            keypoint_offsets: Vec::new(),
         };
-        let evaluation = Objective::new(model, cameras, frames, options.weights.clone())?.evaluate(&chunk)?;
+        let evaluation =
+            Objective::new(model, cameras, frames, options.weights.clone())?.evaluate(&chunk)?;
         frame_terms.extend(evaluation.frame_terms.into_iter().take(owned_end - start));
         temporal.extend(evaluation.temporal);
     }

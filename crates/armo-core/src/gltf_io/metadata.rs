@@ -2,7 +2,8 @@
 //! form, merging embedded and sidecar metadata key by key, and turning it into the model's
 //! keypoints, DOF masks, bounds and bone-scale groups with the documented defaults.
 
-use crate::body_model::{BodyModel, Keypoint, KeypointSource};
+use crate::body_model::{BodyModel, Keypoint, KeypointSource, MAX_KEYPOINT_OFFSET_M};
+use nalgebra::Vector3;
 use serde::de::{MapAccess, Visitor};
 use serde::ser::SerializeMap;
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
@@ -63,6 +64,10 @@ pub(crate) struct KeypointSpec {
     pub(crate) vertices: Option<Vec<usize>>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub(crate) joint: Option<String>,
+    /// Displacement from the source, metres, rest pose, model frame (see
+    /// [`Keypoint::offset_m`](crate::body_model::Keypoint::offset_m)); absent: none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub(crate) offset_m: Option<[f64; 3]>,
 }
 
 /// Rotation-vector bounds of one joint, radians; a missing side defaults to ±π.
@@ -107,7 +112,11 @@ pub(crate) struct SourcedMetadata {
 
 impl SourcedMetadata {
     fn source(&self, key: &str) -> &str {
-        self.sources.iter().find(|(k, _)| *k == key).map(|(_, s)| s.as_str()).unwrap_or("metadata")
+        self.sources
+            .iter()
+            .find(|(k, _)| *k == key)
+            .map(|(_, s)| s.as_str())
+            .unwrap_or("metadata")
     }
 }
 
@@ -184,7 +193,11 @@ fn joint_indices<'a>(
 
 /// The joint names for an error message (all of them; models have tens of joints).
 fn joint_list(joint_names: &[String]) -> String {
-    joint_names.iter().map(|n| format!("{n:?}")).collect::<Vec<_>>().join(", ")
+    joint_names
+        .iter()
+        .map(|n| format!("{n:?}"))
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// Turns keypoint specs into keypoints: unknown joints, out-of-range vertices, empty vertex
@@ -199,7 +212,9 @@ pub(crate) fn keypoints_from_specs(
     for (k, spec) in specs.iter().enumerate() {
         let name = &spec.name;
         if out.iter().any(|kp| kp.name == *name) {
-            return Err(format!("{where_}: keypoint {name:?} is defined twice; names must be unique"));
+            return Err(format!(
+                "{where_}: keypoint {name:?} is defined twice; names must be unique"
+            ));
         }
         let source = match (&spec.vertices, &spec.joint) {
             (Some(vs), None) => {
@@ -236,7 +251,18 @@ pub(crate) fn keypoints_from_specs(
                 ))
             }
         };
-        out.push(Keypoint { name: name.clone(), source });
+        let offset_m = spec.offset_m.map_or_else(Vector3::zeros, Vector3::from);
+        if !(offset_m.iter().all(|x| x.is_finite()) && offset_m.norm() <= MAX_KEYPOINT_OFFSET_M) {
+            return Err(format!(
+                "{where_}: keypoint {name:?} has \"offset_m\" {:?}; an offset must be finite and at most {MAX_KEYPOINT_OFFSET_M} m",
+                offset_m.as_slice()
+            ));
+        }
+        out.push(Keypoint {
+            name: name.clone(),
+            source,
+            offset_m,
+        });
     }
     Ok(out)
 }
@@ -278,11 +304,13 @@ pub(crate) fn metadata_parts(
     }
 
     let keypoints = match &meta.keypoints {
-        Some(specs) => keypoints_from_specs(specs, joint_names, n_vertices, sourced.source("keypoints"))?,
+        Some(specs) => {
+            keypoints_from_specs(specs, joint_names, n_vertices, sourced.source("keypoints"))?
+        }
         None => joint_names
             .iter()
             .enumerate()
-            .map(|(j, n)| Keypoint { name: n.clone(), source: KeypointSource::Joint(j) })
+            .map(|(j, n)| Keypoint::new(n.clone(), KeypointSource::Joint(j)))
             .collect(),
     };
 
@@ -306,7 +334,10 @@ pub(crate) fn metadata_parts(
 
     let mut bone_scale_bounds = vec![DEFAULT_BONE_SCALE_BOUNDS; n_joints];
     if let Some(map) = &meta.bone_scale_bounds {
-        let where_ = format!("{}: \"bone_scale_bounds\"", sourced.source("bone_scale_bounds"));
+        let where_ = format!(
+            "{}: \"bone_scale_bounds\"",
+            sourced.source("bone_scale_bounds")
+        );
         let idx = joint_indices(map.0.iter().map(|(k, _)| k.as_str()), joint_names, &where_)?;
         for (&j, (_, b)) in idx.iter().zip(&map.0) {
             bone_scale_bounds[j] = (b[0], b[1]);
@@ -326,11 +357,18 @@ pub(crate) fn metadata_parts(
             (names, groups)
         }
         Some(map) => {
-            let where_ = format!("{}: \"bone_scale_groups\"", sourced.source("bone_scale_groups"));
+            let where_ = format!(
+                "{}: \"bone_scale_groups\"",
+                sourced.source("bone_scale_groups")
+            );
             let mut groups: Vec<Option<usize>> = vec![None; n_joints];
             let mut names = Vec::new();
             for (g, (group, members)) in map.0.iter().enumerate() {
-                let idx = joint_indices(members.iter().map(String::as_str), joint_names, &format!("{where_} group {group:?}"))?;
+                let idx = joint_indices(
+                    members.iter().map(String::as_str),
+                    joint_names,
+                    &format!("{where_} group {group:?}"),
+                )?;
                 for j in idx {
                     if let Some(other) = groups[j] {
                         return Err(format!(
@@ -347,7 +385,14 @@ pub(crate) fn metadata_parts(
         }
     };
 
-    Ok(MetadataParts { keypoints, dof_masks, rotvec_bounds, bone_scale_bounds, bone_group_names, bone_groups })
+    Ok(MetadataParts {
+        keypoints,
+        dof_masks,
+        rotvec_bounds,
+        bone_scale_bounds,
+        bone_group_names,
+        bone_groups,
+    })
 }
 
 /// The complete metadata of `model` (every key explicit, so reading it back is exact).
@@ -357,27 +402,60 @@ pub(crate) fn metadata_of(model: &BodyModel) -> ArmoMetadata {
     let keypoints = parts
         .keypoints
         .iter()
-        .map(|kp| match &kp.source {
-            KeypointSource::Vertices(vs) => KeypointSpec { name: kp.name.clone(), vertices: Some(vs.clone()), joint: None },
-            KeypointSource::Joint(j) => KeypointSpec { name: kp.name.clone(), vertices: None, joint: Some(names[*j].clone()) },
+        .map(|kp| {
+            let offset_m = (kp.offset_m != Vector3::zeros())
+                .then(|| [kp.offset_m.x, kp.offset_m.y, kp.offset_m.z]);
+            let (vertices, joint) = match &kp.source {
+                KeypointSource::Vertices(vs) => (Some(vs.clone()), None),
+                KeypointSource::Joint(j) => (None, Some(names[*j].clone())),
+            };
+            KeypointSpec {
+                name: kp.name.clone(),
+                vertices,
+                joint,
+                offset_m,
+            }
         })
         .collect();
-    let dof_masks = OrderedMap(names.iter().cloned().zip(parts.dof_masks.iter().copied()).collect());
+    let dof_masks = OrderedMap(
+        names
+            .iter()
+            .cloned()
+            .zip(parts.dof_masks.iter().copied())
+            .collect(),
+    );
     let rotvec_bounds = OrderedMap(
         names
             .iter()
             .cloned()
-            .zip(parts.rotvec_bounds.iter().map(|&(lo, hi)| RotvecBoundsSpec { min: Some(lo), max: Some(hi) }))
+            .zip(
+                parts
+                    .rotvec_bounds
+                    .iter()
+                    .map(|&(lo, hi)| RotvecBoundsSpec {
+                        min: Some(lo),
+                        max: Some(hi),
+                    }),
+            )
             .collect(),
     );
-    let bone_scale_bounds = OrderedMap(names.iter().cloned().zip(parts.bone_scale_bounds.iter().map(|&(lo, hi)| [lo, hi])).collect());
+    let bone_scale_bounds = OrderedMap(
+        names
+            .iter()
+            .cloned()
+            .zip(parts.bone_scale_bounds.iter().map(|&(lo, hi)| [lo, hi]))
+            .collect(),
+    );
     let bone_scale_groups = OrderedMap(
         parts
             .bone_group_names
             .iter()
             .enumerate()
             .map(|(g, group)| {
-                let members = (0..names.len()).filter(|&j| parts.bone_groups[j] == Some(g)).map(|j| names[j].clone()).collect();
+                let members = (0..names.len())
+                    .filter(|&j| parts.bone_groups[j] == Some(g))
+                    .map(|j| names[j].clone())
+                    .collect();
                 (group.clone(), members)
             })
             .collect(),

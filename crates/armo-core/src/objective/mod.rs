@@ -2,6 +2,7 @@
 //!
 //! ```text
 //! L = (1/T) Σ_t ( λ_kp L_kp^t + λ_pc L_pc^t + λ_θ1 L_θ1^t + λ_θ2 L_θ2^t ) + λ_time L_time + λ_α L_α
+//!     + λ_δ L_δ
 //! ```
 //!
 //! - `L_kp^t` ([`keypoint_term`]): Geman–McClure keypoint reprojection, confidence weighted, px².
@@ -9,6 +10,8 @@
 //!   point of the mesh surface, m²; one-directional, computed exactly.
 //! - `L_time`, `L_α`, `L_θ1`, `L_θ2` ([`regularizers`]): temporal smoothness, bone-scale and
 //!   rotation bound penalties and the pull towards the rest pose.
+//! - `L_δ = Σ_k ‖δ_k‖²`, m²: the prior of keypoint offsets being estimated (only when
+//!   [`Params::keypoint_offsets`] is not empty), pulling them towards the model's definitions.
 //!
 //! The gradient chains the terms' cotangents of keypoints and vertices through
 //! [`crate::skinning`] and [`crate::kinematics`]. Frames are evaluated in parallel; the shared
@@ -48,6 +51,8 @@ pub struct ObjectiveWeights {
     pub rest_pose: f64,
     /// Scale of the Geman–McClure function, pixels.
     pub geman_mcclure_scale_px: f64,
+    /// λ_δ, per m² of squared keypoint offset (summed over keypoints).
+    pub keypoint_offsets: f64,
 }
 
 impl Default for ObjectiveWeights {
@@ -60,6 +65,7 @@ impl Default for ObjectiveWeights {
             rotvec_bounds: 1e3,
             rest_pose: 0.5,
             geman_mcclure_scale_px: 20.0,
+            keypoint_offsets: 1e4,
         }
     }
 }
@@ -74,9 +80,12 @@ impl ObjectiveWeights {
             ("bone_scale_bounds", self.bone_scale_bounds),
             ("rotvec_bounds", self.rotvec_bounds),
             ("rest_pose", self.rest_pose),
+            ("keypoint offsets", self.keypoint_offsets),
         ] {
             if !(w.is_finite() && w >= 0.0) {
-                return Err(ArmoError::Value(format!("the weight of the {name} term is {w}; it must be finite and >= 0")));
+                return Err(ArmoError::Value(format!(
+                    "the weight of the {name} term is {w}; it must be finite and >= 0"
+                )));
             }
         }
         if !(self.geman_mcclure_scale_px.is_finite() && self.geman_mcclure_scale_px > 0.0) {
@@ -124,11 +133,22 @@ pub struct Evaluation {
     pub temporal: Vec<f64>,
     /// Unweighted L_α.
     pub bone_scale_bounds: f64,
+    /// Unweighted L_δ (0 when no offsets are estimated).
+    pub keypoint_offsets: f64,
 }
 
-/// What one frame contributes: its terms and its gradient pieces `(∂θ (J,), ∂α per joint (J,),
-/// ∂γ, ∂σ)`, already weighted.
-type FrameContribution = (FrameTerms, Vec<Vector3<f64>>, Vec<f64>, Vector3<f64>, f64);
+/// What one frame contributes: its terms and its gradient pieces, already weighted.
+struct FrameContribution {
+    terms: FrameTerms,
+    /// ∂θ, `(J,)`.
+    d_rotvecs: Vec<Vector3<f64>>,
+    /// ∂α per joint, `(J,)`.
+    d_bone_scales: Vec<f64>,
+    d_translation: Vector3<f64>,
+    d_scale: f64,
+    /// ∂δ, `(K,)` or empty when no offsets are estimated.
+    d_offsets: Vec<Vector3<f64>>,
+}
 
 /// The objective over a run of frames (contiguous for the temporal term to mean anything).
 pub struct Objective<'a> {
@@ -159,11 +179,24 @@ impl<'a> Objective<'a> {
                     model.n_keypoints()
                 )));
             }
-            if let Some(i) = f.points.iter().position(|p| !p.iter().all(|x| x.is_finite())) {
-                return Err(ArmoError::Value(format!("point {i} of the cloud of frame {t} is not finite")));
+            if let Some(i) = f
+                .points
+                .iter()
+                .position(|p| !p.iter().all(|x| x.is_finite()))
+            {
+                return Err(ArmoError::Value(format!(
+                    "point {i} of the cloud of frame {t} is not finite"
+                )));
             }
         }
-        Ok(Self { model, cameras, frames, point_cloud: PointCloudTerm::new(model), weights, skip_zero_weight_terms: false })
+        Ok(Self {
+            model,
+            cameras,
+            frames,
+            point_cloud: PointCloudTerm::new(model),
+            weights,
+            skip_zero_weight_terms: false,
+        })
     }
 
     /// This objective, not computing the data terms whose weight is 0 (their per-frame values
@@ -186,7 +219,10 @@ impl<'a> Objective<'a> {
 
     /// A fresh nearest-triangle cache for these frames (see [`Objective::evaluate_cached`]).
     pub fn new_cache(&self) -> Vec<NearestTriangles> {
-        self.frames.iter().map(|_| NearestTriangles::default()).collect()
+        self.frames
+            .iter()
+            .map(|_| NearestTriangles::default())
+            .collect()
     }
 
     /// Value, gradient and terms at `params`, with exact nearest triangles.
@@ -198,7 +234,12 @@ impl<'a> Objective<'a> {
     /// As [`Objective::evaluate`]; with `refresh = false` the point-cloud term reuses the
     /// nearest triangles of the last refresh in `cache` (exact closest points on those
     /// triangles, an upper bound of the exact term), which is much cheaper between refreshes.
-    pub fn evaluate_cached(&self, params: &Params, cache: &mut [NearestTriangles], refresh: bool) -> Result<Evaluation> {
+    pub fn evaluate_cached(
+        &self,
+        params: &Params,
+        cache: &mut [NearestTriangles],
+        refresh: bool,
+    ) -> Result<Evaluation> {
         validate_params(self.model, params)?;
         let t_frames = self.frames.len();
         if params.n_frames() != t_frames {
@@ -208,9 +249,16 @@ impl<'a> Objective<'a> {
             )));
         }
         if cache.len() != t_frames {
-            return Err(ArmoError::Shape(format!("the cache holds {} frames, expected {t_frames}", cache.len())));
+            return Err(ArmoError::Shape(format!(
+                "the cache holds {} frames, expected {t_frames}",
+                cache.len()
+            )));
         }
-        let inv_t = if t_frames > 0 { 1.0 / t_frames as f64 } else { 0.0 };
+        let inv_t = if t_frames > 0 {
+            1.0 / t_frames as f64
+        } else {
+            0.0
+        };
         let per_frame: Vec<FrameContribution> = cache
             .par_iter_mut()
             .enumerate()
@@ -221,31 +269,58 @@ impl<'a> Objective<'a> {
         let mut gradient = Params::rest(j, 0);
         gradient.bone_scales = vec![0.0; j];
         gradient.scale = 0.0;
+        gradient.keypoint_offsets = vec![Vector3::zeros(); params.keypoint_offsets.len()];
         let mut frame_terms = Vec::with_capacity(t_frames);
         let mut value = 0.0;
         let w = &self.weights;
-        for (terms, d_rotvecs, d_bone_scales, d_translation, d_scale) in per_frame {
+        for c in per_frame {
+            let terms = c.terms;
             value += inv_t
                 * (w.keypoints * terms.keypoints
                     + w.point_cloud * terms.point_cloud
                     + w.rotvec_bounds * terms.rotvec_bounds
                     + w.rest_pose * terms.rest_pose);
-            for (acc, d) in gradient.bone_scales.iter_mut().zip(&d_bone_scales) {
+            for (acc, d) in gradient.bone_scales.iter_mut().zip(&c.d_bone_scales) {
                 *acc += d;
             }
-            gradient.scale += d_scale;
-            gradient.rotvecs.push(d_rotvecs);
-            gradient.translations.push(d_translation);
+            for (acc, d) in gradient.keypoint_offsets.iter_mut().zip(&c.d_offsets) {
+                *acc += d;
+            }
+            gradient.scale += c.d_scale;
+            gradient.rotvecs.push(c.d_rotvecs);
+            gradient.translations.push(c.d_translation);
             frame_terms.push(terms);
+        }
+        let keypoint_offsets: f64 = params
+            .keypoint_offsets
+            .iter()
+            .map(|d| d.norm_squared())
+            .sum();
+        value += w.keypoint_offsets * keypoint_offsets;
+        for (acc, d) in gradient
+            .keypoint_offsets
+            .iter_mut()
+            .zip(&params.keypoint_offsets)
+        {
+            *acc += d * (2.0 * w.keypoint_offsets);
         }
         gradient.bone_scales = reduce_bone_scale_gradient(self.model, &gradient.bone_scales);
 
         let masked: Vec<Vec<Vector3<f64>>> = params
             .rotvecs
             .iter()
-            .map(|f| f.iter().enumerate().map(|(jj, r)| masked_rotvec(self.model, jj, r)).collect())
+            .map(|f| {
+                f.iter()
+                    .enumerate()
+                    .map(|(jj, r)| masked_rotvec(self.model, jj, r))
+                    .collect()
+            })
             .collect();
-        let temporal_scale = if t_frames > 1 { w.temporal / (t_frames - 1) as f64 } else { 0.0 };
+        let temporal_scale = if t_frames > 1 {
+            w.temporal / (t_frames - 1) as f64
+        } else {
+            0.0
+        };
         let temporal = regularizers::temporal_smoothness(
             &masked,
             &params.translations,
@@ -254,8 +329,12 @@ impl<'a> Objective<'a> {
             &mut gradient.translations,
         );
         value += temporal_scale * temporal.iter().sum::<f64>();
-        let bone_scale_bounds =
-            regularizers::bone_scale_penalty(self.model, &params.bone_scales, w.bone_scale_bounds, &mut gradient.bone_scales);
+        let bone_scale_bounds = regularizers::bone_scale_penalty(
+            self.model,
+            &params.bone_scales,
+            w.bone_scale_bounds,
+            &mut gradient.bone_scales,
+        );
         value += w.bone_scale_bounds * bone_scale_bounds;
         for frame in gradient.rotvecs.iter_mut() {
             for (jj, d) in frame.iter_mut().enumerate() {
@@ -263,12 +342,21 @@ impl<'a> Objective<'a> {
             }
         }
         if !value.is_finite() {
-            return Err(ArmoError::Value(format!("the objective is {value} at these parameters")));
+            return Err(ArmoError::Value(format!(
+                "the objective is {value} at these parameters"
+            )));
         }
-        Ok(Evaluation { value, gradient, frame_terms, temporal, bone_scale_bounds })
+        Ok(Evaluation {
+            value,
+            gradient,
+            frame_terms,
+            temporal,
+            bone_scale_bounds,
+            keypoint_offsets,
+        })
     }
 
-    /// One frame: its terms and its gradient pieces `(∂θ, ∂α per joint, ∂γ, ∂σ)`, weighted by `inv_t`.
+    /// One frame: its terms and its gradient pieces, weighted by `inv_t`.
     fn frame(
         &self,
         params: &Params,
@@ -285,12 +373,24 @@ impl<'a> Objective<'a> {
         let transforms = forward_kinematics(model, &params.bone_scales, rotvecs);
         let mut sums = SkinCotangentSums::zeros(model.n_joints());
         let mut terms = FrameTerms::default();
+        let offsets = &params.keypoint_offsets;
+        let mut d_offsets = Vec::new();
 
         let wanted = |weight: f64| weight > 0.0 || !self.skip_zero_weight_terms;
         if wanted(w.keypoints) && model.n_keypoints() > 0 {
             let mut flat = vec![0.0; model.n_keypoints() * 3];
-            crate::skinning::keypoint_positions(model, &transforms, params.scale, &gamma, &mut flat);
-            let keypoints: Vec<Vector3<f64>> = flat.chunks_exact(3).map(|c| Vector3::new(c[0], c[1], c[2])).collect();
+            crate::skinning::keypoint_positions(
+                model,
+                &transforms,
+                params.scale,
+                &gamma,
+                offsets,
+                &mut flat,
+            );
+            let keypoints: Vec<Vector3<f64>> = flat
+                .chunks_exact(3)
+                .map(|c| Vector3::new(c[0], c[1], c[2]))
+                .collect();
             let mut d_keypoints = vec![Vector3::zeros(); keypoints.len()];
             terms.keypoints = keypoint_term::keypoint_term(
                 self.cameras,
@@ -301,23 +401,53 @@ impl<'a> Objective<'a> {
                 Some(&mut d_keypoints),
             );
             let d_flat: Vec<f64> = d_keypoints.iter().flat_map(|d| [d.x, d.y, d.z]).collect();
-            sums.add_keypoints(model, &d_flat);
+            sums.add_keypoints(model, &d_flat, offsets);
+            if !offsets.is_empty() {
+                d_offsets =
+                    crate::skinning::keypoint_offset_vjp(model, &transforms, params.scale, &d_flat);
+            }
         }
         if wanted(w.point_cloud) && !data.points.is_empty() {
             let mut vertices = vec![0.0; model.n_vertices() * 3];
             skin_vertices(model, &transforms, params.scale, &gamma, &mut vertices);
-            let (value, d_vertices) =
-                self.point_cloud.value_and_vjp(&vertices, data.points, cache, refresh, w.point_cloud * inv_t)?;
+            let (value, d_vertices) = self.point_cloud.value_and_vjp(
+                &vertices,
+                data.points,
+                cache,
+                refresh,
+                w.point_cloud * inv_t,
+            )?;
             terms.point_cloud = value;
             sums.add_vertices(model, &d_vertices);
         }
-        let (cot, d_scale, d_translation) = sums.into_joint_cotangents(&transforms, params.scale, None);
-        let (mut d_rotvecs, d_bone_scales) = forward_kinematics_vjp(model, rotvecs, &transforms, cot);
-        let masked: Vec<Vector3<f64>> = rotvecs.iter().enumerate().map(|(j, r)| masked_rotvec(model, j, r)).collect();
-        let (bounds, rest) =
-            regularizers::rotvec_penalties(model, &masked, w.rotvec_bounds * inv_t, w.rest_pose * inv_t, &mut d_rotvecs);
+        let (cot, d_scale, d_translation) =
+            sums.into_joint_cotangents(&transforms, params.scale, None);
+        let (mut d_rotvecs, d_bone_scales) =
+            forward_kinematics_vjp(model, rotvecs, &transforms, cot);
+        let masked: Vec<Vector3<f64>> = rotvecs
+            .iter()
+            .enumerate()
+            .map(|(j, r)| masked_rotvec(model, j, r))
+            .collect();
+        let (bounds, rest) = regularizers::rotvec_penalties(
+            model,
+            &masked,
+            w.rotvec_bounds * inv_t,
+            w.rest_pose * inv_t,
+            &mut d_rotvecs,
+        );
         terms.rotvec_bounds = bounds;
         terms.rest_pose = rest;
-        Ok((terms, d_rotvecs, d_bone_scales, d_translation, d_scale))
+        if d_offsets.len() != offsets.len() {
+            d_offsets = vec![Vector3::zeros(); offsets.len()]; // the keypoint term was skipped
+        }
+        Ok(FrameContribution {
+            terms,
+            d_rotvecs,
+            d_bone_scales,
+            d_translation,
+            d_scale,
+            d_offsets,
+        })
     }
 }
