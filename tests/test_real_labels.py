@@ -91,8 +91,10 @@ def test_bad_label_files_name_what_is_wrong(tmp_path: Path) -> None:
 
 
 def test_the_fit_on_real_labels_predicts_a_left_out_camera_as_measured(dannce) -> None:
-    # Today's accuracy (bench/RESULTS.md, with these small caps: 4.3 mm mean 3D error on the
-    # body points, 7.7 px median in the left-out camera); a change that makes it worse fails.
+    # Today's accuracy (bench/RESULTS.md, with these small caps): keypoints placed from the data
+    # (the default for this mapped set) 2.5 mm mean 3D error on the body points and 4.8 px median
+    # in the left-out camera; held at their definitions 4.3 mm and 7.7 px. A change that makes
+    # either worse fails.
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("real_labels", Path(__file__).parents[1] / "bench" / "real_labels.py")
@@ -104,11 +106,15 @@ def test_the_fit_on_real_labels_predicts_a_left_out_camera_as_measured(dannce) -
     kept = [1, 2, 3, 4, 5]
     group = armo.CameraGroup([cameras[c] for c in kept])
     on_model, keypoints, index = bench.on_model(model, keymap, names, labels.points_2d[:, kept], labels.frame_indices)
+    assert on_model.keypoints_replaced, "a mapped set is the lab's, so its keypoints are placed by default"
     options = armo.FitOptions(temporal_weight=0.0, n_threads=2, shape_iterations=(40, 60), pose_iterations=(10, 40))
-    fitted = armo.fit(on_model, group, keypoints=keypoints, options=options).keypoints[:, index]
     body = np.array([n not in bench.TAIL_POINTS for n in names])
-    error_mm = np.linalg.norm(fitted - labels.points_3d_m, axis=-1)[:, body] * 1000
-    error_px = bench.errors_px(armo.CameraGroup([cameras[0]]), fitted, labels.points_2d[:, 0])[:, body]
-    assert np.isfinite(fitted).all()
-    assert np.nanmean(error_mm) < 5.0, np.nanmean(error_mm)
-    assert np.nanmedian(error_px) < 9.0, np.nanmedian(error_px)
+    measured = {}
+    for place, limit_mm, limit_px in ((None, 3.0, 5.8), (False, 5.0, 9.0)):
+        fitted = armo.fit(on_model, group, keypoints=keypoints, options=options.replace(place_keypoints=place)).keypoints[:, index]
+        assert np.isfinite(fitted).all()
+        error_mm = np.nanmean(np.linalg.norm(fitted - labels.points_3d_m, axis=-1)[:, body] * 1000)
+        error_px = np.nanmedian(bench.errors_px(armo.CameraGroup([cameras[0]]), fitted, labels.points_2d[:, 0])[:, body])
+        measured[place] = (error_mm, error_px)
+        assert error_mm < limit_mm and error_px < limit_px, (place, error_mm, error_px)
+    assert measured[None][0] < 0.7 * measured[False][0], measured

@@ -166,7 +166,12 @@ class BodyModel:
             spec = dict(keypoints)
         else:
             spec = {"keypoints": list(keypoints)}
-        text = json.dumps(spec)
+        try:
+            text = json.dumps(spec, allow_nan=False)
+        except ValueError as error:
+            bad = [e.get("name") for e in spec.get("keypoints", []) if isinstance(e, Mapping)
+                   and not np.isfinite(np.asarray(e.get("offset_m", [0.0]), dtype=float)).all()]
+            raise InvalidValueError(f"keypoint set: \"offset_m\" of {bad or 'a keypoint'} is not finite ({error})") from error
         recipe = None if self._recipe is None else self._recipe + (("keypoints", text),)
         return BodyModel(self._native.with_keypoints_json(text), recipe, keypoints_replaced=True)
 
