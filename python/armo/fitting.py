@@ -93,6 +93,11 @@ class FitOptions:
             the lab's next session). None (the default): on for a lab's keypoint set (a model
             made by :meth:`~armo.BodyModel.with_keypoints`, or keypoints read through a keypoint
             map), off for the model's own keypoints; False holds the definitions fixed.
+        shape_from_segment_lengths: start the shape stage from σ and bone scales fitted to the
+            triangulated lengths of the rigid segments of its frames (pairs of keypoints on one
+            bone; ``armo_core::fit::segment_lengths``) instead of the rest shape at the
+            initialisation's σ. Off by default: on the real DANNCE labels and on synthetic
+            sessions it changed accuracy by under 3 % either way (bench/RESULTS.md).
         shape_rounds: times the shape stage runs its two phases; from the second round on, σ is
             re-estimated with the fitted pose instead of the rest pose (1: the paper's procedure).
         shape_robust_scales_px: Geman–McClure scales (pixels) of extra shape rounds run first,
@@ -130,6 +135,7 @@ class FitOptions:
     nearest_refresh_every: int = 20
     shape_frames: int = 50
     place_keypoints: Optional[bool] = None
+    shape_from_segment_lengths: bool = False
     shape_rounds: int = 1
     shape_robust_scales_px: tuple[float, ...] = ()
     batch_size: int = 300
@@ -173,6 +179,8 @@ class FitOptions:
             integer(name, getattr(self, name), minimum)
         if self.n_threads is not None:
             integer("n_threads", self.n_threads, 1)
+        if not isinstance(self.shape_from_segment_lengths, bool):
+            refuse("shape_from_segment_lengths", self.shape_from_segment_lengths, "True or False")
         if self.place_keypoints not in (None, True, False):
             refuse("place_keypoints", self.place_keypoints, "True, False or None (on for a lab's keypoint set)")
         scales = self.shape_robust_scales_px

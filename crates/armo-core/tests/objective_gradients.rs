@@ -7,18 +7,9 @@ use armo_core::camera::Camera;
 use armo_core::objective::{FrameData, Objective, ObjectiveWeights};
 use armo_core::pose::{pose, PoseRequest};
 use armo_core::{BodyModel, Params};
-use common::{random_model, random_vector, rng};
-use nalgebra::{Matrix3, Vector3};
+use common::{look_at, random_model, random_vector, rng};
+use nalgebra::Vector3;
 use rand::Rng;
-
-fn look_at(name: &str, position: Vector3<f64>, distortion: [f64; 8]) -> Camera {
-    let z = (-position).normalize();
-    let x = z.cross(&Vector3::z()).normalize();
-    let y = z.cross(&x);
-    let r = Matrix3::from_rows(&[x.transpose(), y.transpose(), z.transpose()]);
-    let k = Matrix3::new(400.0, 0.0, 320.0, 0.0, 410.0, 240.0, 0.0, 0.0, 1.0);
-    Camera::new(name, [640, 480], &k, distortion, &r, &(-(r * position))).expect("valid camera")
-}
 
 struct Problem {
     model: BodyModel,

@@ -109,6 +109,7 @@ pub(crate) fn fit_options_from(dict: &Bound<'_, PyDict>) -> PyResult<(FitOptions
         pose_phases: [phase(&mut f, pose.0)?, phase(&mut f, pose.1)?],
         shape_frames: f.get("shape_frames")?,
         place_keypoints: f.get("place_keypoints")?,
+        shape_from_segment_lengths: f.get("shape_from_segment_lengths")?,
         shape_rounds: f.get("shape_rounds")?,
         shape_robust_scales_px: f.get("shape_robust_scales_px")?,
         batch_size: f.get("batch_size")?,

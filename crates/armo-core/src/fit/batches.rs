@@ -167,6 +167,7 @@ mod tests {
             rotvecs: vec![vec![Vector3::new(v, 0.0, 0.0)]; 20],
             translations: vec![Vector3::new(v, 0.0, 0.0); 20],
             scale: 1.0,
+            keypoint_offsets: Vec::new(),
         };
         let joined =
             join_batches(&ranges, &[mk(0.0), mk(1.0)], &mk(0.0)).expect("both batches given");
@@ -185,6 +186,7 @@ mod tests {
             rotvecs: vec![vec![Vector3::new(v, 0.0, 0.0)]; n],
             translations: vec![Vector3::new(v, 0.0, 0.0); n],
             scale: 1.0,
+            keypoint_offsets: Vec::new(),
         };
         let fitted = vec![mk(0.0, 24), mk(1.0, 24)];
         let joined = join_batches(&ranges, &fitted, &mk(0.0, 0)).expect("both batches given");
@@ -211,6 +213,7 @@ mod tests {
                     .map(|t| Vector3::new(t as f64, s as f64, 0.0))
                     .collect(),
                 scale: 1.0,
+                keypoint_offsets: Vec::new(),
             })
             .collect();
         let whole = join_batches(&ranges, &fitted, &fitted[0]).expect("every batch given");

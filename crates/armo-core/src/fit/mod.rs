@@ -31,6 +31,7 @@ pub mod initial;
 pub mod layout;
 pub mod phase;
 pub mod pose_stage;
+pub mod segment_lengths;
 pub mod shape_stage;
 
 pub use batches::{batches, join_frames};
@@ -72,6 +73,10 @@ pub struct FitOptions {
     /// scales in phase 2, under the prior λ_δ‖δ‖². The pose stage then fits the model with
     /// the offsets folded in ([`BodyModel::with_keypoint_offsets`]).
     pub place_keypoints: bool,
+    /// Whether the shape stage starts from σ and bone scales fitted to the triangulated
+    /// lengths of the rigid segments in its frames ([`segment_lengths`]) instead of the rest
+    /// shape at the initialisation's σ.
+    pub shape_from_segment_lengths: bool,
     /// Times the shape stage runs its two phases (σ is re-estimated with the pose of the
     /// previous round in place of the rest pose); 1 is the paper's procedure.
     pub shape_rounds: usize,
@@ -106,6 +111,7 @@ impl Default for FitOptions {
             pose_phases: [phase(30), phase(200)],
             shape_frames: 50,
             place_keypoints: false,
+            shape_from_segment_lengths: false,
             shape_rounds: 1,
             shape_robust_scales_px: Vec::new(),
             batch_size: 300,

@@ -185,6 +185,15 @@ pub fn fit_shape_from(
         Ok(Objective::new(model, cameras, frames(), weights)?.skipping_zero_weight_terms())
     };
     let mut shape = initial.params_of(model.n_joints(), shape_frames.iter().copied());
+    if options.shape_from_segment_lengths {
+        let found = super::segment_lengths::shape_from_segment_lengths(
+            model, cameras, shape_keypoints_px, shape_frames.len(), &options.triangulation, initial.scale,
+        )?;
+        if let Some((scale, bone_scales)) = found {
+            shape.scale = scale;
+            shape.bone_scales = bone_scales;
+        }
+    }
     use VariableKind::*;
     let phase_2: &[VariableKind] = if options.place_keypoints {
         &[

@@ -3,8 +3,9 @@
 //! groups and frozen components.
 #![allow(dead_code)]
 
+use armo_core::camera::Camera;
 use armo_core::{BodyModel, BodyModelParts, Keypoint, KeypointSource, VertexInfluences};
-use nalgebra::Vector3;
+use nalgebra::{Matrix3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -82,4 +83,14 @@ pub fn random_model(seed: u64) -> BodyModel {
         bone_groups: vec![None, Some(0), Some(1), Some(2), Some(0), Some(1), None],
     };
     BodyModel::new(parts).expect("the random test model is valid")
+}
+
+/// A 640×480 pinhole camera at `position` looking at the origin.
+pub fn look_at(name: &str, position: Vector3<f64>, distortion: [f64; 8]) -> Camera {
+    let z = (-position).normalize();
+    let x = z.cross(&Vector3::z()).normalize();
+    let y = z.cross(&x);
+    let r = Matrix3::from_rows(&[x.transpose(), y.transpose(), z.transpose()]);
+    let k = Matrix3::new(400.0, 0.0, 320.0, 0.0, 410.0, 240.0, 0.0, 0.0, 1.0);
+    Camera::new(name, [640, 480], &k, distortion, &r, &(-(r * position))).expect("valid camera")
 }
