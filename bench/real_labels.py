@@ -20,7 +20,8 @@ The labels' 2D points are exact reprojections of the 3D labels, one-based (MATLA
 The 22 DANNCE points go onto the model through ``KEYPOINT_MAP`` (below): existing keypoints
 where the names agree, new keypoints at joints elsewhere (spine, limbs). The frames are not
 contiguous, so the temporal term is off; there are no clouds. Fit options: the defaults
-(``--fast`` for smaller iteration caps while developing).
+(``--fast`` for smaller iteration caps while developing): the mapped set is a lab's, so its
+keypoints are placed from the data (``--options '{"place_keypoints": false}'`` holds them).
 
     python bench/real_labels.py [--data ../shared/data] [--fast] [--options JSON] [--json bench/results/real_labels.json]
 """
@@ -157,12 +158,15 @@ def leave_one_camera_out(cameras, names, model, keymap, labels_2d, points_3d, fr
             "scale": float(result.params.scale),
             "bone_scale_groups_at_bounds": len(bone_scale_warnings(fitted_model, result.params.bone_scales, shape_frame_numbers=frames)),
             "phases_at_cap": sum(not c.converged for c in result.convergence),
+            # Where the shape stage placed the lab's keypoints, mm from their definitions (DANNCE names).
+            "placement_mm": {n: float(1000 * np.linalg.norm(result.keypoint_offsets[i])) for n, i in zip(names, index)},
         })
         print(f"  held out {cameras[held].name}: fit {rows[-1]['fit_px']['median']:.2f} / {rows[-1]['fit_px']['mean']:.2f} px, "
               f"triangulation {rows[-1]['triangulation_px']['median']:.2f} / {rows[-1]['triangulation_px']['mean']:.2f} px "
               f"(median / mean, body points); 3D {rows[-1]['fit_mm']['mean']:.2f} vs {rows[-1]['triangulation_mm']['mean']:.2f} mm; "
               f"{seconds:.1f} s; σ {rows[-1]['scale']:.3f}, {rows[-1]['bone_scale_groups_at_bounds']} bone-scale groups at their bounds, "
-              f"{rows[-1]['phases_at_cap']} phases at their cap", flush=True)
+              f"{rows[-1]['phases_at_cap']} phases at their cap; keypoints placed up to "
+              f"{max(rows[-1]['placement_mm'].values()):.1f} mm from their definitions", flush=True)
     fit_all, tri_all = np.stack(per_point_fit_mm), np.stack(per_point_tri_mm)
     return {
         "per_camera": rows,

@@ -109,3 +109,16 @@ def test_a_stored_fit_saves_the_placement_with_its_results(model, displaced, tmp
     # Read again, the results still hold the placed model.
     again = armo.load_results(tmp_path / "fit.h5")
     assert np.array_equal(again.model.keypoint_offsets_m, expected.keypoint_offsets)
+
+
+def test_a_keypoint_placed_far_from_its_definition_is_warned_about(model) -> None:
+    from armo.report.fit_warnings import PLACEMENT_WARNING_M, keypoint_placement_warnings
+
+    offsets = np.zeros((model.n_keypoints, 3))
+    offsets[3] = [0.0, 0.0, 0.9 * PLACEMENT_WARNING_M]
+    assert keypoint_placement_warnings(model.with_keypoint_offsets(offsets), shape_frame_numbers=np.arange(3)) == []
+    offsets[3, 0] = PLACEMENT_WARNING_M
+    (found,) = keypoint_placement_warnings(model.with_keypoint_offsets(offsets), shape_frame_numbers=np.arange(3))
+    assert found.kind == "keypoint_placement"
+    assert repr(model.keypoint_names[3]) in found.message and "mm from its definition" in found.message
+    assert repr(model.keypoint_carriers[3]) in found.message

@@ -82,20 +82,28 @@ def warn_about_fit(
     stacklevel: int = 3,
 ) -> list:
     """Warns (:class:`~armo.errors.FitConvergenceWarning`) about phases that stopped at their
-    iteration cap without settling, bone scales at their bounds and rotations at their bounds
-    in many frames; returns the :class:`~armo.report.fit_warnings.FitWarning` list.
+    iteration cap without settling, bone scales at their bounds, rotations at their bounds
+    in many frames and keypoints placed far from their definitions; returns the :class:`~armo.report.fit_warnings.FitWarning` list.
 
     ``rotvecs`` are of the frames at ``rotvec_positions`` (default: every frame), e.g. a sample
     of a long session; ``frame_indices`` gives every position's recording frame number.
     """
     from armo.errors import FitConvergenceWarning
-    from armo.report.fit_warnings import bone_scale_warnings, describe_frames, iteration_cap_warnings, rotation_bound_warnings
+    from armo.report.fit_warnings import (
+        bone_scale_warnings,
+        describe_frames,
+        iteration_cap_warnings,
+        keypoint_placement_warnings,
+        rotation_bound_warnings,
+    )
 
     converged = {(c.stage, c.batch, c.phase) for c in convergence_of(history, options) if c.converged}
     unsettled = [h for h in history if (h.stage, h.batch, h.phase) not in converged]
     found = iteration_cap_warnings(unsettled, options, batches=batches, shape_frames=shape_frames, frame_indices=frame_indices)
     frame_indices = np.asarray(frame_indices, dtype=np.int64)
-    found += bone_scale_warnings(model, np.asarray(bone_scales), shape_frame_numbers=frame_indices[np.asarray(shape_frames, dtype=np.int64)])
+    shape_frame_numbers = frame_indices[np.asarray(shape_frames, dtype=np.int64)]
+    found += bone_scale_warnings(model, np.asarray(bone_scales), shape_frame_numbers=shape_frame_numbers)
+    found += keypoint_placement_warnings(model, shape_frame_numbers=shape_frame_numbers)
     positions = np.arange(len(frame_indices)) if rotvec_positions is None else np.asarray(rotvec_positions, dtype=np.int64)
     found += rotation_bound_warnings(model, np.asarray(rotvecs), frame_indices[positions])
     for finding in found:

@@ -24,6 +24,7 @@ from armo.report.fit_warnings import (
     FitWarning,
     bone_scale_warnings,
     iteration_cap_warnings,
+    keypoint_placement_warnings,
     loss_outlier_warnings,
     rotation_bound_warnings,
     unfinished_warning,
@@ -194,6 +195,7 @@ def _warnings(
         notes.append("the fit options were not recorded with these results: iteration caps were not checked")
     shape_frames = frame_indices[np.asarray(results.shape_frames, dtype=np.int64)]
     warnings += bone_scale_warnings(results.model, results.bone_scales, shape_frame_numbers=shape_frames)
+    warnings += keypoint_placement_warnings(results.model, shape_frame_numbers=shape_frames)
     warnings += rotation_bound_warnings(results.model, rotvecs, frame_indices[series])
     terms = {name: losses[name] for name in ("keypoints", "point_cloud") if name in losses}
     warnings += loss_outlier_warnings(terms, frame_indices[finished], TERM_UNITS)

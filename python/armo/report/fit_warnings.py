@@ -9,6 +9,8 @@ Each check is a function of arrays and names the recording frames it concerns:
   bounds: the data pull the skeleton towards proportions the model forbids (wrong keypoint map,
   calibration scale, or another animal size).
 - :func:`rotation_bound_warnings`: free rotation components at their bounds in many frames.
+- :func:`keypoint_placement_warnings`: keypoints the shape stage placed more than
+  :data:`PLACEMENT_WARNING_M` from their definitions (a body part mapped onto the wrong keypoint).
 - :func:`loss_outlier_warnings`: frames whose per-frame loss is a robust outlier,
   ``loss > median + 5 · 1.4826 · MAD`` (MAD scaled to a standard deviation for normal data),
   e.g. swapped or missing detections, or a cloud that is not the mouse.
@@ -28,12 +30,14 @@ if TYPE_CHECKING:
 __all__ = [
     "BONE_SCALE_TOLERANCE",
     "FitWarning",
+    "PLACEMENT_WARNING_M",
     "ROTATION_BOUND_MIN_FRACTION",
     "ROTATION_BOUND_MIN_FRAMES",
     "ROTATION_TOLERANCE_RAD",
     "bone_scale_warnings",
     "describe_frames",
     "iteration_cap_warnings",
+    "keypoint_placement_warnings",
     "loss_outlier_warnings",
     "rotation_bound_warnings",
     "unfinished_warning",
@@ -58,8 +62,8 @@ class FitWarning:
     """One finding about a fit.
 
     Attributes:
-        kind: "iteration_cap", "bone_scale_bound", "rotation_bound", "keypoint_loss",
-            "point_cloud_loss" or "unfinished".
+        kind: "iteration_cap", "bone_scale_bound", "rotation_bound", "keypoint_placement",
+            "keypoint_loss", "point_cloud_loss" or "unfinished".
         message: what was found and what it may mean.
         frames: (n,) int64 recording frame numbers it concerns.
     """
@@ -150,6 +154,28 @@ def bone_scale_warnings(model: "BodyModel", bone_scales: np.ndarray, *, shape_fr
             np.asarray(shape_frame_numbers, dtype=np.int64),
         ))
     return warnings
+
+
+#: A keypoint placed further than this from its definition (metres, model scale) is more likely
+#: a body part mapped onto the wrong keypoint than a lab's own convention: on the real DANNCE
+#: labels, surface points mapped onto joints inside the body were placed 3–27 mm away.
+PLACEMENT_WARNING_M = 0.03
+
+
+def keypoint_placement_warnings(model: "BodyModel", *, shape_frame_numbers: np.ndarray) -> list[FitWarning]:
+    """One warning per keypoint of ``model`` whose offset from its definition is over
+    :data:`PLACEMENT_WARNING_M`; the frames named are the shape stage's, which placed it."""
+    distances = np.linalg.norm(model.keypoint_offsets_m, axis=1)
+    return [
+        FitWarning(
+            "keypoint_placement",
+            f"keypoint {name!r} was placed {1000 * d:.1f} mm from its definition (carried by {carrier!r}): "
+            "check that the keypoint map puts it on the right body part",
+            np.asarray(shape_frame_numbers, dtype=np.int64),
+        )
+        for name, carrier, d in zip(model.keypoint_names, model.keypoint_carriers, distances)
+        if d > PLACEMENT_WARNING_M
+    ]
 
 
 def rotation_bound_warnings(model: "BodyModel", rotvecs: np.ndarray, frame_numbers: np.ndarray) -> list[FitWarning]:
