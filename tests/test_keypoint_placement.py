@@ -122,3 +122,28 @@ def test_a_keypoint_placed_far_from_its_definition_is_warned_about(model) -> Non
     assert found.kind == "keypoint_placement"
     assert repr(model.keypoint_names[3]) in found.message and "mm from its definition" in found.message
     assert repr(model.keypoint_carriers[3]) in found.message
+
+
+def test_bounds_are_held_exactly_where_the_data_pull_beyond_them(model) -> None:
+    # Keypoints of a mouse whose thighs are twice the model's upper bound and whose neck turns
+    # past its bound: the fit must stop at the bounds, never overrun them (issue 8 §1).
+    session = make_session(40, seed=2)
+    truth = session.truth
+    lower, upper = model.bone_scale_bounds
+    thigh = [model.joint_index(n) for n in model.bone_groups["thigh"]]
+    bone_scales = truth.bone_scales.copy()
+    bone_scales[thigh] = 2.0 * upper[thigh]
+    rotvecs = truth.rotvecs.copy()
+    neck = model.joint_index("neck")
+    rotvecs[:, neck, 2] = 1.6 * model.rotvec_bounds[1][neck, 2]
+    posed = model.pose(truth.replace(bone_scales=bone_scales, rotvecs=rotvecs), vertices=False).keypoints
+    pixels = session.cameras.project(posed)  # (C, T, K, 2)
+    keypoints = np.concatenate([np.moveaxis(pixels, 0, 1), np.ones(pixels.shape[:-1])[..., None].swapaxes(0, 1)], axis=-1)
+    result = armo.fit(model, session.cameras, keypoints=keypoints,
+                      options=armo.FitOptions(n_threads=2, shape_iterations=(60, 120), pose_iterations=(20, 80)))
+    alpha = result.params.bone_scales
+    assert (alpha >= lower).all() and (alpha <= upper).all(), "bone scales within their bounds"
+    assert alpha[thigh].max() > 0.98 * upper[thigh].max(), ("pulled to the bound", alpha[thigh])
+    low, high = model.rotvec_bounds
+    free = model.dof_masks
+    assert ((result.params.rotvecs >= low) | ~free).all() and ((result.params.rotvecs <= high) | ~free).all()

@@ -1152,22 +1152,38 @@ fn default_mouse_survives_a_write_read_round_trip() {
 #[test]
 fn keypoint_offsets_survive_a_write_read_round_trip_and_bad_ones_are_refused() {
     let model = BodyModel::default_mouse().expect("default mouse loads");
-    let offsets: Vec<Vector3<f64>> =
-        (0..model.n_keypoints()).map(|k| Vector3::new(0.001 * k as f64, -0.0003, 1.0 / 3.0 * 1e-2)).collect();
-    let placed = model.with_keypoint_offsets(&offsets).expect("valid offsets");
-    let back = read_model_bytes(&to_glb_bytes(&placed).expect("writes"), "mem.glb", None).expect("reads back");
+    let offsets: Vec<Vector3<f64>> = (0..model.n_keypoints())
+        .map(|k| Vector3::new(0.001 * k as f64, -0.0003, 1.0 / 3.0 * 1e-2))
+        .collect();
+    let placed = model
+        .with_keypoint_offsets(&offsets)
+        .expect("valid offsets");
+    let back = read_model_bytes(&to_glb_bytes(&placed).expect("writes"), "mem.glb", None)
+        .expect("reads back");
     assert_same_model(&placed, &back);
     for (kp, d) in back.keypoints().iter().zip(&offsets) {
-        assert_eq!(kp.offset_m, *d, "{}: offsets are read back to the bit", kp.name);
+        assert_eq!(
+            kp.offset_m, *d,
+            "{}: offsets are read back to the bit",
+            kp.name
+        );
     }
     // Weights travel as float32, so blends agree to rounding; the carriers exactly.
-    let carriers = |m: &BodyModel| m.keypoint_blends().iter().map(|b| b.carrier).collect::<Vec<_>>();
+    let carriers = |m: &BodyModel| {
+        m.keypoint_blends()
+            .iter()
+            .map(|b| b.carrier)
+            .collect::<Vec<_>>()
+    };
     assert_eq!(carriers(&back), carriers(&placed));
     // Offsets far from the body, or not numbers, are refused naming the keypoint.
     let mut far = offsets.clone();
     far[2] = Vector3::new(2.0, 0.0, 0.0);
     match model.with_keypoint_offsets(&far) {
-        Err(ArmoError::InvalidModel(m)) => assert_contains(&m, &[&format!("{:?}", model.keypoints()[2].name), "at most 1 m"]),
+        Err(ArmoError::InvalidModel(m)) => assert_contains(
+            &m,
+            &[&format!("{:?}", model.keypoints()[2].name), "at most 1 m"],
+        ),
         other => panic!("expected InvalidModel, got {other:?}"),
     }
     let json = serde_json::json!({"keypoints": [{"name": "x", "joint": model.joint_names()[1], "offset_m": [0.0, 5.0, 0.0]}]});

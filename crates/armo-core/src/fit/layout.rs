@@ -171,6 +171,26 @@ impl Layout {
         self.slots.is_empty()
     }
 
+    /// The `(lower, upper)` bounds of each packed variable: the model's bone-scale bounds for a
+    /// group (its first member's), its rotation-vector bounds for a rotation component, none
+    /// (±∞) for σ, γ and keypoint offsets.
+    pub fn bounds(&self, model: &BodyModel) -> Vec<(f64, f64)> {
+        let parts = model.parts();
+        self.slots
+            .iter()
+            .map(|(slot, _)| match *slot {
+                Slot::Group { first_joint } => parts.bone_scale_bounds[first_joint],
+                Slot::Rotvec { joint, axis, .. } => (
+                    parts.rotvec_bounds[joint].0[axis],
+                    parts.rotvec_bounds[joint].1[axis],
+                ),
+                Slot::Scale | Slot::Translation { .. } | Slot::Offset { .. } => {
+                    (f64::NEG_INFINITY, f64::INFINITY)
+                }
+            })
+            .collect()
+    }
+
     /// The learning rate of each packed variable.
     pub fn learning_rates(&self, rates: &LearningRates) -> Vec<f64> {
         self.slots.iter().map(|(_, k)| rates.of(*k)).collect()

@@ -89,7 +89,12 @@ pub fn run_phase(
         return Ok(history);
     }
     let mut adam = Adam::new(layout.learning_rates(rates));
+    // Bounds are held exactly: every step is projected onto the box (projected Adam), so the
+    // bound penalties of the objective only ever act on a start outside it.
+    let bounds = layout.bounds(model);
     let mut x = layout.pack(params);
+    project(&mut x, &bounds);
+    layout.unpack(&x, params);
     let refresh_every = limits.nearest_refresh_every.max(1);
     for iteration in 0..limits.max_iterations {
         if cancelled.load(Ordering::Relaxed) {
@@ -113,7 +118,15 @@ pub fn run_phase(
         }
         let g = layout.pack(&evaluation.gradient);
         adam.step(&mut x, &g);
+        project(&mut x, &bounds);
         layout.unpack(&x, params);
     }
     Ok(history)
+}
+
+/// Clamps each packed variable into its `(lower, upper)` bounds.
+fn project(x: &mut [f64], bounds: &[(f64, f64)]) {
+    for (v, &(lo, hi)) in x.iter_mut().zip(bounds) {
+        *v = v.clamp(lo, hi);
+    }
 }

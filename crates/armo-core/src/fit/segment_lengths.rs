@@ -65,7 +65,12 @@ pub fn rigid_pairs(model: &BodyModel) -> Vec<(usize, usize)> {
             }
             crate::body_model::KeypointSource::Vertices(_) => {
                 let total: f64 = blend.terms.iter().map(|t| t.2).sum();
-                let carried: f64 = blend.terms.iter().filter(|t| body[t.0] == body[blend.carrier]).map(|t| t.2).sum();
+                let carried: f64 = blend
+                    .terms
+                    .iter()
+                    .filter(|t| body[t.0] == body[blend.carrier])
+                    .map(|t| t.2)
+                    .sum();
                 if carried >= RIGID_WEIGHT * total {
                     vec![body[blend.carrier]]
                 } else {
@@ -86,7 +91,12 @@ pub fn rigid_pairs(model: &BodyModel) -> Vec<(usize, usize)> {
 }
 
 /// The rest distances `m_p` of `pairs` at overall scale `scale` and bone scales `bone_scales`.
-fn model_lengths(model: &BodyModel, pairs: &[(usize, usize)], bone_scales: &[f64], scale: f64) -> Result<Vec<f64>> {
+fn model_lengths(
+    model: &BodyModel,
+    pairs: &[(usize, usize)],
+    bone_scales: &[f64],
+    scale: f64,
+) -> Result<Vec<f64>> {
     let mut params = Params::rest(model.n_joints(), 1);
     params.bone_scales = bone_scales.to_vec();
     params.scale = scale;
@@ -107,7 +117,12 @@ pub fn shape_from_segment_lengths(
     initial_scale: f64,
 ) -> Result<Option<(f64, Vec<f64>)>> {
     let k = model.n_keypoints();
-    let rest = model_lengths(model, &rigid_pairs(model), &vec![1.0; model.n_joints()], 1.0)?;
+    let rest = model_lengths(
+        model,
+        &rigid_pairs(model),
+        &vec![1.0; model.n_joints()],
+        1.0,
+    )?;
     let tri = triangulate_frames(cameras, keypoints_px, n_frames, k, triangulation)?;
     let point = |t: usize, i: usize| {
         let p = &tri.points[(t * k + i) * 3..(t * k + i) * 3 + 3];
@@ -120,8 +135,10 @@ pub fn shape_from_segment_lengths(
         if m < MIN_SEGMENT_M {
             continue;
         }
-        let mut lengths: Vec<f64> =
-            (0..n_frames).map(|t| (point(t, a) - point(t, b)).norm()).filter(|d| d.is_finite() && *d > 0.0).collect();
+        let mut lengths: Vec<f64> = (0..n_frames)
+            .map(|t| (point(t, a) - point(t, b)).norm())
+            .filter(|d| d.is_finite() && *d > 0.0)
+            .collect();
         if lengths.len() < MIN_SEGMENT_FRAMES {
             continue;
         }
@@ -137,7 +154,10 @@ pub fn shape_from_segment_lengths(
     let groups = model.bone_groups();
     let with_group = |values: &[f64]| -> Vec<f64> {
         // values: (log σ, log α per group)
-        groups.iter().map(|g| g.map_or(1.0, |g| values[1 + g].exp())).collect()
+        groups
+            .iter()
+            .map(|g| g.map_or(1.0, |g| values[1 + g].exp()))
+            .collect()
     };
     let base = model_lengths(model, &pairs, &vec![1.0; model.n_joints()], 1.0)?;
     let mut touched = vec![false; n_groups];
@@ -145,14 +165,24 @@ pub fn shape_from_segment_lengths(
         let mut u = vec![0.0; 1 + n_groups];
         u[1 + g] = 0.1;
         let moved = model_lengths(model, &pairs, &with_group(&u), 1.0)?;
-        *flag = moved.iter().zip(&base).any(|(x, y)| (x - y).abs() > 1e-9 * y.max(1e-9));
+        *flag = moved
+            .iter()
+            .zip(&base)
+            .any(|(x, y)| (x - y).abs() > 1e-9 * y.max(1e-9));
     }
-    let free: Vec<usize> = std::iter::once(0).chain((0..n_groups).filter(|&g| touched[g]).map(|g| 1 + g)).collect();
+    let free: Vec<usize> = std::iter::once(0)
+        .chain((0..n_groups).filter(|&g| touched[g]).map(|g| 1 + g))
+        .collect();
     let residuals = |u: &[f64]| -> Result<DVector<f64>> {
         let lengths = model_lengths(model, &pairs, &with_group(u), u[0].exp())?;
         let data = lengths.iter().zip(&measured).map(|(m, d)| d - m.ln());
-        let prior = (0..n_groups).filter(|&g| touched[g]).map(|g| -BONE_SCALE_PRIOR.sqrt() * u[1 + g]);
-        Ok(DVector::from_iterator(pairs.len() + free.len() - 1, data.chain(prior)))
+        let prior = (0..n_groups)
+            .filter(|&g| touched[g])
+            .map(|g| -BONE_SCALE_PRIOR.sqrt() * u[1 + g]);
+        Ok(DVector::from_iterator(
+            pairs.len() + free.len() - 1,
+            data.chain(prior),
+        ))
     };
     let mut u = vec![0.0; 1 + n_groups];
     u[0] = initial_scale.ln();
@@ -165,10 +195,13 @@ pub fn shape_from_segment_lengths(
             let (mut up, mut down) = (u.clone(), u.clone());
             up[i] += h;
             down[i] -= h;
-            jac.set_column(c, &((residuals(&down)? - residuals(&up)?) / (2.0 * h))); // ∂(−r)/∂u
+            jac.set_column(c, &((residuals(&down)? - residuals(&up)?) / (2.0 * h)));
+            // ∂(−r)/∂u
         }
         let normal = jac.transpose() * &jac + DMatrix::identity(free.len(), free.len()) * damping;
-        let Some(step) = normal.lu().solve(&(jac.transpose() * &r)) else { break };
+        let Some(step) = normal.lu().solve(&(jac.transpose() * &r)) else {
+            break;
+        };
         let mut trial = u.clone();
         for (c, &i) in free.iter().enumerate() {
             trial[i] += step[c];
@@ -189,9 +222,15 @@ pub fn shape_from_segment_lengths(
             }
         }
     }
-    let scale = u[0].exp().clamp(super::MIN_INITIAL_SCALE, super::MAX_INITIAL_SCALE);
+    let scale = u[0]
+        .exp()
+        .clamp(super::MIN_INITIAL_SCALE, super::MAX_INITIAL_SCALE);
     let bounds = &model.parts().bone_scale_bounds;
-    let bone_scales = with_group(&u).iter().zip(bounds).map(|(a, (lo, hi))| a.clamp(*lo, *hi)).collect();
+    let bone_scales = with_group(&u)
+        .iter()
+        .zip(bounds)
+        .map(|(a, (lo, hi))| a.clamp(*lo, *hi))
+        .collect();
     Ok(Some((scale, bone_scales)))
 }
 
@@ -208,13 +247,20 @@ mod tests {
         for (j, r) in params.rotvecs[1].iter_mut().enumerate() {
             *r = Vector3::new(0.3, -0.2, 0.25) * (1.0 + j as f64 * 0.01);
         }
-        let posed = pose(&model, &params, PoseRequest::KEYPOINTS).expect("poses").keypoints;
+        let posed = pose(&model, &params, PoseRequest::KEYPOINTS)
+            .expect("poses")
+            .keypoints;
         let k = model.n_keypoints();
-        let at = |t: usize, i: usize| Vector3::from_column_slice(&posed[(t * k + i) * 3..(t * k + i) * 3 + 3]);
+        let at = |t: usize, i: usize| {
+            Vector3::from_column_slice(&posed[(t * k + i) * 3..(t * k + i) * 3 + 3])
+        };
         for &(a, b) in &pairs {
             let (rest, moved) = ((at(0, a) - at(0, b)).norm(), (at(1, a) - at(1, b)).norm());
             // Vertex keypoints are rigid to RIGID_WEIGHT: lengths keep to a few per cent.
-            assert!((rest - moved).abs() < 0.05 * rest, "{a}-{b}: {rest} m at rest, {moved} m posed");
+            assert!(
+                (rest - moved).abs() < 0.05 * rest,
+                "{a}-{b}: {rest} m at rest, {moved} m posed"
+            );
         }
     }
 }

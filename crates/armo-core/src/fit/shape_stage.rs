@@ -187,7 +187,12 @@ pub fn fit_shape_from(
     let mut shape = initial.params_of(model.n_joints(), shape_frames.iter().copied());
     if options.shape_from_segment_lengths {
         let found = super::segment_lengths::shape_from_segment_lengths(
-            model, cameras, shape_keypoints_px, shape_frames.len(), &options.triangulation, initial.scale,
+            model,
+            cameras,
+            shape_keypoints_px,
+            shape_frames.len(),
+            &options.triangulation,
+            initial.scale,
         )?;
         if let Some((scale, bone_scales)) = found {
             shape.scale = scale;
