@@ -132,6 +132,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                         &jt,
                         params.scale,
                         &params.translations[t],
+                        &[],
                         &mut keypoints,
                     );
                 }
@@ -168,10 +169,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                         &jt,
                         params.scale,
                         &params.translations[t],
+                        &[],
                         &mut keypoints,
                     );
                     let mut sums = SkinCotangentSums::zeros(model.n_joints());
-                    sums.add_keypoints(model, d_frame_keypoints);
+                    sums.add_keypoints(model, d_frame_keypoints, &[]);
                     let (cot, _, _) = sums.into_joint_cotangents(&jt, params.scale, None);
                     drop(forward_kinematics_vjp(model, &params.rotvecs[t], &jt, cot));
                 }
