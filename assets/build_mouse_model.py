@@ -767,7 +767,10 @@ def bone_scale_groups():
     return G
 
 
-BONE_SCALE_BOUNDS = (0.8, 1.25)
+# Wide enough for other animals than the adult B6 the mesh is drawn from: on real labels of a
+# freely moving mouse (DANNCE, bench/RESULTS.md) the fit pressed five groups against the former
+# (0.8, 1.25), and (0.6, 1.6) lowered its 3D error; σ carries the overall size.
+BONE_SCALE_BOUNDS = (0.6, 1.6)
 
 
 def count_free_parameters(dofs, groups):
