@@ -18,10 +18,7 @@ const FRAMES: usize = 64;
 const POINTS: usize = 400;
 const REPEATS: usize = 9;
 
-fn camera_looking_at_origin(
-    name: &str,
-    position: Vector3<f64>,
-) -> Result<Camera, armo_core::ArmoError> {
+fn camera_looking_at_origin(name: &str, position: Vector3<f64>) -> Result<Camera, armo_core::ArmoError> {
     let z = (-position).normalize();
     let x = z.cross(&Vector3::z()).normalize();
     let y = z.cross(&x);
@@ -36,21 +33,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let cameras: Vec<Camera> = (0..8)
         .map(|c| {
             let azimuth = c as f64 * std::f64::consts::TAU / 8.0;
-            camera_looking_at_origin(
-                &format!("cam{c}"),
-                Vector3::new(0.3 * azimuth.cos(), 0.3 * azimuth.sin(), 0.12),
-            )
+            camera_looking_at_origin(&format!("cam{c}"), Vector3::new(0.3 * azimuth.cos(), 0.3 * azimuth.sin(), 0.12))
         })
         .collect::<Result<_, _>>()?;
     let mut truth = Params::rest(model.n_joints(), FRAMES);
     for frame in truth.rotvecs.iter_mut() {
         for (j, r) in frame.iter_mut().enumerate() {
             if j > 0 {
-                *r = Vector3::new(
-                    rng.random_range(-0.2..0.2),
-                    rng.random_range(-0.2..0.2),
-                    rng.random_range(-0.2..0.2),
-                );
+                *r = Vector3::new(rng.random_range(-0.2..0.2), rng.random_range(-0.2..0.2), rng.random_range(-0.2..0.2));
             }
         }
     }
@@ -62,9 +52,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             for cam in &cameras {
                 for i in 0..k {
                     let p = &posed.keypoints[(t * k + i) * 3..(t * k + i) * 3 + 3];
-                    let px = cam
-                        .project(&Vector3::new(p[0], p[1], p[2]))
-                        .map_or([f64::NAN; 2], |q| [q.x, q.y]);
+                    let px = cam.project(&Vector3::new(p[0], p[1], p[2])).map_or([f64::NAN; 2], |q| [q.x, q.y]);
                     obs.extend_from_slice(&[px[0] + 1.0, px[1] - 1.0, 0.9]);
                 }
             }
@@ -82,21 +70,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 .collect()
         })
         .collect();
-    let frames: Vec<FrameData<'_>> = keypoints
-        .iter()
-        .zip(&clouds)
-        .map(|(kp, pts)| FrameData {
-            keypoints_px: kp,
-            points: pts,
-        })
-        .collect();
-    let no_cloud: Vec<FrameData<'_>> = keypoints
-        .iter()
-        .map(|kp| FrameData {
-            keypoints_px: kp,
-            points: &[],
-        })
-        .collect();
+    let frames: Vec<FrameData<'_>> =
+        keypoints.iter().zip(&clouds).map(|(kp, pts)| FrameData { keypoints_px: kp, points: pts }).collect();
+    let no_cloud: Vec<FrameData<'_>> = keypoints.iter().map(|kp| FrameData { keypoints_px: kp, points: &[] }).collect();
     let weights = ObjectiveWeights::default();
     let objective = Objective::new(&model, &cameras, frames, weights.clone())?;
     let keypoints_only = Objective::new(&model, &cameras, no_cloud, weights)?;
@@ -127,17 +103,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!();
     println!("| evaluation | µs/frame | evaluations/s (one frame) |");
     println!("| --- | ---: | ---: |");
-    for (name, us) in [
-        ("exact (tree search)", exact),
-        ("cached nearest triangles", cached),
-        ("keypoints only (no cloud)", without),
-    ] {
+    for (name, us) in [("exact (tree search)", exact), ("cached nearest triangles", cached), ("keypoints only (no cloud)", without)] {
         println!("| {name} | {us:.1} | {:.0} |", 1e6 / us);
     }
     println!();
-    println!(
-        "with a refresh every 10 iterations: {:.1} µs per frame-iteration",
-        (exact + 9.0 * cached) / 10.0
-    );
+    println!("with a refresh every 10 iterations: {:.1} µs per frame-iteration", (exact + 9.0 * cached) / 10.0);
     Ok(())
 }

@@ -54,46 +54,22 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let params = random_params(&model, FRAMES);
     let d_vertices = vec![0.01; FRAMES * model.n_vertices() * 3];
     let d_keypoints = vec![0.01; FRAMES * model.n_keypoints() * 3];
-    let vertices_only = PoseRequest {
-        vertices: true,
-        joints: false,
-        keypoints: false,
-    };
+    let vertices_only = PoseRequest { vertices: true, joints: false, keypoints: false };
     let cases: Vec<(&str, Box<dyn Fn() + Sync>)> = vec![
-        (
-            "forward, vertices",
-            Box::new(|| drop(pose(&model, &params, vertices_only))),
-        ),
-        (
-            "forward, keypoints alone",
-            Box::new(|| drop(pose(&model, &params, PoseRequest::KEYPOINTS))),
-        ),
+        ("forward, vertices", Box::new(|| drop(pose(&model, &params, vertices_only)))),
+        ("forward, keypoints alone", Box::new(|| drop(pose(&model, &params, PoseRequest::KEYPOINTS)))),
         (
             "forward+VJP, vertices",
             Box::new(|| {
                 drop(pose(&model, &params, vertices_only));
-                drop(pose_vjp(
-                    &model,
-                    &params,
-                    PoseCotangents {
-                        vertices: Some(&d_vertices),
-                        ..Default::default()
-                    },
-                ));
+                drop(pose_vjp(&model, &params, PoseCotangents { vertices: Some(&d_vertices), ..Default::default() }));
             }),
         ),
         (
             "forward+VJP, keypoints alone",
             Box::new(|| {
                 drop(pose(&model, &params, PoseRequest::KEYPOINTS));
-                drop(pose_vjp(
-                    &model,
-                    &params,
-                    PoseCotangents {
-                        keypoints: Some(&d_keypoints),
-                        ..Default::default()
-                    },
-                ));
+                drop(pose_vjp(&model, &params, PoseCotangents { keypoints: Some(&d_keypoints), ..Default::default() }));
             }),
         ),
     ];
@@ -110,16 +86,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             Box::new({
                 let mut vertices = vertex_buffer();
                 move |t| {
-                    let jt = forward_kinematics(model, &params.bone_scales, &params.rotvecs[t]);
-                    skin_vertices(
-                        model,
-                        &jt,
-                        params.scale,
-                        &params.translations[t],
-                        &mut vertices,
-                    );
-                }
-            }),
+                let jt = forward_kinematics(model, &params.bone_scales, &params.rotvecs[t]);
+                skin_vertices(model, &jt, params.scale, &params.translations[t], &mut vertices);
+            }}),
         ),
         (
             "forward, keypoints alone",
@@ -143,20 +112,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             Box::new({
                 let mut vertices = vertex_buffer();
                 move |t| {
-                    let jt = forward_kinematics(model, &params.bone_scales, &params.rotvecs[t]);
-                    skin_vertices(
-                        model,
-                        &jt,
-                        params.scale,
-                        &params.translations[t],
-                        &mut vertices,
-                    );
-                    let mut sums = SkinCotangentSums::zeros(model.n_joints());
-                    sums.add_vertices(model, d_frame_vertices);
-                    let (cot, _, _) = sums.into_joint_cotangents(&jt, params.scale, None);
-                    drop(forward_kinematics_vjp(model, &params.rotvecs[t], &jt, cot));
-                }
-            }),
+                let jt = forward_kinematics(model, &params.bone_scales, &params.rotvecs[t]);
+                skin_vertices(model, &jt, params.scale, &params.translations[t], &mut vertices);
+                let mut sums = SkinCotangentSums::zeros(model.n_joints());
+                sums.add_vertices(model, d_frame_vertices);
+                let (cot, _, _) = sums.into_joint_cotangents(&jt, params.scale, None);
+                drop(forward_kinematics_vjp(model, &params.rotvecs[t], &jt, cot));
+            }}),
         ),
         (
             "forward+VJP, keypoints alone",
@@ -191,10 +153,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!();
     println!("Batched API (`pose`, `pose_vjp` over {FRAMES} frames, outputs allocated), rayon pools of 1 and 2 threads:");
     println!();
-    let pools: Vec<rayon::ThreadPool> = [1, 2]
-        .iter()
-        .map(|&n| rayon::ThreadPoolBuilder::new().num_threads(n).build())
-        .collect::<Result<_, _>>()?;
+    let pools: Vec<rayon::ThreadPool> =
+        [1, 2].iter().map(|&n| rayon::ThreadPoolBuilder::new().num_threads(n).build()).collect::<Result<_, _>>()?;
     println!("| case | 1 thread (µs/frame) | 2 threads (µs/frame) | speed-up |");
     println!("| --- | ---: | ---: | ---: |");
     for (name, run) in &cases {

@@ -136,9 +136,7 @@ fn check_finite3(v: &Vector3<f64>, what: &str, i: usize) -> Result<()> {
     if v.iter().all(|x| x.is_finite()) {
         Ok(())
     } else {
-        Err(ArmoError::InvalidModel(format!(
-            "{what}[{i}] = {v:?} is not finite"
-        )))
+        Err(ArmoError::InvalidModel(format!("{what}[{i}] = {v:?} is not finite")))
     }
 }
 
@@ -179,9 +177,7 @@ impl BodyModel {
             }
         }
         // Tree: one root, parents before children (this also excludes cycles).
-        let roots: Vec<usize> = (0..n_joints)
-            .filter(|&j| parts.parents[j].is_none())
-            .collect();
+        let roots: Vec<usize> = (0..n_joints).filter(|&j| parts.parents[j].is_none()).collect();
         if roots != [0] {
             return bad(format!(
                 "the kinematic tree needs exactly one root, joint 0; roots found: {roots:?}"
@@ -235,9 +231,7 @@ impl BodyModel {
         }
         for (f, tri) in parts.faces.iter().enumerate() {
             if let Some(&v) = tri.iter().find(|&&v| v as usize >= n_vertices) {
-                return bad(format!(
-                    "face {f} uses vertex {v}, but the mesh has {n_vertices}"
-                ));
+                return bad(format!("face {f} uses vertex {v}, but the mesh has {n_vertices}"));
             }
         }
         for (i, inf) in parts.skin.iter().enumerate() {
@@ -250,21 +244,15 @@ impl BodyModel {
             let mut sum = 0.0;
             for (j, w) in inf.iter() {
                 if j >= n_joints {
-                    return bad(format!(
-                        "vertex {i} is weighted to joint {j}, but there are {n_joints}"
-                    ));
+                    return bad(format!("vertex {i} is weighted to joint {j}, but there are {n_joints}"));
                 }
                 if !(w.is_finite() && w >= 0.0) {
-                    return bad(format!(
-                        "vertex {i} has weight {w} for joint {j}; weights must be >= 0"
-                    ));
+                    return bad(format!("vertex {i} has weight {w} for joint {j}; weights must be >= 0"));
                 }
                 sum += w;
             }
             if (sum - 1.0).abs() > WEIGHT_SUM_TOLERANCE {
-                return bad(format!(
-                    "the skinning weights of vertex {i} sum to {sum}, not 1"
-                ));
+                return bad(format!("the skinning weights of vertex {i} sum to {sum}, not 1"));
             }
         }
         for kp in &parts.keypoints {
@@ -327,14 +315,7 @@ impl BodyModel {
             .iter()
             .map(|kp| keypoint_blend(&parts, &rest_joint_positions, kp))
             .collect();
-        Ok(Self {
-            parts,
-            rest_rotations,
-            rest_world_rotations,
-            rest_joint_positions,
-            keypoint_blends,
-            children,
-        })
+        Ok(Self { parts, rest_rotations, rest_world_rotations, rest_joint_positions, keypoint_blends, children })
     }
 
     /// Returns a copy of this model with its keypoints replaced (validated like [`BodyModel::new`]).
@@ -448,12 +429,7 @@ impl BodyModel {
     /// Number of free parameters of one frame: free rotation components, one bone scale per
     /// group, root translation (3) and overall scale (1).
     pub fn n_free_params(&self) -> usize {
-        let rot: usize = self
-            .parts
-            .dof_masks
-            .iter()
-            .map(|m| m.iter().filter(|&&b| b).count())
-            .sum();
+        let rot: usize = self.parts.dof_masks.iter().map(|m| m.iter().filter(|&&b| b).count()).sum();
         rot + self.parts.bone_group_names.len() + 3 + 1
     }
     /// Index of the joint named `name`.

@@ -100,27 +100,16 @@ impl Camera {
         translation_camera_from_world_m: &Vector3<f64>,
     ) -> Result<Self> {
         let name = name.into();
-        let bad = |field: &str, what: String| {
-            ArmoError::Value(format!("camera {name:?}: {field} {what}"))
-        };
+        let bad = |field: &str, what: String| ArmoError::Value(format!("camera {name:?}: {field} {what}"));
         if matrix.iter().any(|v| !v.is_finite()) {
-            return Err(bad(
-                "matrix",
-                format!("must be finite, got {:?}", matrix.transpose().as_slice()),
-            ));
+            return Err(bad("matrix", format!("must be finite, got {:?}", matrix.transpose().as_slice())));
         }
-        if matrix[(1, 0)] != 0.0
-            || matrix[(2, 0)] != 0.0
-            || matrix[(2, 1)] != 0.0
-            || matrix[(2, 2)] != 1.0
-        {
+        if matrix[(1, 0)] != 0.0 || matrix[(2, 0)] != 0.0 || matrix[(2, 1)] != 0.0 || matrix[(2, 2)] != 1.0 {
             return Err(bad(
                 "matrix",
                 format!(
                     "must be [[fx, skew, cx], [0, fy, cy], [0, 0, 1]], got rows {:?}",
-                    (0..3)
-                        .map(|r| [matrix[(r, 0)], matrix[(r, 1)], matrix[(r, 2)]])
-                        .collect::<Vec<_>>()
+                    (0..3).map(|r| [matrix[(r, 0)], matrix[(r, 1)], matrix[(r, 2)]]).collect::<Vec<_>>()
                 ),
             ));
         }
@@ -156,31 +145,16 @@ impl Camera {
                 rotvec_camera_from_world.as_slice()
             )));
         }
-        Self::new(
-            name,
-            image_size_px,
-            matrix,
-            distortion,
-            &exp_so3(rotvec_camera_from_world),
-            translation_camera_from_world_m,
-        )
+        Self::new(name, image_size_px, matrix, distortion, &exp_so3(rotvec_camera_from_world), translation_camera_from_world_m)
     }
 
     /// Checks every field: finite values, positive focal lengths and image size, a proper
     /// rotation (orthonormal to 1e-6, determinant +1).
     pub fn validate(&self) -> Result<()> {
-        let bad = |field: &str, what: String| {
-            Err(ArmoError::Value(format!(
-                "camera {:?}: {field} {what}",
-                self.name
-            )))
-        };
+        let bad = |field: &str, what: String| Err(ArmoError::Value(format!("camera {:?}: {field} {what}", self.name)));
         for (field, value) in [("fx", self.fx), ("fy", self.fy)] {
             if !(value.is_finite() && value > 0.0) {
-                return bad(
-                    field,
-                    format!("must be finite and positive (pixels), got {value}"),
-                );
+                return bad(field, format!("must be finite and positive (pixels), got {value}"));
             }
         }
         for (field, value) in [("cx", self.cx), ("cy", self.cy), ("skew", self.skew)] {
@@ -189,26 +163,14 @@ impl Camera {
             }
         }
         if self.image_size_px.contains(&0) {
-            return bad(
-                "image_size_px",
-                format!(
-                    "must be positive (width, height), got {:?}",
-                    self.image_size_px
-                ),
-            );
+            return bad("image_size_px", format!("must be positive (width, height), got {:?}", self.image_size_px));
         }
         if self.distortion.iter().any(|v| !v.is_finite()) {
-            return bad(
-                "distortion",
-                format!("must be finite, got {:?}", self.distortion),
-            );
+            return bad("distortion", format!("must be finite, got {:?}", self.distortion));
         }
         let r = &self.rotation_camera_from_world;
         if r.iter().any(|v| !v.is_finite()) {
-            return bad(
-                "rotation_camera_from_world",
-                format!("must be finite, got {:?}", r.transpose().as_slice()),
-            );
+            return bad("rotation_camera_from_world", format!("must be finite, got {:?}", r.transpose().as_slice()));
         }
         let orthonormality_error = (r.transpose() * r - Matrix3::identity()).amax();
         if orthonormality_error > 1e-6 || r.determinant() <= 0.0 {
@@ -223,19 +185,14 @@ impl Camera {
         }
         let t = &self.translation_camera_from_world_m;
         if t.iter().any(|v| !v.is_finite()) {
-            return bad(
-                "translation_camera_from_world_m",
-                format!("must be finite, got {:?}", t.as_slice()),
-            );
+            return bad("translation_camera_from_world_m", format!("must be finite, got {:?}", t.as_slice()));
         }
         Ok(())
     }
 
     /// The intrinsic matrix `[[fx, s, cx], [0, fy, cy], [0, 0, 1]]`.
     pub fn matrix(&self) -> Matrix3<f64> {
-        Matrix3::new(
-            self.fx, self.skew, self.cx, 0.0, self.fy, self.cy, 0.0, 0.0, 1.0,
-        )
+        Matrix3::new(self.fx, self.skew, self.cx, 0.0, self.fy, self.cy, 0.0, 0.0, 1.0)
     }
 
     /// The camera centre in the world frame, `−Rᵀ t`, metres.
@@ -264,10 +221,7 @@ impl Camera {
     }
 
     /// `(x'', y'')` and `D = ∂(x'', y'')/∂(x, y)` (module docs).
-    pub fn distort_normalized_with_jacobian(
-        &self,
-        normalized: &Vector2<f64>,
-    ) -> (Vector2<f64>, Matrix2<f64>) {
+    pub fn distort_normalized_with_jacobian(&self, normalized: &Vector2<f64>) -> (Vector2<f64>, Matrix2<f64>) {
         let [_, _, p1, p2, ..] = self.distortion;
         let (x, y) = (normalized.x, normalized.y);
         let r2 = x * x + y * y;
@@ -288,10 +242,7 @@ impl Camera {
 
     /// Pixel coordinates of distorted normalized coordinates (the intrinsic matrix).
     fn to_pixel(&self, distorted: &Vector2<f64>) -> Vector2<f64> {
-        Vector2::new(
-            self.fx * distorted.x + self.skew * distorted.y + self.cx,
-            self.fy * distorted.y + self.cy,
-        )
+        Vector2::new(self.fx * distorted.x + self.skew * distorted.y + self.cx, self.fy * distorted.y + self.cy)
     }
 
     /// The pixel `(u, v)` of a world point (metres), or `None` if the point is behind the camera
@@ -307,10 +258,7 @@ impl Camera {
 
     /// The pixel of a world point and `∂(u, v)/∂p_world` (2×3, pixels per metre; module docs),
     /// or `None` where [`Camera::project`] gives none.
-    pub fn project_with_jacobian(
-        &self,
-        p_world: &Vector3<f64>,
-    ) -> Option<(Vector2<f64>, Matrix2x3<f64>)> {
+    pub fn project_with_jacobian(&self, p_world: &Vector3<f64>) -> Option<(Vector2<f64>, Matrix2x3<f64>)> {
         let p = self.to_camera_frame(p_world);
         if p.z.is_nan() || p.z <= MIN_DEPTH_M {
             return None;
@@ -320,14 +268,7 @@ impl Camera {
         let (distorted, d) = self.distort_normalized_with_jacobian(&normalized);
         let pixel = self.to_pixel(&distorted);
         let a = Matrix2::new(self.fx, self.skew, 0.0, self.fy);
-        let n = Matrix2x3::new(
-            inv_z,
-            0.0,
-            -normalized.x * inv_z,
-            0.0,
-            inv_z,
-            -normalized.y * inv_z,
-        );
+        let n = Matrix2x3::new(inv_z, 0.0, -normalized.x * inv_z, 0.0, inv_z, -normalized.y * inv_z);
         let jacobian = a * d * n * self.rotation_camera_from_world;
         (pixel.iter().chain(jacobian.iter()).all(|v| v.is_finite())).then_some((pixel, jacobian))
     }
@@ -386,21 +327,9 @@ pub(crate) mod tests {
     use rand_chacha::ChaCha8Rng;
 
     /// A random camera looking at the origin from about 0.5 m, with strong distortion.
-    pub(crate) fn random_camera(
-        rng: &mut ChaCha8Rng,
-        index: usize,
-        distortion_scale: f64,
-    ) -> Camera {
-        let rotvec = Vector3::new(
-            rng.random_range(-0.6..0.6),
-            rng.random_range(-0.6..0.6),
-            rng.random_range(-3.0..3.0),
-        );
-        let translation = Vector3::new(
-            rng.random_range(-0.05..0.05),
-            rng.random_range(-0.05..0.05),
-            rng.random_range(0.4..0.7),
-        );
+    pub(crate) fn random_camera(rng: &mut ChaCha8Rng, index: usize, distortion_scale: f64) -> Camera {
+        let rotvec = Vector3::new(rng.random_range(-0.6..0.6), rng.random_range(-0.6..0.6), rng.random_range(-3.0..3.0));
+        let translation = Vector3::new(rng.random_range(-0.05..0.05), rng.random_range(-0.05..0.05), rng.random_range(0.4..0.7));
         let f = rng.random_range(500.0..1200.0);
         let matrix = Matrix3::new(
             f,
@@ -424,23 +353,12 @@ pub(crate) mod tests {
             s * rng.random_range(-0.05..0.05),
             s * rng.random_range(-0.02..0.02),
         ];
-        Camera::from_rotvec(
-            format!("cam{index}"),
-            [640, 480],
-            &matrix,
-            distortion,
-            &rotvec,
-            &translation,
-        )
-        .expect("valid random camera")
+        Camera::from_rotvec(format!("cam{index}"), [640, 480], &matrix, distortion, &rotvec, &translation)
+            .expect("valid random camera")
     }
 
     fn random_point(rng: &mut ChaCha8Rng) -> Vector3<f64> {
-        Vector3::new(
-            rng.random_range(-0.08..0.08),
-            rng.random_range(-0.08..0.08),
-            rng.random_range(-0.08..0.08),
-        )
+        Vector3::new(rng.random_range(-0.08..0.08), rng.random_range(-0.08..0.08), rng.random_range(-0.08..0.08))
     }
 
     #[test]
@@ -452,9 +370,7 @@ pub(crate) mod tests {
             let camera = random_camera(&mut rng, c, 1.0);
             for _ in 0..20 {
                 let p = random_point(&mut rng);
-                let Some((pixel, jacobian)) = camera.project_with_jacobian(&p) else {
-                    continue;
-                };
+                let Some((pixel, jacobian)) = camera.project_with_jacobian(&p) else { continue };
                 assert_eq!(Some(pixel), camera.project(&p));
                 let mut fd = Matrix2x3::zeros();
                 for m in 0..3 {
@@ -462,67 +378,40 @@ pub(crate) mod tests {
                     plus[m] += h;
                     let mut minus = p;
                     minus[m] -= h;
-                    let (Some(a), Some(b)) = (camera.project(&plus), camera.project(&minus)) else {
-                        panic!("near p")
-                    };
+                    let (Some(a), Some(b)) = (camera.project(&plus), camera.project(&minus)) else { panic!("near p") };
                     fd.set_column(m, &((a - b) / (2.0 * h)));
                 }
                 let error = (fd - jacobian).norm() / jacobian.norm();
-                assert!(
-                    error < 1e-7,
-                    "camera {c} p {p:?}: relative error {error:e}\nfd {fd}\nanalytic {jacobian}"
-                );
+                assert!(error < 1e-7, "camera {c} p {p:?}: relative error {error:e}\nfd {fd}\nanalytic {jacobian}");
                 checked += 1;
             }
         }
-        assert!(
-            checked > 300,
-            "only {checked} points in front of the cameras"
-        );
+        assert!(checked > 300, "only {checked} points in front of the cameras");
     }
 
     #[test]
     fn project_matches_the_formula_at_a_hand_computed_point() {
         let matrix = Matrix3::new(800.0, 1.5, 320.0, 0.0, 810.0, 240.0, 0.0, 0.0, 1.0);
         let distortion = [0.1, -0.05, 0.001, -0.002, 0.01, 0.02, -0.01, 0.005];
-        let camera = Camera::new(
-            "c",
-            [640, 480],
-            &matrix,
-            distortion,
-            &Matrix3::identity(),
-            &Vector3::new(0.0, 0.0, 1.0),
-        )
-        .expect("valid");
+        let camera = Camera::new("c", [640, 480], &matrix, distortion, &Matrix3::identity(), &Vector3::new(0.0, 0.0, 1.0))
+            .expect("valid");
         let (x, y) = (0.1f64, -0.05f64); // p = (0.1, -0.05, 0) → camera (0.1, -0.05, 1)
         let r2 = x * x + y * y;
-        let q = (1.0 + 0.1 * r2 - 0.05 * r2 * r2 + 0.01 * r2 * r2 * r2)
-            / (1.0 + 0.02 * r2 - 0.01 * r2 * r2 + 0.005 * r2 * r2 * r2);
+        let q = (1.0 + 0.1 * r2 - 0.05 * r2 * r2 + 0.01 * r2 * r2 * r2) / (1.0 + 0.02 * r2 - 0.01 * r2 * r2 + 0.005 * r2 * r2 * r2);
         let xd = x * q + 2.0 * 0.001 * x * y - 0.002 * (r2 + 2.0 * x * x);
         let yd = y * q + 0.001 * (r2 + 2.0 * y * y) + 2.0 * -0.002 * x * y;
-        let pixel = camera
-            .project(&Vector3::new(0.1, -0.05, 0.0))
-            .expect("in front");
+        let pixel = camera.project(&Vector3::new(0.1, -0.05, 0.0)).expect("in front");
         assert!((pixel.x - (800.0 * xd + 1.5 * yd + 320.0)).abs() < 1e-12);
         assert!((pixel.y - (810.0 * yd + 240.0)).abs() < 1e-12);
     }
 
     #[test]
     fn points_behind_or_on_the_camera_plane_have_no_projection() {
-        let camera = Camera::new(
-            "c",
-            [640, 480],
-            &Matrix3::new(800.0, 0.0, 320.0, 0.0, 800.0, 240.0, 0.0, 0.0, 1.0),
-            [0.0; 8],
-            &Matrix3::identity(),
-            &Vector3::zeros(),
-        )
-        .expect("valid");
+        let camera = Camera::new("c", [640, 480], &Matrix3::new(800.0, 0.0, 320.0, 0.0, 800.0, 240.0, 0.0, 0.0, 1.0), [0.0; 8], &Matrix3::identity(), &Vector3::zeros())
+            .expect("valid");
         assert!(camera.project(&Vector3::new(0.0, 0.0, -1.0)).is_none());
         assert!(camera.project(&Vector3::new(0.1, 0.0, 0.0)).is_none());
-        assert!(camera
-            .project_with_jacobian(&Vector3::new(0.0, 0.0, -1.0))
-            .is_none());
+        assert!(camera.project_with_jacobian(&Vector3::new(0.0, 0.0, -1.0)).is_none());
         assert!(camera.project(&Vector3::new(0.0, 0.0, 1e-3)).is_some());
     }
 
@@ -534,16 +423,9 @@ pub(crate) mod tests {
             for _ in 0..50 {
                 let p = random_point(&mut rng);
                 let pc = camera.to_camera_frame(&p);
-                let Some(pixel) = camera.project(&p) else {
-                    continue;
-                };
-                let n = camera
-                    .undistort_normalized(&pixel)
-                    .expect("invertible near the centre");
-                assert!(
-                    (n - Vector2::new(pc.x / pc.z, pc.y / pc.z)).amax() < 1e-12,
-                    "camera {c}: {n:?}"
-                );
+                let Some(pixel) = camera.project(&p) else { continue };
+                let n = camera.undistort_normalized(&pixel).expect("invertible near the centre");
+                assert!((n - Vector2::new(pc.x / pc.z, pc.y / pc.z)).amax() < 1e-12, "camera {c}: {n:?}");
             }
         }
     }
@@ -553,93 +435,20 @@ pub(crate) mod tests {
         let k = Matrix3::new(800.0, 0.0, 320.0, 0.0, 800.0, 240.0, 0.0, 0.0, 1.0);
         let check = |result: Result<Camera>, field: &str| {
             let message = result.expect_err("must fail").to_string();
-            assert!(
-                message.contains("\"left\"") && message.contains(field),
-                "{message}"
-            );
+            assert!(message.contains("\"left\"") && message.contains(field), "{message}");
         };
         let mut nan_k = k;
         nan_k[(0, 2)] = f64::NAN;
-        check(
-            Camera::new(
-                "left",
-                [640, 480],
-                &nan_k,
-                [0.0; 8],
-                &Matrix3::identity(),
-                &Vector3::zeros(),
-            ),
-            "matrix",
-        );
+        check(Camera::new("left", [640, 480], &nan_k, [0.0; 8], &Matrix3::identity(), &Vector3::zeros()), "matrix");
         let mut neg = k;
         neg[(1, 1)] = -5.0;
-        check(
-            Camera::new(
-                "left",
-                [640, 480],
-                &neg,
-                [0.0; 8],
-                &Matrix3::identity(),
-                &Vector3::zeros(),
-            ),
-            "fy",
-        );
+        check(Camera::new("left", [640, 480], &neg, [0.0; 8], &Matrix3::identity(), &Vector3::zeros()), "fy");
         let mut dist = [0.0; 8];
         dist[5] = f64::INFINITY;
-        check(
-            Camera::new(
-                "left",
-                [640, 480],
-                &k,
-                dist,
-                &Matrix3::identity(),
-                &Vector3::zeros(),
-            ),
-            "distortion",
-        );
-        check(
-            Camera::new(
-                "left",
-                [640, 480],
-                &k,
-                [0.0; 8],
-                &(Matrix3::identity() * 2.0),
-                &Vector3::zeros(),
-            ),
-            "rotation_camera_from_world",
-        );
-        check(
-            Camera::new(
-                "left",
-                [640, 480],
-                &k,
-                [0.0; 8],
-                &Matrix3::identity(),
-                &Vector3::new(0.0, f64::NAN, 0.0),
-            ),
-            "translation_camera_from_world_m",
-        );
-        check(
-            Camera::from_rotvec(
-                "left",
-                [640, 480],
-                &k,
-                [0.0; 8],
-                &Vector3::new(f64::NAN, 0.0, 0.0),
-                &Vector3::zeros(),
-            ),
-            "rotvec_camera_from_world",
-        );
-        check(
-            Camera::new(
-                "left",
-                [0, 480],
-                &k,
-                [0.0; 8],
-                &Matrix3::identity(),
-                &Vector3::zeros(),
-            ),
-            "image_size_px",
-        );
+        check(Camera::new("left", [640, 480], &k, dist, &Matrix3::identity(), &Vector3::zeros()), "distortion");
+        check(Camera::new("left", [640, 480], &k, [0.0; 8], &(Matrix3::identity() * 2.0), &Vector3::zeros()), "rotation_camera_from_world");
+        check(Camera::new("left", [640, 480], &k, [0.0; 8], &Matrix3::identity(), &Vector3::new(0.0, f64::NAN, 0.0)), "translation_camera_from_world_m");
+        check(Camera::from_rotvec("left", [640, 480], &k, [0.0; 8], &Vector3::new(f64::NAN, 0.0, 0.0), &Vector3::zeros()), "rotvec_camera_from_world");
+        check(Camera::new("left", [0, 480], &k, [0.0; 8], &Matrix3::identity(), &Vector3::zeros()), "image_size_px");
     }
 }

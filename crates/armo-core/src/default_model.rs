@@ -42,10 +42,7 @@ mod tests {
         assert!(model.n_vertices() > 1000 && model.n_faces() > 2000);
         let names: Vec<&str> = model.keypoints().iter().map(|k| k.name.as_str()).collect();
         for expected in ["nose", "left_eye", "right_hindpaw", "tail_base", "tail_tip"] {
-            assert!(
-                names.contains(&expected),
-                "missing keypoint {expected}: {names:?}"
-            );
+            assert!(names.contains(&expected), "missing keypoint {expected}: {names:?}");
         }
     }
 }

@@ -88,11 +88,7 @@ pub fn effective_bone_scale(model: &BodyModel, joint: usize, bone_scales: &[f64]
 /// # Shapes
 /// - `bone_scales`: `(J,)` α
 /// - `rotvecs`: `(J,)` θ, radians, parent frame
-pub fn forward_kinematics(
-    model: &BodyModel,
-    bone_scales: &[f64],
-    rotvecs: &[Vector3<f64>],
-) -> JointTransforms {
+pub fn forward_kinematics(model: &BodyModel, bone_scales: &[f64], rotvecs: &[Vector3<f64>]) -> JointTransforms {
     let n = model.n_joints();
     debug_assert_eq!(rotvecs.len(), n);
     let mut out = JointTransforms {

@@ -89,18 +89,10 @@ impl Params {
                 )));
             }
         }
-        if let Some(t) = self
-            .translations
-            .iter()
-            .position(|g| !g.iter().all(|x| x.is_finite()))
-        {
+        if let Some(t) = self.translations.iter().position(|g| !g.iter().all(|x| x.is_finite())) {
             return Err(ArmoError::Value(format!("translations[{t}] is not finite")));
         }
-        if let Some(t) = self
-            .translations
-            .iter()
-            .position(|g| g.amax() > MAX_TRANSLATION_M)
-        {
+        if let Some(t) = self.translations.iter().position(|g| g.amax() > MAX_TRANSLATION_M) {
             return Err(ArmoError::Value(format!(
                 "translations[{t}] is {:?} m; a rig's translations stay within {MAX_TRANSLATION_M:e} m (is it in another unit?)",
                 [self.translations[t].x, self.translations[t].y, self.translations[t].z]

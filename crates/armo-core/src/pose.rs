@@ -33,17 +33,9 @@ pub struct PoseRequest {
 
 impl PoseRequest {
     /// Everything.
-    pub const ALL: Self = Self {
-        vertices: true,
-        joints: true,
-        keypoints: true,
-    };
+    pub const ALL: Self = Self { vertices: true, joints: true, keypoints: true };
     /// Keypoints only (the cheap path).
-    pub const KEYPOINTS: Self = Self {
-        vertices: false,
-        joints: false,
-        keypoints: true,
-    };
+    pub const KEYPOINTS: Self = Self { vertices: false, joints: false, keypoints: true };
 }
 
 /// Outputs of [`pose`], flat row-major; an output not requested is empty.
@@ -95,9 +87,7 @@ pub fn validate_params(model: &BodyModel, params: &Params) -> Result<()> {
             }
         }
     }
-    if let Some(j) =
-        (0..model.n_joints()).find(|&j| groups[j].is_some() && params.bone_scales[j] <= 0.0)
-    {
+    if let Some(j) = (0..model.n_joints()).find(|&j| groups[j].is_some() && params.bone_scales[j] <= 0.0) {
         return Err(ArmoError::Value(format!(
             "bone_scales[{j}] ({}) is {}; bone scales must be positive",
             model.joint_names()[j],
@@ -105,21 +95,12 @@ pub fn validate_params(model: &BodyModel, params: &Params) -> Result<()> {
         )));
     }
     if params.scale <= 0.0 {
-        return Err(ArmoError::Value(format!(
-            "scale must be positive, got {}",
-            params.scale
-        )));
+        return Err(ArmoError::Value(format!("scale must be positive, got {}", params.scale)));
     }
     Ok(())
 }
 
-fn check_cotangent(
-    what: &str,
-    values: &[f64],
-    frames: usize,
-    per_frame: usize,
-    letter: &str,
-) -> Result<()> {
+fn check_cotangent(what: &str, values: &[f64], frames: usize, per_frame: usize, letter: &str) -> Result<()> {
     let got = values.len();
     if got != frames * per_frame * 3 {
         return Err(ArmoError::Shape(format!(
@@ -129,12 +110,7 @@ fn check_cotangent(
     }
     if let Some(i) = values.iter().position(|v| !v.is_finite()) {
         let (t, rest) = (i / (per_frame * 3), i % (per_frame * 3));
-        return Err(ArmoError::Value(format!(
-            "{what}[{t}, {}, {}] is {}",
-            rest / 3,
-            rest % 3,
-            values[i]
-        )));
+        return Err(ArmoError::Value(format!("{what}[{t}, {}, {}] is {}", rest / 3, rest % 3, values[i])));
     }
     Ok(())
 }
@@ -210,10 +186,8 @@ pub fn pose_frame_vjp(
     if let Some(d) = d_keypoints {
         sums.add_keypoints(model, d, &params.keypoint_offsets);
     }
-    let (cot, d_scale, d_translation) =
-        sums.into_joint_cotangents(&transforms, params.scale, d_joints);
-    let (d_rotvecs, d_bone_scales) =
-        forward_kinematics_vjp(model, &params.rotvecs[t], &transforms, cot);
+    let (cot, d_scale, d_translation) = sums.into_joint_cotangents(&transforms, params.scale, d_joints);
+    let (d_rotvecs, d_bone_scales) = forward_kinematics_vjp(model, &params.rotvecs[t], &transforms, cot);
     (d_rotvecs, d_bone_scales, d_translation, d_scale)
 }
 
@@ -226,19 +200,12 @@ pub fn reduce_bone_scale_gradient(model: &BodyModel, per_joint: &[f64]) -> Vec<f
             per_group[*g] += per_joint[j];
         }
     }
-    groups
-        .iter()
-        .map(|g| g.map_or(0.0, |g| per_group[g]))
-        .collect()
+    groups.iter().map(|g| g.map_or(0.0, |g| per_group[g])).collect()
 }
 
 /// Reverse-mode gradient of a loss of the posed model: given `∂L/∂(vertices, joints, keypoints)`
 /// returns `∂L/∂params`, shaped like `params` (see the module docs for bone scales).
-pub fn pose_vjp(
-    model: &BodyModel,
-    params: &Params,
-    cotangents: PoseCotangents<'_>,
-) -> Result<Params> {
+pub fn pose_vjp(model: &BodyModel, params: &Params, cotangents: PoseCotangents<'_>) -> Result<Params> {
     validate_params(model, params)?;
     let t_frames = params.n_frames();
     let (n, j, k) = (model.n_vertices(), model.n_joints(), model.n_keypoints());

@@ -85,10 +85,7 @@ impl RasterCamera {
             )));
         }
         if !(self.cx.is_finite() && self.cy.is_finite()) {
-            return Err(ArmoError::Value(format!(
-                "principal point must be finite, got ({}, {})",
-                self.cx, self.cy
-            )));
+            return Err(ArmoError::Value(format!("principal point must be finite, got ({}, {})", self.cx, self.cy)));
         }
         for (name, side) in [("width", self.width), ("height", self.height)] {
             if side == 0 || side > MAX_IMAGE_SIDE_PX {
@@ -113,10 +110,7 @@ pub struct RasterOptions {
 impl Default for RasterOptions {
     /// `near_m = 1 mm`, no culling.
     fn default() -> Self {
-        Self {
-            near_m: 1e-3,
-            cull_back_faces: false,
-        }
+        Self { near_m: 1e-3, cull_back_faces: false }
     }
 }
 
@@ -145,11 +139,7 @@ impl DepthRender {
         for (i, &z) in self.depth.iter().enumerate() {
             if z.is_finite() {
                 let (row, col) = (i / self.width, i % self.width);
-                points.extend([
-                    (col as f64 - camera.cx) / camera.fx * z,
-                    (row as f64 - camera.cy) / camera.fy * z,
-                    z,
-                ]);
+                points.extend([(col as f64 - camera.cx) / camera.fx * z, (row as f64 - camera.cy) / camera.fy * z, z]);
             }
         }
         points
@@ -186,22 +176,8 @@ pub fn rasterize(
     camera: &RasterCamera,
     options: &RasterOptions,
 ) -> Result<DepthRender> {
-    let mut out = DepthRender {
-        width: 0,
-        height: 0,
-        depth: Vec::new(),
-        triangle: Vec::new(),
-        object: Vec::new(),
-        mask: Vec::new(),
-    };
-    rasterize_into(
-        vertices_in_camera,
-        faces,
-        face_objects,
-        camera,
-        options,
-        &mut out,
-    )?;
+    let mut out = DepthRender { width: 0, height: 0, depth: Vec::new(), triangle: Vec::new(), object: Vec::new(), mask: Vec::new() };
+    rasterize_into(vertices_in_camera, faces, face_objects, camera, options, &mut out)?;
     Ok(out)
 }
 
@@ -221,18 +197,11 @@ pub fn rasterize_into(
 ) -> Result<()> {
     camera.validate()?;
     if !(options.near_m.is_finite() && options.near_m > 0.0) {
-        return Err(ArmoError::Value(format!(
-            "near_m must be finite and positive, got {}",
-            options.near_m
-        )));
+        return Err(ArmoError::Value(format!("near_m must be finite and positive, got {}", options.near_m)));
     }
     let vertices = check_vertices(vertices_in_camera, faces)?;
     if faces.len() > i32::MAX as usize {
-        return Err(ArmoError::Value(format!(
-            "{} faces; at most {} can be rendered",
-            faces.len(),
-            i32::MAX
-        )));
+        return Err(ArmoError::Value(format!("{} faces; at most {} can be rendered", faces.len(), i32::MAX)));
     }
     if let Some(objects) = face_objects {
         if objects.len() != faces.len() {
@@ -242,15 +211,8 @@ pub fn rasterize_into(
                 faces.len()
             )));
         }
-        if let Some((f, id)) = objects
-            .iter()
-            .enumerate()
-            .find(|(_, &id)| id > i32::MAX as u32)
-        {
-            return Err(ArmoError::Value(format!(
-                "object id {id} of face {f} is above {}",
-                i32::MAX
-            )));
+        if let Some((f, id)) = objects.iter().enumerate().find(|(_, &id)| id > i32::MAX as u32) {
+            return Err(ArmoError::Value(format!("object id {id} of face {f} is above {}", i32::MAX)));
         }
     }
 
@@ -343,10 +305,7 @@ impl TriangleSetup {
         camera: &RasterCamera,
         options: &RasterOptions,
     ) -> Option<Self> {
-        let corners = face.map(|i| ClipVertex {
-            position: vertices[i as usize],
-            index: i,
-        });
+        let corners = face.map(|i| ClipVertex { position: vertices[i as usize], index: i });
         let [v0, v1, v2] = corners.map(|c| c.position);
         let n = (v1 - v0).cross(&(v2 - v0));
         let k = n.dot(&v0);
@@ -356,44 +315,24 @@ impl TriangleSetup {
         let clipped = clip_near(&corners, options.near_m)?;
         let mut polygon = [[0.0; 2]; 4];
         for (screen, p) in polygon.iter_mut().zip(&clipped.vertices[..clipped.len]) {
-            *screen = [
-                camera.fx * p.x / p.z + camera.cx,
-                camera.fy * p.y / p.z + camera.cy,
-            ];
+            *screen = [camera.fx * p.x / p.z + camera.cx, camera.fy * p.y / p.z + camera.cy];
         }
         let polygon_points = &polygon[..clipped.len];
-        let (mut u_min, mut u_max, mut v_min, mut v_max) = (
-            f64::INFINITY,
-            f64::NEG_INFINITY,
-            f64::INFINITY,
-            f64::NEG_INFINITY,
-        );
+        let (mut u_min, mut u_max, mut v_min, mut v_max) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
         for [u, v] in polygon_points {
-            (u_min, u_max, v_min, v_max) =
-                (u_min.min(*u), u_max.max(*u), v_min.min(*v), v_max.max(*v));
+            (u_min, u_max, v_min, v_max) = (u_min.min(*u), u_max.max(*u), v_min.min(*v), v_max.max(*v));
         }
         let cols = pixel_range(u_min, u_max, camera.width)?;
         let rows = pixel_range(v_min, v_max, camera.height)?;
         let plane = [n.x / camera.fx, n.y / camera.fy, n.z, k];
         let triangles = [
             ScreenTriangle::new(polygon[0], polygon[1], polygon[2]),
-            if clipped.len == 4 {
-                ScreenTriangle::new(polygon[0], polygon[2], polygon[3])
-            } else {
-                None
-            },
+            if clipped.len == 4 { ScreenTriangle::new(polygon[0], polygon[2], polygon[3]) } else { None },
         ];
         if triangles.iter().all(Option::is_none) {
             return None;
         }
-        Some(Self {
-            face: face_index,
-            object,
-            triangles,
-            plane,
-            rows,
-            cols,
-        })
+        Some(Self { face: face_index, object, triangles, plane, rows, cols })
     }
 
     /// Depth at pixel centre `(u, v)`: the ray–plane intersection (module docs).
@@ -404,23 +343,14 @@ impl TriangleSetup {
 
     /// Calls `visit(row, col, depth)` for each pixel centre in `rows` (inclusive) the clipped
     /// polygon covers under the fill rule, triangle by triangle of its fan.
-    fn for_each_covered(
-        &self,
-        rows: (usize, usize),
-        camera: &RasterCamera,
-        mut visit: impl FnMut(usize, usize, f64),
-    ) {
+    fn for_each_covered(&self, rows: (usize, usize), camera: &RasterCamera, mut visit: impl FnMut(usize, usize, f64)) {
         for triangle in self.triangles.iter().flatten() {
             let (cols, tri_rows) = (triangle.pixel_box(camera), triangle.pixel_rows(camera));
-            let (Some(cols), Some(tri_rows)) = (cols, tri_rows) else {
-                continue;
-            };
+            let (Some(cols), Some(tri_rows)) = (cols, tri_rows) else { continue };
             let cols = (cols.0.max(self.cols.0), cols.1.min(self.cols.1));
             for row in rows.0.max(tri_rows.0)..=rows.1.min(tri_rows.1) {
                 let v = row as f64;
-                let Some((first, last)) = triangle.row_span(v, cols) else {
-                    continue;
-                };
+                let Some((first, last)) = triangle.row_span(v, cols) else { continue };
                 for col in first..=last {
                     let u = col as f64;
                     if triangle.covers([u, v]) {
@@ -490,20 +420,12 @@ impl ScreenTriangle {
 
     fn pixel_box(&self, camera: &RasterCamera) -> Option<(usize, usize)> {
         let us = self.corners.map(|c| c[0]);
-        pixel_range(
-            us[0].min(us[1]).min(us[2]),
-            us[0].max(us[1]).max(us[2]),
-            camera.width,
-        )
+        pixel_range(us[0].min(us[1]).min(us[2]), us[0].max(us[1]).max(us[2]), camera.width)
     }
 
     fn pixel_rows(&self, camera: &RasterCamera) -> Option<(usize, usize)> {
         let vs = self.corners.map(|c| c[1]);
-        pixel_range(
-            vs[0].min(vs[1]).min(vs[2]),
-            vs[0].max(vs[1]).max(vs[2]),
-            camera.height,
-        )
+        pixel_range(vs[0].min(vs[1]).min(vs[2]), vs[0].max(vs[1]).max(vs[2]), camera.height)
     }
 }
 
@@ -543,10 +465,7 @@ fn clip_near(corners: &[ClipVertex; 3], near: f64) -> Option<Clipped> {
     let inside = corners.map(|c| c.position.z >= near);
     if inside.iter().all(|&i| i) {
         let [a, b, c] = corners.map(|c| c.position);
-        return Some(Clipped {
-            vertices: [a, b, c, c],
-            len: 3,
-        });
+        return Some(Clipped { vertices: [a, b, c, c], len: 3 });
     }
     if !inside.iter().any(|&i| i) {
         return None;
@@ -570,11 +489,7 @@ fn clip_near(corners: &[ClipVertex; 3], near: f64) -> Option<Clipped> {
 /// Where edge `ab` crosses `z = near`, computed from the endpoint with the lower index so that
 /// both faces of the edge get the same point.
 fn near_crossing(a: ClipVertex, b: ClipVertex, near: f64) -> Vector3<f64> {
-    let (a, b) = if (a.index, a.position.z) <= (b.index, b.position.z) {
-        (a, b)
-    } else {
-        (b, a)
-    };
+    let (a, b) = if (a.index, a.position.z) <= (b.index, b.position.z) { (a, b) } else { (b, a) };
     let t = (near - a.position.z) / (b.position.z - a.position.z);
     let mut p = a.position + (b.position - a.position) * t;
     p.z = near;
@@ -590,27 +505,17 @@ fn check_vertices(vertices: &[f64], faces: &[[u32; 3]]) -> Result<Vec<Vector3<f6
         )));
     }
     if let Some(i) = vertices.iter().position(|v| !v.is_finite()) {
-        return Err(ArmoError::Value(format!(
-            "vertex {} has a non-finite coordinate ({})",
-            i / 3,
-            vertices[i]
-        )));
+        return Err(ArmoError::Value(format!("vertex {} has a non-finite coordinate ({})", i / 3, vertices[i])));
     }
     let n = vertices.len() / 3;
-    if let Some((f, face)) = faces
-        .iter()
-        .enumerate()
-        .find(|(_, face)| face.iter().any(|&i| i as usize >= n))
-    {
+    if let Some((f, face)) = faces.iter().enumerate().find(|(_, face)| face.iter().any(|&i| i as usize >= n)) {
         return Err(ArmoError::Shape(format!(
             "face {f} is {face:?}, but there are only {n} vertices (indices must be below {n})"
         )));
     }
-    Ok(vertices
-        .chunks_exact(3)
-        .map(|p| Vector3::new(p[0], p[1], p[2]))
-        .collect())
+    Ok(vertices.chunks_exact(3).map(|p| Vector3::new(p[0], p[1], p[2])).collect())
 }
+
 
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
@@ -619,76 +524,37 @@ mod tests {
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
-    const VGA: RasterCamera = RasterCamera {
-        fx: 600.0,
-        fy: 600.0,
-        cx: 319.5,
-        cy: 239.5,
-        width: 640,
-        height: 480,
-    };
+    const VGA: RasterCamera = RasterCamera { fx: 600.0, fy: 600.0, cx: 319.5, cy: 239.5, width: 640, height: 480 };
 
     fn flat(points: &[Vector3<f64>]) -> Vec<f64> {
         points.iter().flat_map(|p| [p.x, p.y, p.z]).collect()
     }
 
     fn ray(camera: &RasterCamera, row: usize, col: usize) -> Vector3<f64> {
-        Vector3::new(
-            (col as f64 - camera.cx) / camera.fx,
-            (row as f64 - camera.cy) / camera.fy,
-            1.0,
-        )
+        Vector3::new((col as f64 - camera.cx) / camera.fx, (row as f64 - camera.cy) / camera.fy, 1.0)
     }
 
     /// Independent ray–plane intersection (z of the hit) for face `f`.
     fn ray_plane_depth(vertices: &[f64], face: &[u32; 3], d: &Vector3<f64>) -> f64 {
-        let p = face.map(|i| {
-            Vector3::new(
-                vertices[3 * i as usize],
-                vertices[3 * i as usize + 1],
-                vertices[3 * i as usize + 2],
-            )
-        });
+        let p = face.map(|i| Vector3::new(vertices[3 * i as usize], vertices[3 * i as usize + 1], vertices[3 * i as usize + 2]));
         let n = (p[1] - p[0]).cross(&(p[2] - p[0])).normalize();
         let t = n.dot(&p[0]) / n.dot(d);
         (d * t).z
     }
 
+
     /// Unit cube `[−s, s]³ + centre`, outward counter-clockwise faces.
     fn cube(s: f64, centre: Vector3<f64>) -> (Vec<f64>, Vec<[u32; 3]>) {
         let points: Vec<Vector3<f64>> = (0..8)
-            .map(|i| {
-                centre
-                    + Vector3::new(
-                        if i & 1 == 0 { -s } else { s },
-                        if i & 2 == 0 { -s } else { s },
-                        if i & 4 == 0 { -s } else { s },
-                    )
-            })
+            .map(|i| centre + Vector3::new(if i & 1 == 0 { -s } else { s }, if i & 2 == 0 { -s } else { s }, if i & 4 == 0 { -s } else { s }))
             .collect();
-        let quads = [
-            [0, 2, 3, 1],
-            [4, 5, 7, 6],
-            [0, 1, 5, 4],
-            [2, 6, 7, 3],
-            [0, 4, 6, 2],
-            [1, 3, 7, 5],
-        ];
-        let faces = quads
-            .iter()
-            .flat_map(|q| [[q[0], q[1], q[2]], [q[0], q[2], q[3]]])
-            .collect();
+        let quads = [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]];
+        let faces = quads.iter().flat_map(|q| [[q[0], q[1], q[2]], [q[0], q[2], q[3]]]).collect();
         (flat(&points), faces)
     }
 
     /// A `n × n`-cell grid of triangles on the plane through `origin` spanned by `du`, `dv`.
-    fn grid(
-        n: usize,
-        origin: Vector3<f64>,
-        du: Vector3<f64>,
-        dv: Vector3<f64>,
-        jitter: &mut dyn FnMut() -> Vector3<f64>,
-    ) -> (Vec<f64>, Vec<[u32; 3]>) {
+    fn grid(n: usize, origin: Vector3<f64>, du: Vector3<f64>, dv: Vector3<f64>, jitter: &mut dyn FnMut() -> Vector3<f64>) -> (Vec<f64>, Vec<[u32; 3]>) {
         let mut points = Vec::new();
         for i in 0..=n {
             for j in 0..=n {
@@ -714,31 +580,18 @@ mod tests {
     }
 
     /// How many faces cover each pixel (the fill rule, without the depth test).
-    fn coverage_counts(
-        vertices: &[f64],
-        faces: &[[u32; 3]],
-        camera: &RasterCamera,
-        options: &RasterOptions,
-    ) -> Vec<u32> {
+    fn coverage_counts(vertices: &[f64], faces: &[[u32; 3]], camera: &RasterCamera, options: &RasterOptions) -> Vec<u32> {
         let vs = check_vertices(vertices, faces).unwrap();
         let mut counts = vec![0u32; camera.width * camera.height];
         for (f, face) in faces.iter().enumerate() {
             if let Some(setup) = TriangleSetup::new(&vs, face, f as i32, 0, camera, options) {
-                setup.for_each_covered((0, camera.height - 1), camera, |row, col, _| {
-                    counts[row * camera.width + col] += 1
-                });
+                setup.for_each_covered((0, camera.height - 1), camera, |row, col, _| counts[row * camera.width + col] += 1);
             }
         }
         counts
     }
 
-    fn render(
-        vertices: &[f64],
-        faces: &[[u32; 3]],
-        objects: Option<&[u32]>,
-        camera: &RasterCamera,
-        options: &RasterOptions,
-    ) -> DepthRender {
+    fn render(vertices: &[f64], faces: &[[u32; 3]], objects: Option<&[u32]>, camera: &RasterCamera, options: &RasterOptions) -> DepthRender {
         rasterize(vertices, faces, objects, camera, options).unwrap()
     }
 
@@ -746,36 +599,14 @@ mod tests {
     fn single_triangle_depth_is_the_analytic_ray_plane_intersection() {
         // Plane z = 0.6 + 0.2 x − 0.1 y, a triangle on it.
         let on_plane = |x: f64, y: f64| Vector3::new(x, y, 0.6 + 0.2 * x - 0.1 * y);
-        let vertices = flat(&[
-            on_plane(-0.2, -0.15),
-            on_plane(0.25, -0.1),
-            on_plane(0.0, 0.2),
-        ]);
-        let out = render(
-            &vertices,
-            &[[0, 1, 2]],
-            Some(&[7]),
-            &VGA,
-            &RasterOptions::default(),
-        );
+        let vertices = flat(&[on_plane(-0.2, -0.15), on_plane(0.25, -0.1), on_plane(0.0, 0.2)]);
+        let out = render(&vertices, &[[0, 1, 2]], Some(&[7]), &VGA, &RasterOptions::default());
         let mut covered = 0;
-        let p: Vec<Vector3<f64>> = vertices
-            .chunks(3)
-            .map(|c| Vector3::new(c[0], c[1], c[2]))
-            .collect();
+        let p: Vec<Vector3<f64>> = vertices.chunks(3).map(|c| Vector3::new(c[0], c[1], c[2])).collect();
         let mut pixels = vec![(0, 0), (479, 639), (50, 600), (240, 320)];
-        for [b0, b1, b2] in [
-            [1.0 / 3.0; 3],
-            [0.6, 0.2, 0.2],
-            [0.1, 0.8, 0.1],
-            [0.2, 0.1, 0.7],
-            [0.45, 0.45, 0.1],
-        ] {
+        for [b0, b1, b2] in [[1.0 / 3.0; 3], [0.6, 0.2, 0.2], [0.1, 0.8, 0.1], [0.2, 0.1, 0.7], [0.45, 0.45, 0.1]] {
             let x = p[0] * b0 + p[1] * b1 + p[2] * b2;
-            pixels.push((
-                (600.0 * x.y / x.z + 239.5).round() as usize,
-                (600.0 * x.x / x.z + 319.5).round() as usize,
-            ));
+            pixels.push(((600.0 * x.y / x.z + 239.5).round() as usize, (600.0 * x.x / x.z + 319.5).round() as usize));
         }
         for (row, col) in pixels {
             let i = row * 640 + col;
@@ -786,23 +617,13 @@ mod tests {
             let hit = d * analytic;
             let (e0, e1, r) = (p[1] - p[0], p[2] - p[0], hit - p[0]);
             let n = e0.cross(&e1);
-            let (s, t) = (
-                r.cross(&e1).dot(&n) / n.norm_squared(),
-                e0.cross(&r).dot(&n) / n.norm_squared(),
-            );
+            let (s, t) = (r.cross(&e1).dot(&n) / n.norm_squared(), e0.cross(&r).dot(&n) / n.norm_squared());
             if s > 0.0 && t > 0.0 && s + t < 1.0 {
                 covered += 1;
-                assert!(
-                    (out.depth[i] - analytic).abs() < 1e-9,
-                    "pixel ({row}, {col}): {} vs {analytic}",
-                    out.depth[i]
-                );
+                assert!((out.depth[i] - analytic).abs() < 1e-9, "pixel ({row}, {col}): {} vs {analytic}", out.depth[i]);
                 assert_eq!((out.triangle[i], out.object[i], out.mask[i]), (0, 7, true));
             } else {
-                assert_eq!(
-                    (out.depth[i], out.triangle[i], out.object[i], out.mask[i]),
-                    (f64::INFINITY, -1, -1, false)
-                );
+                assert_eq!((out.depth[i], out.triangle[i], out.object[i], out.mask[i]), (f64::INFINITY, -1, -1, false));
             }
         }
         assert!(covered >= 5);
@@ -818,34 +639,11 @@ mod tests {
     fn shared_edges_and_vertices_on_pixel_centres_are_covered_exactly_once() {
         // fx = 128 and z = 1: grid vertices project exactly onto integer pixel centres, so many
         // centres lie exactly on edges and vertices.
-        let camera = RasterCamera {
-            fx: 128.0,
-            fy: 128.0,
-            cx: 40.0,
-            cy: 30.0,
-            width: 80,
-            height: 60,
-        };
+        let camera = RasterCamera { fx: 128.0, fy: 128.0, cx: 40.0, cy: 30.0, width: 80, height: 60 };
         let mut rng = ChaCha8Rng::seed_from_u64(11);
         for jittered in [false, true] {
-            let mut jitter = || {
-                if jittered {
-                    Vector3::new(
-                        rng.random_range(-1.0..1.0),
-                        rng.random_range(-1.0..1.0),
-                        0.0,
-                    ) / 128.0
-                } else {
-                    Vector3::zeros()
-                }
-            };
-            let (vertices, faces) = grid(
-                12,
-                Vector3::new(-36.0 / 128.0, -24.0 / 128.0, 1.0),
-                Vector3::new(6.0 / 128.0, 0.0, 0.0),
-                Vector3::new(0.0, 4.0 / 128.0, 0.0),
-                &mut jitter,
-            );
+            let mut jitter = || if jittered { Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), 0.0) / 128.0 } else { Vector3::zeros() };
+            let (vertices, faces) = grid(12, Vector3::new(-36.0 / 128.0, -24.0 / 128.0, 1.0), Vector3::new(6.0 / 128.0, 0.0, 0.0), Vector3::new(0.0, 4.0 / 128.0, 0.0), &mut jitter);
             let counts = coverage_counts(&vertices, &faces, &camera, &RasterOptions::default());
             // The grid spans columns 4..=76 and rows 6..=54.
             for row in 0..60 {
@@ -882,10 +680,7 @@ mod tests {
         let centre = Vector3::new(0.01, -0.005, 0.3);
         let r = 0.05;
         let (vertices, faces) = crate::shapes::uv_sphere(centre, r, 30, 60);
-        let culled = RasterOptions {
-            cull_back_faces: true,
-            ..Default::default()
-        };
+        let culled = RasterOptions { cull_back_faces: true, ..Default::default() };
         for options in [RasterOptions::default(), culled] {
             let out = render(&vertices, &faces, None, &VGA, &options);
             assert_rows_and_columns_have_no_holes(&out.mask, 640, 480);
@@ -896,16 +691,10 @@ mod tests {
                     let d = ray(&VGA, row, col).normalize();
                     let miss = (centre - d * centre.dot(&d)).norm();
                     if miss < 0.97 * r {
-                        assert!(
-                            out.mask[i],
-                            "empty pixel ({row}, {col}) inside the silhouette"
-                        );
+                        assert!(out.mask[i], "empty pixel ({row}, {col}) inside the silhouette");
                     }
                     if miss > r {
-                        assert!(
-                            !out.mask[i],
-                            "pixel ({row}, {col}) outside the sphere is covered"
-                        );
+                        assert!(!out.mask[i], "pixel ({row}, {col}) outside the sphere is covered");
                     }
                     if out.mask[i] {
                         n_covered += 1;
@@ -946,23 +735,14 @@ mod tests {
                 [q.x, q.y, q.z]
             })
             .collect();
-        let culled = RasterOptions {
-            cull_back_faces: true,
-            ..Default::default()
-        };
+        let culled = RasterOptions { cull_back_faces: true, ..Default::default() };
         let out = render(&moved, &faces, None, &VGA, &culled);
         assert_rows_and_columns_have_no_holes(&out.mask, 640, 480);
-        let visible: std::collections::BTreeSet<i32> = out
-            .triangle
-            .iter()
-            .filter(|&&t| t >= 0)
-            .map(|&t| t / 2)
-            .collect();
+        let visible: std::collections::BTreeSet<i32> = out.triangle.iter().filter(|&&t| t >= 0).map(|&t| t / 2).collect();
         assert_eq!(visible.len(), 3, "three cube faces should be visible");
         for (i, &t) in out.triangle.iter().enumerate() {
             if t >= 0 {
-                let expected =
-                    ray_plane_depth(&moved, &faces[t as usize], &ray(&VGA, i / 640, i % 640));
+                let expected = ray_plane_depth(&moved, &faces[t as usize], &ray(&VGA, i / 640, i % 640));
                 assert!((out.depth[i] - expected).abs() < 1e-9);
             }
         }
@@ -972,30 +752,15 @@ mod tests {
     fn front_object_wins_whatever_the_face_order() {
         // A square at depth z spanning x/z, y/z ∈ [a0, a1].
         let quad = |z: f64, a0: f64, a1: f64| {
-            [
-                Vector3::new(a0, a0, 1.0),
-                Vector3::new(a1, a0, 1.0),
-                Vector3::new(a1, a1, 1.0),
-                Vector3::new(a0, a1, 1.0),
-            ]
-            .map(|p| p * z)
+            [Vector3::new(a0, a0, 1.0), Vector3::new(a1, a0, 1.0), Vector3::new(a1, a1, 1.0), Vector3::new(a0, a1, 1.0)].map(|p| p * z)
         };
         let mut points = quad(0.5, -0.2, 0.15).to_vec();
         points.extend(quad(0.8, -0.1, 0.25));
         let vertices = flat(&points);
         let front = [[0, 1, 2], [0, 2, 3]];
         let back = [[4, 5, 6], [4, 6, 7]];
-        for (faces, objects) in [
-            ([front, back].concat(), [1, 1, 2, 2]),
-            ([back, front].concat(), [2, 2, 1, 1]),
-        ] {
-            let out = render(
-                &vertices,
-                &faces,
-                Some(&objects),
-                &VGA,
-                &RasterOptions::default(),
-            );
+        for (faces, objects) in [([front, back].concat(), [1, 1, 2, 2]), ([back, front].concat(), [2, 2, 1, 1])] {
+            let out = render(&vertices, &faces, Some(&objects), &VGA, &RasterOptions::default());
             // Centre: both overlap; the front (object 1, z = 0.5) wins.
             let centre = 240 * 640 + 320;
             assert_eq!(out.object[centre], 1);
@@ -1019,10 +784,7 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(12);
         let mut jitter = || du * rng.random_range(-0.3..0.3) + dv * rng.random_range(-0.3..0.3);
         let (vertices, faces) = grid(8, origin, du, dv, &mut jitter);
-        let options = RasterOptions {
-            near_m: near,
-            cull_back_faces: false,
-        };
+        let options = RasterOptions { near_m: near, cull_back_faces: false };
         let out = render(&vertices, &faces, None, &VGA, &options);
         let counts = coverage_counts(&vertices, &faces, &VGA, &options);
         let mut n_checked = 0;
@@ -1035,18 +797,12 @@ mod tests {
                 let hit = d * z;
                 let within = hit.x.abs() < 0.99 && hit.y.abs() < 0.99;
                 if within && z > near + 1e-6 && z > 0.0 {
-                    assert!(
-                        out.mask[i],
-                        "pixel ({row}, {col}) beyond the near plane is empty"
-                    );
+                    assert!(out.mask[i], "pixel ({row}, {col}) beyond the near plane is empty");
                     assert!((out.depth[i] - z).abs() < 1e-9);
                     assert_eq!(counts[i], 1, "pixel ({row}, {col})");
                     n_checked += 1;
                 } else if z < near - 1e-6 && z > 0.0 {
-                    assert!(
-                        !out.mask[i],
-                        "pixel ({row}, {col}) nearer than the near plane is covered"
-                    );
+                    assert!(!out.mask[i], "pixel ({row}, {col}) nearer than the near plane is covered");
                 }
                 if out.mask[i] {
                     assert!(out.depth[i] >= near - 1e-12);
@@ -1054,63 +810,31 @@ mod tests {
             }
         }
         assert!(n_checked > 10_000);
-        assert!(
-            out.mask.iter().any(|&m| !m),
-            "part of the plane is cut away"
-        );
+        assert!(out.mask.iter().any(|&m| !m), "part of the plane is cut away");
     }
 
     #[test]
     fn back_faces_are_culled_only_on_request() {
         // Normal (v1 − v0) × (v2 − v0) = +z: pointing away from the camera, a back face.
         let vertices = [-0.1, -0.1, 1.0, 0.1, -0.1, 1.0, -0.1, 0.1, 1.0];
-        let culled = RasterOptions {
-            cull_back_faces: true,
-            ..Default::default()
-        };
+        let culled = RasterOptions { cull_back_faces: true, ..Default::default() };
         let centre = 240 * 640 + 300;
-        assert!(
-            render(
-                &vertices,
-                &[[0, 1, 2]],
-                None,
-                &VGA,
-                &RasterOptions::default()
-            )
-            .mask[centre]
-        );
-        assert!(!render(&vertices, &[[0, 1, 2]], None, &VGA, &culled)
-            .mask
-            .iter()
-            .any(|&m| m));
+        assert!(render(&vertices, &[[0, 1, 2]], None, &VGA, &RasterOptions::default()).mask[centre]);
+        assert!(!render(&vertices, &[[0, 1, 2]], None, &VGA, &culled).mask.iter().any(|&m| m));
         assert!(render(&vertices, &[[0, 2, 1]], None, &VGA, &culled).mask[centre]);
     }
 
     #[test]
     fn render_is_identical_for_one_and_two_threads() {
-        let (mut vertices, mut faces) =
-            crate::shapes::uv_sphere(Vector3::new(0.0, 0.0, 0.3), 0.05, 30, 60);
+        let (mut vertices, mut faces) = crate::shapes::uv_sphere(Vector3::new(0.0, 0.0, 0.3), 0.05, 30, 60);
         let (cube_vertices, cube_faces) = cube(0.05, Vector3::new(0.03, 0.02, 0.33));
         let offset = (vertices.len() / 3) as u32;
         vertices.extend(cube_vertices);
         faces.extend(cube_faces.iter().map(|f| f.map(|i| i + offset)));
-        let objects: Vec<u32> = (0..faces.len())
-            .map(|f| u32::from(f >= faces.len() - 12))
-            .collect();
+        let objects: Vec<u32> = (0..faces.len()).map(|f| u32::from(f >= faces.len() - 12)).collect();
         let run = |threads: usize| {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .unwrap();
-            pool.install(|| {
-                render(
-                    &vertices,
-                    &faces,
-                    Some(&objects),
-                    &VGA,
-                    &RasterOptions::default(),
-                )
-            })
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| render(&vertices, &faces, Some(&objects), &VGA, &RasterOptions::default()))
         };
         let (one, two) = (run(1), run(2));
         assert_eq!(one, two);
@@ -1119,52 +843,16 @@ mod tests {
 
     #[test]
     fn rendering_into_reused_buffers_equals_a_fresh_render() {
-        let (sphere_vertices, sphere_faces) =
-            crate::shapes::uv_sphere(Vector3::new(0.0, 0.0, 0.3), 0.05, 12, 24);
+        let (sphere_vertices, sphere_faces) = crate::shapes::uv_sphere(Vector3::new(0.0, 0.0, 0.3), 0.05, 12, 24);
         let (cube_vertices, cube_faces) = cube(0.03, Vector3::new(0.02, 0.0, 0.25));
-        let small = RasterCamera {
-            width: 320,
-            height: 200,
-            ..VGA
-        };
-        let mut out = render(
-            &cube_vertices,
-            &cube_faces,
-            None,
-            &VGA,
-            &RasterOptions::default(),
-        );
+        let small = RasterCamera { width: 320, height: 200, ..VGA };
+        let mut out = render(&cube_vertices, &cube_faces, None, &VGA, &RasterOptions::default());
         for camera in [VGA, small, VGA] {
-            rasterize_into(
-                &sphere_vertices,
-                &sphere_faces,
-                None,
-                &camera,
-                &RasterOptions::default(),
-                &mut out,
-            )
-            .unwrap();
-            assert_eq!(
-                out,
-                render(
-                    &sphere_vertices,
-                    &sphere_faces,
-                    None,
-                    &camera,
-                    &RasterOptions::default()
-                )
-            );
+            rasterize_into(&sphere_vertices, &sphere_faces, None, &camera, &RasterOptions::default(), &mut out).unwrap();
+            assert_eq!(out, render(&sphere_vertices, &sphere_faces, None, &camera, &RasterOptions::default()));
         }
         let before = out.clone();
-        assert!(rasterize_into(
-            &[f64::NAN; 3],
-            &[],
-            None,
-            &VGA,
-            &RasterOptions::default(),
-            &mut out
-        )
-        .is_err());
+        assert!(rasterize_into(&[f64::NAN; 3], &[], None, &VGA, &RasterOptions::default(), &mut out).is_err());
         assert_eq!(out, before);
     }
 
@@ -1174,71 +862,16 @@ mod tests {
         let ok = RasterOptions::default();
         let is_shape = |r: Result<DepthRender>| matches!(r, Err(ArmoError::Shape(_)));
         let is_value = |r: Result<DepthRender>| matches!(r, Err(ArmoError::Value(_)));
-        assert!(is_shape(rasterize(
-            &vertices[1..],
-            &[[0, 1, 2]],
-            None,
-            &VGA,
-            &ok
-        )));
-        assert!(is_shape(rasterize(
-            &vertices,
-            &[[0, 1, 3]],
-            None,
-            &VGA,
-            &ok
-        )));
-        assert!(is_shape(rasterize(
-            &vertices,
-            &[[0, 1, 2]],
-            Some(&[0, 1]),
-            &VGA,
-            &ok
-        )));
-        assert!(is_value(rasterize(
-            &vertices,
-            &[[0, 1, 2]],
-            Some(&[u32::MAX]),
-            &VGA,
-            &ok
-        )));
-        assert!(is_value(rasterize(
-            &[f64::NAN; 9],
-            &[[0, 1, 2]],
-            None,
-            &VGA,
-            &ok
-        )));
-        assert!(is_value(rasterize(
-            &vertices,
-            &[[0, 1, 2]],
-            None,
-            &RasterCamera { fx: 0.0, ..VGA },
-            &ok
-        )));
-        assert!(is_value(rasterize(
-            &vertices,
-            &[[0, 1, 2]],
-            None,
-            &RasterCamera { width: 0, ..VGA },
-            &ok
-        )));
-        assert!(is_value(rasterize(
-            &vertices,
-            &[[0, 1, 2]],
-            None,
-            &VGA,
-            &RasterOptions { near_m: 0.0, ..ok }
-        )));
+        assert!(is_shape(rasterize(&vertices[1..], &[[0, 1, 2]], None, &VGA, &ok)));
+        assert!(is_shape(rasterize(&vertices, &[[0, 1, 3]], None, &VGA, &ok)));
+        assert!(is_shape(rasterize(&vertices, &[[0, 1, 2]], Some(&[0, 1]), &VGA, &ok)));
+        assert!(is_value(rasterize(&vertices, &[[0, 1, 2]], Some(&[u32::MAX]), &VGA, &ok)));
+        assert!(is_value(rasterize(&[f64::NAN; 9], &[[0, 1, 2]], None, &VGA, &ok)));
+        assert!(is_value(rasterize(&vertices, &[[0, 1, 2]], None, &RasterCamera { fx: 0.0, ..VGA }, &ok)));
+        assert!(is_value(rasterize(&vertices, &[[0, 1, 2]], None, &RasterCamera { width: 0, ..VGA }, &ok)));
+        assert!(is_value(rasterize(&vertices, &[[0, 1, 2]], None, &VGA, &RasterOptions { near_m: 0.0, ..ok })));
         // Degenerate and behind-the-camera faces are not errors: they cover nothing.
-        let out = rasterize(
-            &[0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 1.0, 1.0, -1.0],
-            &[[0, 1, 2], [0, 0, 0]],
-            None,
-            &VGA,
-            &ok,
-        )
-        .unwrap();
+        let out = rasterize(&[0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 1.0, 1.0, -1.0], &[[0, 1, 2], [0, 0, 0]], None, &VGA, &ok).unwrap();
         assert!(out.mask.iter().all(|&m| !m));
         let empty = rasterize(&[], &[], None, &VGA, &ok).unwrap();
         assert!(empty.depth.iter().all(|z| z.is_infinite()));

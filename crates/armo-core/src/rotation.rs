@@ -54,11 +54,7 @@ pub fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
 
 /// `vee(D) = (D₃₂ − D₂₃, D₁₃ − D₃₁, D₂₁ − D₁₂)`, so that `⟨D, [e_m]×⟩ = vee(D)_m`.
 pub fn vee_antisymmetric(d: &Matrix3<f64>) -> Vector3<f64> {
-    Vector3::new(
-        d[(2, 1)] - d[(1, 2)],
-        d[(0, 2)] - d[(2, 0)],
-        d[(1, 0)] - d[(0, 1)],
-    )
+    Vector3::new(d[(2, 1)] - d[(1, 2)], d[(0, 2)] - d[(2, 0)], d[(1, 0)] - d[(0, 1)])
 }
 
 /// The rotation matrix `exp(θ)` of an axis-angle vector (radians), by the Rodrigues formula.
@@ -106,13 +102,8 @@ mod tests {
             p[m] += h;
             let mut n = rotvec;
             n[m] -= h;
-            let fd =
-                (frobenius_dot(&d, &exp_so3(&p)) - frobenius_dot(&d, &exp_so3(&n))) / (2.0 * h);
-            assert!(
-                (fd - g[m]).abs() < 1e-8 * (1.0 + fd.abs()),
-                "θ={rotvec:?} m={m}: fd {fd} vs {}",
-                g[m]
-            );
+            let fd = (frobenius_dot(&d, &exp_so3(&p)) - frobenius_dot(&d, &exp_so3(&n))) / (2.0 * h);
+            assert!((fd - g[m]).abs() < 1e-8 * (1.0 + fd.abs()), "θ={rotvec:?} m={m}: fd {fd} vs {}", g[m]);
         }
     }
 

@@ -10,26 +10,14 @@ use nalgebra::Vector3;
 /// - returns `(N, 3)` flat vertices (metres) and `(F,)` faces
 ///
 /// `rings` must be at least 2 and `segments` at least 3 (a smaller request is raised to that).
-pub fn uv_sphere(
-    centre_m: Vector3<f64>,
-    radius_m: f64,
-    rings: usize,
-    segments: usize,
-) -> (Vec<f64>, Vec<[u32; 3]>) {
+pub fn uv_sphere(centre_m: Vector3<f64>, radius_m: f64, rings: usize, segments: usize) -> (Vec<f64>, Vec<[u32; 3]>) {
     let (rings, segments) = (rings.max(2), segments.max(3));
     let mut points = vec![centre_m + Vector3::new(0.0, 0.0, radius_m)];
     for i in 1..rings {
         let theta = std::f64::consts::PI * i as f64 / rings as f64;
         for j in 0..segments {
             let phi = 2.0 * std::f64::consts::PI * j as f64 / segments as f64;
-            points.push(
-                centre_m
-                    + Vector3::new(
-                        theta.sin() * phi.cos(),
-                        theta.sin() * phi.sin(),
-                        theta.cos(),
-                    ) * radius_m,
-            );
+            points.push(centre_m + Vector3::new(theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos()) * radius_m);
         }
     }
     points.push(centre_m - Vector3::new(0.0, 0.0, radius_m));
@@ -59,13 +47,7 @@ mod tests {
         let (vertices, faces) = uv_sphere(centre, 0.05, 8, 12);
         let n = vertices.len() / 3;
         assert_eq!((n, faces.len()), (2 + 7 * 12, 2 * 12 * 7));
-        let v = |i: u32| {
-            Vector3::new(
-                vertices[3 * i as usize],
-                vertices[3 * i as usize + 1],
-                vertices[3 * i as usize + 2],
-            )
-        };
+        let v = |i: u32| Vector3::new(vertices[3 * i as usize], vertices[3 * i as usize + 1], vertices[3 * i as usize + 2]);
         // Euler characteristic of a sphere, every edge in two faces, normals pointing outwards.
         let mut edges = std::collections::HashMap::new();
         for f in &faces {

@@ -32,12 +32,7 @@ pub fn skin_vertices(
     out: &mut [f64],
 ) {
     debug_assert_eq!(out.len(), model.n_vertices() * 3);
-    for ((rest, influences), o) in model
-        .rest_vertices()
-        .iter()
-        .zip(model.skin())
-        .zip(out.chunks_exact_mut(3))
-    {
+    for ((rest, influences), o) in model.rest_vertices().iter().zip(model.skin()).zip(out.chunks_exact_mut(3)) {
         let mut v = Vector3::zeros();
         for (j, w) in influences.iter() {
             v += (transforms.skin_rotations[j] * rest + transforms.skin_translations[j]) * w;
@@ -48,17 +43,8 @@ pub fn skin_vertices(
 }
 
 /// Joint positions: `(J, 3)` flat, metres, world frame.
-pub fn joint_positions(
-    transforms: &JointTransforms,
-    scale: f64,
-    translation: &Vector3<f64>,
-    out: &mut [f64],
-) {
-    for (tg, o) in transforms
-        .world_translations
-        .iter()
-        .zip(out.chunks_exact_mut(3))
-    {
+pub fn joint_positions(transforms: &JointTransforms, scale: f64, translation: &Vector3<f64>, out: &mut [f64]) {
+    for (tg, o) in transforms.world_translations.iter().zip(out.chunks_exact_mut(3)) {
         o.copy_from_slice((tg * scale + translation).as_slice());
     }
 }
@@ -134,12 +120,7 @@ impl SkinCotangentSums {
 
     /// Adds the vertex cotangents `d_vertices`: `(N, 3)` flat, `∂L/∂M`.
     pub fn add_vertices(&mut self, model: &BodyModel, d_vertices: &[f64]) {
-        for ((rest, influences), d) in model
-            .rest_vertices()
-            .iter()
-            .zip(model.skin())
-            .zip(d_vertices.chunks_exact(3))
-        {
+        for ((rest, influences), d) in model.rest_vertices().iter().zip(model.skin()).zip(d_vertices.chunks_exact(3)) {
             // Point-cloud cotangents touch only the corners of the nearest triangles.
             if d[0] == 0.0 && d[1] == 0.0 && d[2] == 0.0 {
                 continue;
@@ -193,9 +174,7 @@ impl SkinCotangentSums {
         let n = self.rotation_sums.len();
         let mut out = JointCotangents::zeros(n);
         for j in 0..n {
-            d_scale += transforms.skin_rotations[j]
-                .component_mul(&self.rotation_sums[j])
-                .sum()
+            d_scale += transforms.skin_rotations[j].component_mul(&self.rotation_sums[j]).sum()
                 + transforms.skin_translations[j].dot(&self.translation_sums[j]);
             out.skin_rotations[j] = self.rotation_sums[j] * scale;
             out.skin_translations[j] = self.translation_sums[j] * scale;

@@ -37,10 +37,7 @@ pub struct TriangulationOptions {
 
 impl Default for TriangulationOptions {
     fn default() -> Self {
-        Self {
-            threshold_px: 15.0,
-            max_iterations: 20,
-        }
+        Self { threshold_px: 15.0, max_iterations: 20 }
     }
 }
 
@@ -89,20 +86,12 @@ impl<'a> View<'a> {
             let norm = (a.norm_squared() + b * b).sqrt();
             (a / norm, b / norm)
         };
-        Some(Self {
-            index,
-            camera,
-            pixel,
-            weight,
-            rows: [row(n.x, 0), row(n.y, 1)],
-        })
+        Some(Self { index, camera, pixel, weight, rows: [row(n.x, 0), row(n.y, 1)] })
     }
 
     /// Reprojection error in pixels, `∞` behind the camera.
     fn error_px(&self, point: &Vector3<f64>) -> f64 {
-        self.camera
-            .project(point)
-            .map_or(f64::INFINITY, |p| (p - self.pixel).norm())
+        self.camera.project(point).map_or(f64::INFINITY, |p| (p - self.pixel).norm())
     }
 }
 
@@ -122,10 +111,7 @@ fn linear_point(views: &[&View<'_>]) -> Option<Vector3<f64>> {
 
 /// `Σ w_c e_c²` over `views`, `∞` if a view sees the point behind it.
 fn weighted_cost(views: &[&View<'_>], point: &Vector3<f64>) -> f64 {
-    views
-        .iter()
-        .map(|v| v.weight * v.error_px(point).powi(2))
-        .sum()
+    views.iter().map(|v| v.weight * v.error_px(point).powi(2)).sum()
 }
 
 /// Levenberg–Marquardt on the weighted reprojection error of `views`, from `start`.
@@ -140,9 +126,7 @@ fn refine(views: &[&View<'_>], start: Vector3<f64>, max_iterations: usize) -> Ve
         let mut h = Matrix3::zeros();
         let mut g = Vector3::zeros();
         for view in views {
-            let Some((pixel, jacobian)) = view.camera.project_with_jacobian(&point) else {
-                return point;
-            };
+            let Some((pixel, jacobian)) = view.camera.project_with_jacobian(&point) else { return point };
             let residual = pixel - view.pixel;
             h += jacobian.transpose() * jacobian * view.weight;
             g += jacobian.transpose() * residual * view.weight;
@@ -153,14 +137,11 @@ fn refine(views: &[&View<'_>], start: Vector3<f64>, max_iterations: usize) -> Ve
             for i in 0..3 {
                 damped[(i, i)] *= 1.0 + damping;
             }
-            let Some(step) = damped.cholesky().map(|c| c.solve(&-g)) else {
-                break;
-            };
+            let Some(step) = damped.cholesky().map(|c| c.solve(&-g)) else { break };
             let candidate = point + step;
             let candidate_cost = weighted_cost(views, &candidate);
             if candidate_cost <= cost {
-                let converged = step.norm() <= 1e-13 * (1.0 + point.norm())
-                    || cost - candidate_cost <= 1e-15 * cost;
+                let converged = step.norm() <= 1e-13 * (1.0 + point.norm()) || cost - candidate_cost <= 1e-15 * cost;
                 point = candidate;
                 cost = candidate_cost;
                 damping = (damping * 0.1).max(1e-9);
@@ -186,10 +167,7 @@ pub fn triangulate_point(
     confidences: &[f64],
     options: &TriangulationOptions,
 ) -> Option<TriangulatedPoint> {
-    assert!(
-        cameras.len() == pixels.len() && pixels.len() == confidences.len(),
-        "one pixel and confidence per camera"
-    );
+    assert!(cameras.len() == pixels.len() && pixels.len() == confidences.len(), "one pixel and confidence per camera");
     let views: Vec<View<'_>> = (0..cameras.len())
         .filter(|&c| confidences[c].is_finite() && confidences[c] > 0.0)
         .filter_map(|c| View::new(c, &cameras[c], pixels[c], confidences[c]))
@@ -205,25 +183,16 @@ pub fn triangulate_point(
 
     let mut point = linear_point(&all).filter(|p| all.iter().all(|v| v.error_px(p).is_finite()));
     let mut inliers = all.clone();
-    let all_agree = point
-        .as_ref()
-        .is_some_and(|p| inliers_at(p).len() == views.len());
+    let all_agree = point.as_ref().is_some_and(|p| inliers_at(p).len() == views.len());
     if !all_agree && views.len() > 2 {
         let mut best: Option<(f64, Vector3<f64>)> = None;
         for i in 0..views.len() {
             for j in i + 1..views.len() {
-                let Some(candidate) = linear_point(&[&views[i], &views[j]]) else {
-                    continue;
-                };
-                if !(views[i].error_px(&candidate).is_finite()
-                    && views[j].error_px(&candidate).is_finite())
-                {
+                let Some(candidate) = linear_point(&[&views[i], &views[j]]) else { continue };
+                if !(views[i].error_px(&candidate).is_finite() && views[j].error_px(&candidate).is_finite()) {
                     continue;
                 }
-                let score: f64 = views
-                    .iter()
-                    .map(|v| v.weight * v.error_px(&candidate).powi(2).min(tau * tau))
-                    .sum();
+                let score: f64 = views.iter().map(|v| v.weight * v.error_px(&candidate).powi(2).min(tau * tau)).sum();
                 if best.is_none_or(|(s, _)| score < s) {
                     best = Some((score, candidate));
                 }
@@ -246,8 +215,7 @@ pub fn triangulate_point(
             break;
         }
         let next = inliers_at(&point);
-        let same = next.len() == inliers.len()
-            && next.iter().zip(&inliers).all(|(a, b)| a.index == b.index);
+        let same = next.len() == inliers.len() && next.iter().zip(&inliers).all(|(a, b)| a.index == b.index);
         if same || next.len() < 2 {
             break;
         }
@@ -262,14 +230,7 @@ pub fn triangulate_point(
     for view in &inliers {
         used[view.index] = true;
     }
-    point
-        .iter()
-        .all(|v| v.is_finite())
-        .then_some(TriangulatedPoint {
-            point,
-            reprojection_errors_px,
-            inliers: used,
-        })
+    point.iter().all(|v| v.is_finite()).then_some(TriangulatedPoint { point, reprojection_errors_px, inliers: used })
 }
 
 /// Triangulated keypoints of many frames, flat row-major.
@@ -300,9 +261,7 @@ pub fn triangulate_frames(
     options.validate()?;
     let c = cameras.len();
     if c == 0 {
-        return Err(ArmoError::Shape(
-            "triangulation needs at least one camera, got none".into(),
-        ));
+        return Err(ArmoError::Shape("triangulation needs at least one camera, got none".into()));
     }
     let k = n_keypoints;
     if observations.len() != n_frames * c * k * 3 {
@@ -363,10 +322,7 @@ mod tests {
     }
 
     fn observe(cameras: &[Camera], point: &Vector3<f64>) -> Vec<Vector2<f64>> {
-        cameras
-            .iter()
-            .map(|c| c.project(point).expect("in front"))
-            .collect()
+        cameras.iter().map(|c| c.project(point).expect("in front")).collect()
     }
 
     fn gaussian(rng: &mut ChaCha8Rng) -> f64 {
@@ -381,24 +337,10 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let cameras = rig(&mut rng, 6);
         for _ in 0..50 {
-            let truth = Vector3::new(
-                rng.random_range(-0.05..0.05),
-                rng.random_range(-0.05..0.05),
-                rng.random_range(-0.05..0.05),
-            );
+            let truth = Vector3::new(rng.random_range(-0.05..0.05), rng.random_range(-0.05..0.05), rng.random_range(-0.05..0.05));
             let pixels = observe(&cameras, &truth);
-            let result = triangulate_point(
-                &cameras,
-                &pixels,
-                &[1.0; 6],
-                &TriangulationOptions::default(),
-            )
-            .expect("point");
-            assert!(
-                (result.point - truth).norm() < 1e-10,
-                "{:?} vs {truth:?}",
-                result.point
-            );
+            let result = triangulate_point(&cameras, &pixels, &[1.0; 6], &TriangulationOptions::default()).expect("point");
+            assert!((result.point - truth).norm() < 1e-10, "{:?} vs {truth:?}", result.point);
             assert!(result.inliers.iter().all(|&b| b));
             assert!(result.reprojection_errors_px.iter().all(|&e| e < 1e-7));
         }
@@ -411,59 +353,33 @@ mod tests {
         let truth = Vector3::new(0.01, -0.02, 0.03);
         let pixels = observe(&cameras, &truth);
         let options = TriangulationOptions::default();
-        let result = triangulate_point(&cameras, &pixels, &[0.0, 0.9, f64::NAN, 0.5], &options)
-            .expect("two views");
+        let result = triangulate_point(&cameras, &pixels, &[0.0, 0.9, f64::NAN, 0.5], &options).expect("two views");
         assert!((result.point - truth).norm() < 1e-10);
         assert_eq!(result.inliers, vec![false, true, false, true]);
-        assert!(
-            result.reprojection_errors_px[0].is_nan() && result.reprojection_errors_px[2].is_nan()
-        );
+        assert!(result.reprojection_errors_px[0].is_nan() && result.reprojection_errors_px[2].is_nan());
         assert!(triangulate_point(&cameras, &pixels, &[0.0, 0.9, -1.0, 0.0], &options).is_none());
         let mut nan_pixels = pixels.clone();
         nan_pixels[1] = Vector2::new(f64::NAN, 3.0);
-        assert!(
-            triangulate_point(&cameras, &nan_pixels, &[0.0, 0.9, 0.0, 0.5], &options).is_none()
-        );
+        assert!(triangulate_point(&cameras, &nan_pixels, &[0.0, 0.9, 0.0, 0.5], &options).is_none());
     }
 
     #[test]
     fn one_gross_outlier_among_eight_views_is_rejected() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         let cameras = rig(&mut rng, 8);
-        let options = TriangulationOptions {
-            threshold_px: 10.0,
-            ..Default::default()
-        };
+        let options = TriangulationOptions { threshold_px: 10.0, ..Default::default() };
         for trial in 0..30 {
-            let truth = Vector3::new(
-                rng.random_range(-0.05..0.05),
-                rng.random_range(-0.05..0.05),
-                rng.random_range(-0.05..0.05),
-            );
+            let truth = Vector3::new(rng.random_range(-0.05..0.05), rng.random_range(-0.05..0.05), rng.random_range(-0.05..0.05));
             let mut pixels = observe(&cameras, &truth);
             for p in &mut pixels {
                 *p += Vector2::new(gaussian(&mut rng), gaussian(&mut rng)) * 0.5;
             }
             let bad = trial % 8;
-            pixels[bad] += Vector2::new(
-                rng.random_range(60.0..200.0),
-                rng.random_range(-200.0..-60.0),
-            );
+            pixels[bad] += Vector2::new(rng.random_range(60.0..200.0), rng.random_range(-200.0..-60.0));
             let result = triangulate_point(&cameras, &pixels, &[1.0; 8], &options).expect("point");
-            assert!(
-                !result.inliers[bad],
-                "trial {trial}: outlier view {bad} kept"
-            );
-            assert_eq!(
-                result.inliers.iter().filter(|&&b| b).count(),
-                7,
-                "trial {trial}"
-            );
-            assert!(
-                (result.point - truth).norm() < 1e-3,
-                "trial {trial}: off by {:e} m",
-                (result.point - truth).norm()
-            );
+            assert!(!result.inliers[bad], "trial {trial}: outlier view {bad} kept");
+            assert_eq!(result.inliers.iter().filter(|&&b| b).count(), 7, "trial {trial}");
+            assert!((result.point - truth).norm() < 1e-3, "trial {trial}: off by {:e} m", (result.point - truth).norm());
             assert!(result.reprojection_errors_px[bad] > 50.0);
         }
     }
@@ -476,19 +392,11 @@ mod tests {
         let mut observations = vec![0.0; t * c * k * 3];
         for tt in 0..t {
             for kk in 0..k {
-                let truth = Vector3::new(
-                    rng.random_range(-0.05..0.05),
-                    rng.random_range(-0.05..0.05),
-                    rng.random_range(-0.05..0.05),
-                );
+                let truth = Vector3::new(rng.random_range(-0.05..0.05), rng.random_range(-0.05..0.05), rng.random_range(-0.05..0.05));
                 for (cc, camera) in cameras.iter().enumerate() {
                     let p = camera.project(&truth).expect("in front");
                     let i = ((tt * c + cc) * k + kk) * 3;
-                    observations[i..i + 3].copy_from_slice(&[
-                        p.x + gaussian(&mut rng),
-                        p.y + gaussian(&mut rng),
-                        rng.random_range(0.2..1.0),
-                    ]);
+                    observations[i..i + 3].copy_from_slice(&[p.x + gaussian(&mut rng), p.y + gaussian(&mut rng), rng.random_range(0.2..1.0)]);
                 }
             }
         }
@@ -497,50 +405,25 @@ mod tests {
             observations[(cc * k) * 3 + 2] = 0.0;
         }
         let options = TriangulationOptions::default();
-        let one = rayon::ThreadPoolBuilder::new()
-            .num_threads(1)
-            .build()
-            .expect("pool");
-        let serial = one
-            .install(|| triangulate_frames(&cameras, &observations, t, k, &options))
-            .expect("ok");
+        let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool");
+        let serial = one.install(|| triangulate_frames(&cameras, &observations, t, k, &options)).expect("ok");
         let parallel = triangulate_frames(&cameras, &observations, t, k, &options).expect("ok");
         let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         assert_eq!(bits(&serial.points), bits(&parallel.points));
-        assert_eq!(
-            bits(&serial.reprojection_errors_px),
-            bits(&parallel.reprojection_errors_px)
-        );
+        assert_eq!(bits(&serial.reprojection_errors_px), bits(&parallel.reprojection_errors_px));
         assert_eq!(serial.inliers, parallel.inliers);
         assert!(serial.points[..3].iter().all(|v| v.is_nan()));
         assert!(serial.points[3..].iter().all(|v| v.is_finite()));
         let kk = 2;
         let tt = 4;
-        let pixels: Vec<_> = (0..c)
-            .map(|cc| {
-                let i = ((tt * c + cc) * k + kk) * 3;
-                Vector2::new(observations[i], observations[i + 1])
-            })
-            .collect();
-        let confidences: Vec<_> = (0..c)
-            .map(|cc| observations[((tt * c + cc) * k + kk) * 3 + 2])
-            .collect();
+        let pixels: Vec<_> = (0..c).map(|cc| {
+            let i = ((tt * c + cc) * k + kk) * 3;
+            Vector2::new(observations[i], observations[i + 1])
+        }).collect();
+        let confidences: Vec<_> = (0..c).map(|cc| observations[((tt * c + cc) * k + kk) * 3 + 2]).collect();
         let single = triangulate_point(&cameras, &pixels, &confidences, &options).expect("point");
-        assert_eq!(
-            &serial.points[(tt * k + kk) * 3..(tt * k + kk) * 3 + 3],
-            single.point.as_slice()
-        );
+        assert_eq!(&serial.points[(tt * k + kk) * 3..(tt * k + kk) * 3 + 3], single.point.as_slice());
         assert!(triangulate_frames(&cameras, &observations[1..], t, k, &options).is_err());
-        assert!(triangulate_frames(
-            &cameras,
-            &observations,
-            t,
-            k,
-            &TriangulationOptions {
-                threshold_px: f64::NAN,
-                ..options
-            }
-        )
-        .is_err());
+        assert!(triangulate_frames(&cameras, &observations, t, k, &TriangulationOptions { threshold_px: f64::NAN, ..options }).is_err());
     }
 }

@@ -26,15 +26,8 @@ fn simple_skin_path() -> Option<PathBuf> {
     if path.is_file() {
         return Some(path);
     }
-    assert!(
-        std::env::var("CI").as_deref() != Ok("true"),
-        "{} is missing; under CI=true missing data is a failure",
-        path.display()
-    );
-    eprintln!(
-        "skipped: real test data not found at {} (set ARMO_TEST_DATA to its folder)",
-        path.display()
-    );
+    assert!(std::env::var("CI").as_deref() != Ok("true"), "{} is missing; under CI=true missing data is a failure", path.display());
+    eprintln!("skipped: real test data not found at {} (set ARMO_TEST_DATA to its folder)", path.display());
     None
 }
 
@@ -90,16 +83,11 @@ fn assert_contains(message: &str, parts: &[&str]) {
 fn buffer_bytes(doc: &Value, b: usize) -> Vec<u8> {
     let uri = doc["buffers"][b]["uri"].as_str().expect("data uri");
     let (_, data) = uri.split_once(',').expect("comma");
-    base64::engine::general_purpose::STANDARD
-        .decode(data)
-        .expect("base64")
+    base64::engine::general_purpose::STANDARD.decode(data).expect("base64")
 }
 
 fn set_buffer_bytes(doc: &mut Value, b: usize, bytes: &[u8]) {
-    let uri = format!(
-        "data:application/octet-stream;base64,{}",
-        base64::engine::general_purpose::STANDARD.encode(bytes)
-    );
+    let uri = format!("data:application/octet-stream;base64,{}", base64::engine::general_purpose::STANDARD.encode(bytes));
     doc["buffers"][b]["uri"] = json!(uri);
     doc["buffers"][b]["byteLength"] = json!(bytes.len());
 }
@@ -175,10 +163,7 @@ fn simple_skin_with_ibms_matching_the_nodes_puts_joint_1_at_0_1_0() {
 fn absent_inverse_bind_matrices_mean_identity() {
     require_simple_skin!();
     let mut doc = simple_skin_json();
-    doc["skins"][0]
-        .as_object_mut()
-        .expect("object")
-        .remove("inverseBindMatrices");
+    doc["skins"][0].as_object_mut().expect("object").remove("inverseBindMatrices");
     let model = load(&doc).expect("loads");
     assert!(model.rest_offsets().iter().all(|o| o.norm() == 0.0));
 }
@@ -207,21 +192,9 @@ fn rotated_rest_frames_come_from_the_ibms_relative_to_the_parent() {
     set_buffer_bytes(&mut doc, 2, &b);
     let model = load(&doc).expect("loads");
     let rv = &model.parts().rest_rotvecs;
-    assert!(
-        (rv[0] - Vector3::new(0.0, 0.0, half_pi)).norm() < 1e-6,
-        "{:?}",
-        rv[0]
-    );
-    assert!(
-        (rv[1] - Vector3::new(0.0, 0.0, half_pi - 1e-3)).norm() < 1e-6,
-        "{:?}",
-        rv[1]
-    );
-    assert!(
-        (model.rest_offsets()[1] - Vector3::new(1.0, 0.0, 0.0)).norm() < 1e-6,
-        "{:?}",
-        model.rest_offsets()[1]
-    );
+    assert!((rv[0] - Vector3::new(0.0, 0.0, half_pi)).norm() < 1e-6, "{:?}", rv[0]);
+    assert!((rv[1] - Vector3::new(0.0, 0.0, half_pi - 1e-3)).norm() < 1e-6, "{:?}", rv[1]);
+    assert!((model.rest_offsets()[1] - Vector3::new(1.0, 0.0, 0.0)).norm() < 1e-6, "{:?}", model.rest_offsets()[1]);
 }
 
 #[test]
@@ -236,10 +209,7 @@ fn joints_listed_child_first_are_reordered_and_joints_0_remapped() {
     // 0 now belongs to armo joint 1 (node_2).
     let v0: Vec<(usize, f64)> = model.skin()[0].iter().collect();
     assert_eq!(v0, [(1, 1.0)]);
-    assert_eq!(
-        joint_order_from_gltf(&model, &["node_2", "node_1"]).expect("known"),
-        [1, 0]
-    );
+    assert_eq!(joint_order_from_gltf(&model, &["node_2", "node_1"]).expect("known"), [1, 0]);
 }
 
 #[test]
@@ -282,19 +252,10 @@ fn buffer_uris_outside_the_models_folder_are_refused() {
     require_simple_skin!();
     let (ok, dir) = load_with_buffer_uri("confined-ok", "simple.bin");
     assert!(ok.is_ok(), "{ok:?}");
-    let outside = dir
-        .parent()
-        .expect("temp dir has a parent")
-        .join(format!("armo-outside-{}.bin", std::process::id()));
+    let outside = dir.parent().expect("temp dir has a parent").join(format!("armo-outside-{}.bin", std::process::id()));
     std::fs::copy(dir.join("simple.bin"), &outside).expect("copy");
     let absolute = outside.display().to_string();
-    for uri in [
-        absolute.as_str(),
-        "../simple.bin",
-        "sub/../../simple.bin",
-        "file:///dev/zero",
-        "/dev/zero",
-    ] {
+    for uri in [absolute.as_str(), "../simple.bin", "sub/../../simple.bin", "file:///dev/zero", "/dev/zero"] {
         let (result, _) = load_with_buffer_uri("confined-bad", uri);
         expect_model_file_error(result, &["buffer 0", "inside the model's folder"]);
     }
@@ -311,11 +272,7 @@ fn buffer_links_leaving_the_folder_and_special_files_are_refused() {
     expect_model_file_error(result, &["buffer 0", "outside the model's folder"]);
     // a FIFO inside the folder: refused before opening (opening would block forever)
     let fifo = dir.join("fifo.bin");
-    let made = std::process::Command::new("mkfifo")
-        .arg(&fifo)
-        .status()
-        .map(|s| s.success())
-        .unwrap_or(false);
+    let made = std::process::Command::new("mkfifo").arg(&fifo).status().map(|s| s.success()).unwrap_or(false);
     if made {
         let (result, _) = load_with_buffer_uri("links", "fifo.bin");
         expect_model_file_error(result, &["buffer 0", "not a regular file"]);
@@ -352,10 +309,7 @@ fn a_position_accessor_the_file_lacks_is_an_error_not_a_panic() {
         "skins": [{"joints": [1]}],
     });
     let message = model_file_message(load(&doc));
-    assert_contains(
-        &message,
-        &["meshes[0].primitives[0].attributes.POSITION", "0 accessors"],
-    );
+    assert_contains(&message, &["meshes[0].primitives[0].attributes.POSITION", "0 accessors"]);
 }
 
 // ---------------------------------------------------------------------------------------
@@ -380,10 +334,7 @@ fn file_without_a_skin_is_rejected() {
     require_simple_skin!();
     let mut doc = simple_skin_json();
     doc.as_object_mut().expect("object").remove("skins");
-    doc["nodes"][0]
-        .as_object_mut()
-        .expect("object")
-        .remove("skin");
+    doc["nodes"][0].as_object_mut().expect("object").remove("skin");
     assert_contains(&model_file_message(load(&doc)), &["no skin"]);
 }
 
@@ -391,41 +342,23 @@ fn file_without_a_skin_is_rejected() {
 fn skin_without_a_mesh_node_is_rejected() {
     require_simple_skin!();
     let mut doc = simple_skin_json();
-    doc["nodes"][0]
-        .as_object_mut()
-        .expect("object")
-        .remove("mesh");
-    assert_contains(
-        &model_file_message(load(&doc)),
-        &["no node uses skin 0 with a mesh"],
-    );
+    doc["nodes"][0].as_object_mut().expect("object").remove("mesh");
+    assert_contains(&model_file_message(load(&doc)), &["no node uses skin 0 with a mesh"]);
 }
 
 #[test]
 fn primitive_without_position_is_rejected() {
     require_simple_skin!();
     let mut doc = simple_skin_json();
-    doc["meshes"][0]["primitives"][0]["attributes"]
-        .as_object_mut()
-        .expect("object")
-        .remove("POSITION");
-    assert_contains(
-        &model_file_message(load(&doc)),
-        &[
-            "glTF 2.0 specification",
-            "attributes[\"POSITION\"]: Missing data",
-        ],
-    );
+    doc["meshes"][0]["primitives"][0]["attributes"].as_object_mut().expect("object").remove("POSITION");
+    assert_contains(&model_file_message(load(&doc)), &["glTF 2.0 specification", "attributes[\"POSITION\"]: Missing data"]);
 }
 
 #[test]
 fn primitive_without_joints_0_is_rejected() {
     require_simple_skin!();
     let mut doc = simple_skin_json();
-    doc["meshes"][0]["primitives"][0]["attributes"]
-        .as_object_mut()
-        .expect("object")
-        .remove("JOINTS_0");
+    doc["meshes"][0]["primitives"][0]["attributes"].as_object_mut().expect("object").remove("JOINTS_0");
     assert_contains(&model_file_message(load(&doc)), &["no JOINTS_0"]);
 }
 
@@ -434,10 +367,7 @@ fn non_triangle_primitive_is_rejected() {
     require_simple_skin!();
     let mut doc = simple_skin_json();
     doc["meshes"][0]["primitives"][0]["mode"] = json!(1);
-    assert_contains(
-        &model_file_message(load(&doc)),
-        &["mode LINES (1)", "TRIANGLES (4)"],
-    );
+    assert_contains(&model_file_message(load(&doc)), &["mode LINES (1)", "TRIANGLES (4)"]);
 }
 
 #[test]
@@ -469,10 +399,7 @@ fn cycle_in_node_children_is_rejected_naming_the_nodes() {
     require_simple_skin!();
     let mut doc = simple_skin_json();
     doc["nodes"][2]["children"] = json!([1]);
-    doc["nodes"][0]
-        .as_object_mut()
-        .expect("object")
-        .remove("children");
+    doc["nodes"][0].as_object_mut().expect("object").remove("children");
     let msg = model_file_message(load(&doc));
     assert_contains(&msg, &["cycle: node_1 -> node_2 -> node_1"]);
 }
@@ -490,10 +417,7 @@ fn node_with_two_parents_is_rejected() {
 fn two_root_joints_are_rejected_naming_both() {
     require_simple_skin!();
     let mut doc = simple_skin_json();
-    doc["nodes"][1]
-        .as_object_mut()
-        .expect("object")
-        .remove("children");
+    doc["nodes"][1].as_object_mut().expect("object").remove("children");
     doc["nodes"][0]["children"] = json!([1, 2]);
     let msg = model_file_message(load(&doc));
     assert_contains(&msg, &["2 trees", "node_1, node_2", "exactly one root"]);
@@ -517,10 +441,7 @@ fn nan_inverse_bind_matrix_is_rejected() {
     let mut b = buffer_bytes(&doc, 2);
     put_f32(&mut b, 64 + 20, f32::NAN);
     set_buffer_bytes(&mut doc, 2, &b);
-    assert_contains(
-        &model_file_message(load(&doc)),
-        &["inverse bind matrix of joint \"node_2\"", "NaN"],
-    );
+    assert_contains(&model_file_message(load(&doc)), &["inverse bind matrix of joint \"node_2\"", "NaN"]);
 }
 
 #[test]
@@ -533,10 +454,7 @@ fn scaled_inverse_bind_matrix_is_rejected_as_not_rigid() {
     }
     set_buffer_bytes(&mut doc, 2, &b);
     let msg = model_file_message(load(&doc));
-    assert_contains(
-        &msg,
-        &["node_1", "not rigid", "axis lengths 100.000000", "Apply"],
-    );
+    assert_contains(&msg, &["node_1", "not rigid", "axis lengths 100.000000", "Apply"]);
 }
 
 #[test]
@@ -562,10 +480,7 @@ fn too_few_inverse_bind_matrices_are_rejected() {
     require_simple_skin!();
     let mut doc = simple_skin_json();
     doc["accessors"][4]["count"] = json!(1);
-    assert_contains(
-        &model_file_message(load(&doc)),
-        &["2 joints", "only 1 matrices"],
-    );
+    assert_contains(&model_file_message(load(&doc)), &["2 joints", "only 1 matrices"]);
 }
 
 #[test]
@@ -575,10 +490,7 @@ fn index_out_of_range_is_rejected() {
     let mut b = buffer_bytes(&doc, 0);
     b[0..2].copy_from_slice(&12u16.to_le_bytes());
     set_buffer_bytes(&mut doc, 0, &b);
-    assert_contains(
-        &model_file_message(load(&doc)),
-        &["use vertex 12", "10 vertices"],
-    );
+    assert_contains(&model_file_message(load(&doc)), &["use vertex 12", "10 vertices"]);
 }
 
 // ---------------------------------------------------------------------------------------
@@ -603,51 +515,21 @@ fn chain_fixture(sets: &[[[u16; 4]; 3]], weights: &[[[f64; 4]; 3]], weight_type:
         accessors.len() - 1
     };
     let positions: [[f32; 3]; 3] = [[0.0, 0.0, 0.0], [5.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
-    let pos = push(
-        &mut bin,
-        positions
-            .iter()
-            .flatten()
-            .flat_map(|x| x.to_le_bytes())
-            .collect(),
-        json!({"componentType": 5126, "count": 3, "type": "VEC3", "min": [0, 0, 0], "max": [5, 1, 0]}),
-    );
-    let idx = push(
-        &mut bin,
-        [0u16, 1, 2].iter().flat_map(|x| x.to_le_bytes()).collect(),
-        json!({"componentType": 5123, "count": 3, "type": "SCALAR"}),
-    );
+    let pos = push(&mut bin, positions.iter().flatten().flat_map(|x| x.to_le_bytes()).collect(),
+        json!({"componentType": 5126, "count": 3, "type": "VEC3", "min": [0, 0, 0], "max": [5, 1, 0]}));
+    let idx = push(&mut bin, [0u16, 1, 2].iter().flat_map(|x| x.to_le_bytes()).collect(),
+        json!({"componentType": 5123, "count": 3, "type": "SCALAR"}));
     let mut attributes = serde_json::Map::new();
     attributes.insert("POSITION".into(), json!(pos));
     for (s, (js, ws)) in sets.iter().zip(weights).enumerate() {
         let jb: Vec<u8> = js.iter().flatten().flat_map(|x| x.to_le_bytes()).collect();
-        let ja = push(
-            &mut bin,
-            jb,
-            json!({"componentType": 5123, "count": 3, "type": "VEC4"}),
-        );
+        let ja = push(&mut bin, jb, json!({"componentType": 5123, "count": 3, "type": "VEC4"}));
         let wb: Vec<u8> = match weight_type {
-            5126 => ws
-                .iter()
-                .flatten()
-                .flat_map(|&x| (x as f32).to_le_bytes())
-                .collect(),
-            5121 => ws
-                .iter()
-                .flatten()
-                .map(|&x| (x * 255.0).round() as u8)
-                .collect(),
-            _ => ws
-                .iter()
-                .flatten()
-                .flat_map(|&x| ((x * 65535.0).round() as u16).to_le_bytes())
-                .collect(),
+            5126 => ws.iter().flatten().flat_map(|&x| (x as f32).to_le_bytes()).collect(),
+            5121 => ws.iter().flatten().map(|&x| (x * 255.0).round() as u8).collect(),
+            _ => ws.iter().flatten().flat_map(|&x| ((x * 65535.0).round() as u16).to_le_bytes()).collect(),
         };
-        let wa = push(
-            &mut bin,
-            wb,
-            json!({"componentType": weight_type, "normalized": weight_type != 5126, "count": 3, "type": "VEC4"}),
-        );
+        let wa = push(&mut bin, wb, json!({"componentType": weight_type, "normalized": weight_type != 5126, "count": 3, "type": "VEC4"}));
         attributes.insert(format!("JOINTS_{s}"), json!(ja));
         attributes.insert(format!("WEIGHTS_{s}"), json!(wa));
     }
@@ -661,11 +543,7 @@ fn chain_fixture(sets: &[[[u16; 4]; 3]], weights: &[[[f64; 4]; 3]], weight_type:
         m[12] = -(j as f32);
         ibm.extend(m.iter().flat_map(|x| x.to_le_bytes()));
     }
-    let ibm = push(
-        &mut bin,
-        ibm,
-        json!({"componentType": 5126, "count": 6, "type": "MAT4"}),
-    );
+    let ibm = push(&mut bin, ibm, json!({"componentType": 5126, "count": 6, "type": "MAT4"}));
     let mut nodes: Vec<Value> = (0..6)
         .map(|j| {
             let mut n = json!({"name": format!("j{j}"), "translation": [if j == 0 { 0.0 } else { 1.0 }, 0.0, 0.0]});
@@ -676,10 +554,7 @@ fn chain_fixture(sets: &[[[u16; 4]; 3]], weights: &[[[f64; 4]; 3]], weight_type:
         })
         .collect();
     nodes.push(json!({"name": "mesh", "mesh": 0, "skin": 0}));
-    let uri = format!(
-        "data:application/octet-stream;base64,{}",
-        base64::engine::general_purpose::STANDARD.encode(&bin)
-    );
+    let uri = format!("data:application/octet-stream;base64,{}", base64::engine::general_purpose::STANDARD.encode(&bin));
     json!({
         "asset": {"version": "2.0"},
         "scenes": [{"nodes": [0, 6]}],
@@ -698,10 +573,7 @@ fn chain_fixture_loads_with_rest_offsets_one_metre_apart() {
     let weights = [[[0.5, 0.5, 0.0, 0.0]; 3]];
     let model = load(&chain_fixture(&joints, &weights, 5126)).expect("loads");
     assert_eq!(model.n_joints(), 6);
-    assert_eq!(
-        model.parents(),
-        [None, Some(0), Some(1), Some(2), Some(3), Some(4)]
-    );
+    assert_eq!(model.parents(), [None, Some(0), Some(1), Some(2), Some(3), Some(4)]);
     for j in 1..6 {
         assert!((model.rest_offsets()[j] - Vector3::new(1.0, 0.0, 0.0)).norm() < 1e-12);
     }
@@ -726,14 +598,9 @@ fn non_normalized_integer_weights_are_rejected() {
     let joints = [[[0, 1, 0, 0]; 3]];
     let weights = [[[0.5, 0.5, 0.0, 0.0]; 3]];
     let mut doc = chain_fixture(&joints, &weights, 5121);
-    let wa = doc["meshes"][0]["primitives"][0]["attributes"]["WEIGHTS_0"]
-        .as_u64()
-        .expect("index") as usize;
+    let wa = doc["meshes"][0]["primitives"][0]["attributes"]["WEIGHTS_0"].as_u64().expect("index") as usize;
     doc["accessors"][wa]["normalized"] = json!(false);
-    assert_contains(
-        &model_file_message(load(&doc)),
-        &["WEIGHTS_0", "normalized UNSIGNED_BYTE"],
-    );
+    assert_contains(&model_file_message(load(&doc)), &["WEIGHTS_0", "normalized UNSIGNED_BYTE"]);
 }
 
 #[test]
@@ -741,10 +608,7 @@ fn five_influences_through_joints_1_are_rejected_but_zero_weights_there_are_fine
     let joints = [[[0, 1, 2, 3]; 3], [[4, 0, 0, 0]; 3]];
     let five = [[[0.2; 4]; 3], [[0.2, 0.0, 0.0, 0.0]; 3]];
     let msg = model_file_message(load(&chain_fixture(&joints, &five, 5126)));
-    assert_contains(
-        &msg,
-        &["vertex 0 ", "5 non-zero joint influences", "at most 4"],
-    );
+    assert_contains(&msg, &["vertex 0 ", "5 non-zero joint influences", "at most 4"]);
     let four = [[[0.25; 4]; 3], [[0.0; 4]; 3]];
     let model = load(&chain_fixture(&joints, &four, 5126)).expect("zero JOINTS_1 weights are fine");
     assert_eq!(model.skin()[2].count, 4);
@@ -781,22 +645,14 @@ fn embedded_metadata_sets_keypoints_masks_bounds_and_groups() {
     // Group order is the document's, not alphabetical: pass the groups as raw sidecar text
     // (a serde_json::Value would sort them).
     let options = ReadOptions {
-        sidecar_json: Some(
-            r#"{"bone_scale_groups": {"z_group": ["node_2"], "a_group": ["node_1"]}}"#.into(),
-        ),
+        sidecar_json: Some(r#"{"bone_scale_groups": {"z_group": ["node_2"], "a_group": ["node_1"]}}"#.into()),
         ..Default::default()
     };
     let model = read_model_bytes_with(&to_bytes(&doc), "test.gltf", None, &options).expect("loads");
-    assert_eq!(
-        model.keypoints()[0].source,
-        KeypointSource::Vertices(vec![8, 9])
-    );
+    assert_eq!(model.keypoints()[0].source, KeypointSource::Vertices(vec![8, 9]));
     assert_eq!(model.keypoints()[1].source, KeypointSource::Joint(0));
     assert_eq!(model.dof_masks(), [[true; 3], [false, true, false]]);
-    assert_eq!(
-        model.parts().rotvec_bounds[1],
-        ([0.0, -2.4, 0.0], [0.0, 0.1, 0.0])
-    );
+    assert_eq!(model.parts().rotvec_bounds[1], ([0.0, -2.4, 0.0], [0.0, 0.1, 0.0]));
     assert_eq!(model.parts().bone_scale_bounds[1], (0.8, 1.25));
     // Document order, not alphabetical.
     assert_eq!(model.parts().bone_group_names, ["z_group", "a_group"]);
@@ -813,11 +669,7 @@ fn sidecar_wins_key_by_key_over_embedded_metadata() {
     }));
     let path = dir.join("rig.gltf");
     std::fs::write(&path, to_bytes(&doc)).expect("write");
-    std::fs::write(
-        dir.join("rig.armo.json"),
-        r#"{"keypoints": [{"name": "sidecar", "vertices": [0]}]}"#,
-    )
-    .expect("write");
+    std::fs::write(dir.join("rig.armo.json"), r#"{"keypoints": [{"name": "sidecar", "vertices": [0]}]}"#).expect("write");
     let model = read_model(&path).expect("loads");
     assert_eq!(model.keypoints()[0].name, "sidecar");
     assert_eq!(model.dof_masks()[1], [false, false, true]);
@@ -829,21 +681,11 @@ fn sidecar_naming_an_unknown_joint_is_rejected_naming_it() {
     let dir = temp_dir("sidecar-unknown");
     let path = dir.join("rig.gltf");
     std::fs::write(&path, to_bytes(&simple_skin_json())).expect("write");
-    std::fs::write(
-        dir.join("rig.armo.json"),
-        r#"{"dof_masks": {"knee_l": [false, true, false]}}"#,
-    )
-    .expect("write");
+    std::fs::write(dir.join("rig.armo.json"), r#"{"dof_masks": {"knee_l": [false, true, false]}}"#).expect("write");
     match read_model(&path) {
-        Err(ArmoError::ModelFile { message, .. }) => assert_contains(
-            &message,
-            &[
-                "rig.armo.json",
-                "dof_masks",
-                "unknown joint \"knee_l\"",
-                "\"node_1\", \"node_2\"",
-            ],
-        ),
+        Err(ArmoError::ModelFile { message, .. }) => {
+            assert_contains(&message, &["rig.armo.json", "dof_masks", "unknown joint \"knee_l\"", "\"node_1\", \"node_2\""])
+        }
         other => panic!("expected ModelFile, got {other:?}"),
     }
 }
@@ -852,28 +694,13 @@ fn sidecar_naming_an_unknown_joint_is_rejected_naming_it() {
 fn metadata_errors_name_what_is_wrong() {
     require_simple_skin!();
     let cases: [(Value, &[&str]); 7] = [
-        (
-            json!({"keypoints": [{"name": "nose", "vertices": [3, 10, 11]}]}),
-            &["\"nose\"", "10, 11", "10 vertices"],
-        ),
-        (
-            json!({"keypoints": [{"name": "nose", "joint": "snout"}]}),
-            &["unknown joint \"snout\""],
-        ),
-        (
-            json!({"keypoints": [{"name": "nose", "joint": "node_1", "vertices": [1]}]}),
-            &["both"],
-        ),
-        (
-            json!({"bone_scale_groups": {"g": ["node_1"], "h": ["node_1"]}}),
-            &["\"node_1\" is in both group \"g\" and group \"h\""],
-        ),
+        (json!({"keypoints": [{"name": "nose", "vertices": [3, 10, 11]}]}), &["\"nose\"", "10, 11", "10 vertices"]),
+        (json!({"keypoints": [{"name": "nose", "joint": "snout"}]}), &["unknown joint \"snout\""]),
+        (json!({"keypoints": [{"name": "nose", "joint": "node_1", "vertices": [1]}]}), &["both"]),
+        (json!({"bone_scale_groups": {"g": ["node_1"], "h": ["node_1"]}}), &["\"node_1\" is in both group \"g\" and group \"h\""]),
         (json!({"dof_mask": {}}), &["unknown field `dof_mask`"]),
         (json!({"units": "millimetres"}), &["metres"]),
-        (
-            json!({"rotvec_bounds": {"node_2": {"min": [0, 1, 0], "max": [0, 0, 0]}}}),
-            &["node_2", "min <= max"],
-        ),
+        (json!({"rotvec_bounds": {"node_2": {"min": [0, 1, 0], "max": [0, 0, 0]}}}), &["node_2", "min <= max"]),
     ];
     for (meta, expected) in cases {
         let msg = model_file_message(load(&with_embedded_metadata(meta.clone())));
@@ -884,12 +711,8 @@ fn metadata_errors_name_what_is_wrong() {
 #[test]
 fn sidecar_text_can_be_passed_with_bytes() {
     require_simple_skin!();
-    let options = ReadOptions {
-        sidecar_json: Some(r#"{"keypoints": []}"#.into()),
-        ..Default::default()
-    };
-    let model = read_model_bytes_with(&to_bytes(&simple_skin_json()), "test.gltf", None, &options)
-        .expect("loads");
+    let options = ReadOptions { sidecar_json: Some(r#"{"keypoints": []}"#.into()), ..Default::default() };
+    let model = read_model_bytes_with(&to_bytes(&simple_skin_json()), "test.gltf", None, &options).expect("loads");
     assert_eq!(model.n_keypoints(), 0);
 }
 
@@ -944,12 +767,7 @@ fn write_then_read_gives_the_same_model_for_simple_skin_with_metadata() {
 #[test]
 fn write_then_read_gives_the_same_model_for_a_rotated_random_rig() {
     // Rest rotations, offsets and weights that are not representable in float32.
-    let base = load(&chain_fixture(
-        &[[[0, 1, 2, 3]; 3]],
-        &[[[0.1, 0.2, 0.3, 0.4]; 3]],
-        5126,
-    ))
-    .expect("loads");
+    let base = load(&chain_fixture(&[[[0, 1, 2, 3]; 3]], &[[[0.1, 0.2, 0.3, 0.4]; 3]], 5126)).expect("loads");
     let mut parts = base.parts().clone();
     for j in 0..parts.joint_names.len() {
         parts.rest_rotvecs[j] = Vector3::new(0.1 * j as f64 + 0.01, -0.3, 0.7 / (j as f64 + 1.0));
@@ -968,14 +786,8 @@ fn written_glb_is_valid_gltf_with_padded_chunks_and_position_bounds() {
     let model = read_model(&simple_skin).expect("loads");
     let bytes = to_glb_bytes(&model).expect("writes");
     assert_eq!(&bytes[0..4], b"glTF");
-    assert_eq!(
-        u32::from_le_bytes([bytes[4], bytes[5], bytes[6], bytes[7]]),
-        2
-    );
-    assert_eq!(
-        u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize,
-        bytes.len()
-    );
+    assert_eq!(u32::from_le_bytes([bytes[4], bytes[5], bytes[6], bytes[7]]), 2);
+    assert_eq!(u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize, bytes.len());
     let json_len = u32::from_le_bytes([bytes[12], bytes[13], bytes[14], bytes[15]]) as usize;
     assert_eq!(json_len % 4, 0);
     assert_eq!(&bytes[16..20], b"JSON");
@@ -984,18 +796,12 @@ fn written_glb_is_valid_gltf_with_padded_chunks_and_position_bounds() {
     let doc: Value = serde_json::from_slice(&bytes[20..20 + json_len]).expect("JSON chunk");
     assert_eq!(doc["accessors"][0]["min"], json!([0.0, 0.0, 0.0]));
     assert_eq!(doc["accessors"][0]["max"], json!([1.0, 2.0, 0.0]));
-    assert_eq!(
-        doc["skins"][0]["extras"]["armo"]["format"],
-        json!("armo-model")
-    );
+    assert_eq!(doc["skins"][0]["extras"]["armo"]["format"], json!("armo-model"));
     let mesh = gltf.meshes().next().expect("mesh");
     let prim = mesh.primitives().next().expect("primitive");
     let joints = prim.get(&gltf::Semantic::Joints(0)).expect("JOINTS_0");
     assert_eq!(joints.data_type(), gltf::accessor::DataType::U16);
-    assert_eq!(
-        prim.indices().expect("indices").data_type(),
-        gltf::accessor::DataType::U32
-    );
+    assert_eq!(prim.indices().expect("indices").data_type(), gltf::accessor::DataType::U32);
     // Node TRS = (J*_j, quat(θ*_j)); joint 0 at (0.5, 1, 0).
     assert_eq!(doc["nodes"][0]["translation"], json!([0.5, 1.0, 0.0]));
     assert_eq!(doc["nodes"][0]["children"], json!([1]));
@@ -1027,10 +833,7 @@ fn written_node_transforms_times_ibms_are_identity_so_viewers_show_the_rest_mesh
     for j in 0..n {
         let ibm = nalgebra::Matrix4::from(ibms[j]).cast::<f64>();
         let product = global[j] * ibm;
-        assert!(
-            (product - nalgebra::Matrix4::identity()).abs().max() < 1e-5,
-            "joint {j}: {product}"
-        );
+        assert!((product - nalgebra::Matrix4::identity()).abs().max() < 1e-5, "joint {j}: {product}");
     }
 }
 
@@ -1052,11 +855,7 @@ fn keypoint_file_maps_names_to_vertices_and_joints() {
     let with = model.with_keypoints(kps).expect("valid");
     assert_eq!(with.n_keypoints(), 2);
 
-    std::fs::write(
-        &path,
-        r#"{"keypoints": [{"name": "hinge", "joint": "elbow"}]}"#,
-    )
-    .expect("write");
+    std::fs::write(&path, r#"{"keypoints": [{"name": "hinge", "joint": "elbow"}]}"#).expect("write");
     match read_keypoints_file(&model, &path) {
         Err(ArmoError::ModelFile { path: p, message }) => {
             assert!(p.ends_with("dlc.json"));
@@ -1065,37 +864,21 @@ fn keypoint_file_maps_names_to_vertices_and_joints() {
         other => panic!("expected ModelFile, got {other:?}"),
     }
     std::fs::write(&path, r#"{"points": []}"#).expect("write");
-    assert!(matches!(
-        read_keypoints_file(&model, &path),
-        Err(ArmoError::ModelFile { .. })
-    ));
-    assert!(matches!(
-        read_keypoints_file(&model, &dir.join("absent.json")),
-        Err(ArmoError::Io { .. })
-    ));
+    assert!(matches!(read_keypoints_file(&model, &path), Err(ArmoError::ModelFile { .. })));
+    assert!(matches!(read_keypoints_file(&model, &dir.join("absent.json")), Err(ArmoError::Io { .. })));
 }
 
 #[test]
 fn keypoints_from_json_value_checks_like_the_file() {
     let simple_skin = require_simple_skin!();
     let model = read_model(&simple_skin).expect("loads");
-    let kps = keypoints_from_json(
-        &model,
-        &json!({"keypoints": [{"name": "a", "vertices": [0]}]}),
-    )
-    .expect("ok");
+    let kps = keypoints_from_json(&model, &json!({"keypoints": [{"name": "a", "vertices": [0]}]})).expect("ok");
     assert_eq!(kps[0].source, KeypointSource::Vertices(vec![0]));
-    match keypoints_from_json(
-        &model,
-        &json!({"keypoints": [{"name": "a", "vertices": [10]}]}),
-    ) {
+    match keypoints_from_json(&model, &json!({"keypoints": [{"name": "a", "vertices": [10]}]})) {
         Err(ArmoError::Value(m)) => assert_contains(&m, &["vertex index 10", "10 vertices"]),
         other => panic!("expected Value, got {other:?}"),
     }
-    match keypoints_from_json(
-        &model,
-        &json!({"keypoints": [{"name": "a", "vertices": [0]}, {"name": "a", "joint": "node_1"}]}),
-    ) {
+    match keypoints_from_json(&model, &json!({"keypoints": [{"name": "a", "vertices": [0]}, {"name": "a", "joint": "node_1"}]})) {
         Err(ArmoError::Value(m)) => assert_contains(&m, &["\"a\" is defined twice"]),
         other => panic!("expected Value, got {other:?}"),
     }
@@ -1103,49 +886,31 @@ fn keypoints_from_json_value_checks_like_the_file() {
 
 #[test]
 fn rotvecs_from_local_rotations_are_zero_at_rest_and_recover_a_pose() {
-    let base = load(&chain_fixture(
-        &[[[0, 1, 0, 0]; 3]],
-        &[[[0.5, 0.5, 0.0, 0.0]; 3]],
-        5126,
-    ))
-    .expect("loads");
+    let base = load(&chain_fixture(&[[[0, 1, 0, 0]; 3]], &[[[0.5, 0.5, 0.0, 0.0]; 3]], 5126)).expect("loads");
     let mut parts = base.parts().clone();
     for j in 0..parts.joint_names.len() {
         parts.rest_rotvecs[j] = Vector3::new(0.2, -0.1 * j as f64, 0.3);
     }
     let model = BodyModel::new(parts).expect("valid");
-    let quat = |r: &nalgebra::Matrix3<f64>| {
-        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(*r))
-    };
+    let quat = |r: &nalgebra::Matrix3<f64>| UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(*r));
     let rest: Vec<UnitQuaternion<f64>> = model.rest_rotations().iter().map(quat).collect();
     let zero = rotvecs_from_local_rotations(&model, &rest).expect("ok");
     assert!(zero.iter().all(|t| t.norm() < 1e-12));
-    let theta: Vec<Vector3<f64>> = (0..model.n_joints())
-        .map(|j| Vector3::new(0.3, 0.05 * j as f64, -0.4))
-        .collect();
-    let posed: Vec<UnitQuaternion<f64>> = theta
-        .iter()
-        .zip(model.rest_rotations())
-        .map(|(t, r)| quat(&(exp_so3(t) * r)))
-        .collect();
+    let theta: Vec<Vector3<f64>> = (0..model.n_joints()).map(|j| Vector3::new(0.3, 0.05 * j as f64, -0.4)).collect();
+    let posed: Vec<UnitQuaternion<f64>> =
+        theta.iter().zip(model.rest_rotations()).map(|(t, r)| quat(&(exp_so3(t) * r))).collect();
     let back = rotvecs_from_local_rotations(&model, &posed).expect("ok");
     for (a, b) in theta.iter().zip(&back) {
         assert!((a - b).norm() < 1e-12, "{a:?} vs {b:?}");
     }
-    assert!(matches!(
-        rotvecs_from_local_rotations(&model, &rest[..2]),
-        Err(ArmoError::Shape(_))
-    ));
-    assert!(
-        matches!(joint_order_from_gltf(&model, &["j0", "nope"]), Err(ArmoError::InvalidModel(m)) if m.contains("\"nope\""))
-    );
+    assert!(matches!(rotvecs_from_local_rotations(&model, &rest[..2]), Err(ArmoError::Shape(_))));
+    assert!(matches!(joint_order_from_gltf(&model, &["j0", "nope"]), Err(ArmoError::InvalidModel(m)) if m.contains("\"nope\"")));
 }
 
 #[test]
 fn default_mouse_survives_a_write_read_round_trip() {
     let model = BodyModel::default_mouse().expect("default mouse loads");
-    let back = read_model_bytes(&to_glb_bytes(&model).expect("writes"), "mem.glb", None)
-        .expect("reads back");
+    let back = read_model_bytes(&to_glb_bytes(&model).expect("writes"), "mem.glb", None).expect("reads back");
     assert_same_model(&model, &back);
 }
 

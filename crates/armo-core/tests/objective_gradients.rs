@@ -23,17 +23,9 @@ fn problem(frames: usize, seed: u64) -> Problem {
     let model = random_model(seed);
     let mut r = rng(seed + 100);
     let cameras = vec![
-        look_at(
-            "a",
-            Vector3::new(0.4, 0.1, 0.2),
-            [0.05, -0.01, 0.001, 0.0005, 0.0, 0.0, 0.0, 0.0],
-        ),
+        look_at("a", Vector3::new(0.4, 0.1, 0.2), [0.05, -0.01, 0.001, 0.0005, 0.0, 0.0, 0.0, 0.0]),
         look_at("b", Vector3::new(-0.3, 0.35, 0.15), [0.0; 8]),
-        look_at(
-            "c",
-            Vector3::new(0.05, -0.45, 0.3),
-            [-0.02, 0.0, 0.0, 0.0, 0.001, 0.01, 0.0, 0.0],
-        ),
+        look_at("c", Vector3::new(0.05, -0.45, 0.3), [-0.02, 0.0, 0.0, 0.0, 0.001, 0.01, 0.0, 0.0]),
     ];
     let mut params = Params::rest(model.n_joints(), frames);
     let groups: Vec<f64> = (0..3).map(|_| r.random_range(0.8..1.2)).collect();
@@ -60,9 +52,7 @@ fn problem(frames: usize, seed: u64) -> Problem {
         for (c, cam) in cameras.iter().enumerate() {
             for i in 0..k {
                 let p = &truth.keypoints[(t * k + i) * 3..(t * k + i) * 3 + 3];
-                let px = cam
-                    .project(&Vector3::new(p[0], p[1], p[2]))
-                    .expect("in front");
+                let px = cam.project(&Vector3::new(p[0], p[1], p[2])).expect("in front");
                 let noise = random_vector(&mut r, 8.0);
                 let mut obs = [px.x + noise.x, px.y + noise.y, r.random_range(0.5..1.0)];
                 if c == 1 && i == 0 {
@@ -97,13 +87,7 @@ fn problem(frames: usize, seed: u64) -> Problem {
             params.rotvecs[t][j] += random_vector(&mut r, 0.05);
         }
     }
-    Problem {
-        model,
-        cameras,
-        keypoints,
-        points,
-        params,
-    }
+    Problem { model, cameras, keypoints, points, params }
 }
 
 fn weights() -> ObjectiveWeights {
@@ -120,15 +104,7 @@ fn weights() -> ObjectiveWeights {
 }
 
 fn objective<'a>(p: &'a Problem, w: ObjectiveWeights) -> Objective<'a> {
-    let frames = p
-        .keypoints
-        .iter()
-        .zip(&p.points)
-        .map(|(k, x)| FrameData {
-            keypoints_px: k,
-            points: x,
-        })
-        .collect();
+    let frames = p.keypoints.iter().zip(&p.points).map(|(k, x)| FrameData { keypoints_px: k, points: x }).collect();
     Objective::new(&p.model, &p.cameras, frames, w).expect("valid objective")
 }
 
@@ -146,29 +122,18 @@ fn check_gradient(p: &Problem, w: ObjectiveWeights, label: &str) {
     };
     let check = |fd: f64, an: f64, what: String| {
         let err = (fd - an).abs() / (1e-6 + fd.abs().max(an.abs()));
-        assert!(
-            err < 1e-6 || (fd - an).abs() < 1e-8,
-            "{label}: {what}: fd {fd} vs analytic {an} (rel {err})"
-        );
+        assert!(err < 1e-6 || (fd - an).abs() < 1e-8, "{label}: {what}: fd {fd} vs analytic {an} (rel {err})");
     };
     for t in 0..p.params.n_frames() {
         for j in 0..p.model.n_joints() {
             for c in 0..3 {
                 let fd = central(&|q: &mut Params, e| q.rotvecs[t][j][c] += e);
-                check(
-                    fd,
-                    e.gradient.rotvecs[t][j][c],
-                    format!("rotvec t={t} j={j} c={c}"),
-                );
+                check(fd, e.gradient.rotvecs[t][j][c], format!("rotvec t={t} j={j} c={c}"));
             }
         }
         for c in 0..3 {
             let fd = central(&|q: &mut Params, e| q.translations[t][c] += e);
-            check(
-                fd,
-                e.gradient.translations[t][c],
-                format!("translation t={t} c={c}"),
-            );
+            check(fd, e.gradient.translations[t][c], format!("translation t={t} c={c}"));
         }
     }
     for j in 0..p.model.n_joints() {
@@ -326,39 +291,10 @@ fn objective_gradient_matches_finite_differences_for_each_term_and_all_together(
         geman_mcclure_scale_px: 20.0,
         keypoint_offsets: 0.0,
     };
-    check_gradient(
-        &p,
-        ObjectiveWeights {
-            keypoints: 1.0,
-            ..zero.clone()
-        },
-        "keypoints",
-    );
-    check_gradient(
-        &p,
-        ObjectiveWeights {
-            point_cloud: 1e4,
-            ..zero.clone()
-        },
-        "point cloud",
-    );
-    check_gradient(
-        &p,
-        ObjectiveWeights {
-            temporal: 2.0,
-            ..zero.clone()
-        },
-        "temporal",
-    );
-    check_gradient(
-        &p,
-        ObjectiveWeights {
-            rotvec_bounds: 3.0,
-            rest_pose: 0.7,
-            ..zero.clone()
-        },
-        "rotvec penalties",
-    );
+    check_gradient(&p, ObjectiveWeights { keypoints: 1.0, ..zero.clone() }, "keypoints");
+    check_gradient(&p, ObjectiveWeights { point_cloud: 1e4, ..zero.clone() }, "point cloud");
+    check_gradient(&p, ObjectiveWeights { temporal: 2.0, ..zero.clone() }, "temporal");
+    check_gradient(&p, ObjectiveWeights { rotvec_bounds: 3.0, rest_pose: 0.7, ..zero.clone() }, "rotvec penalties");
     check_gradient(&p, weights(), "all terms");
 }
 
@@ -370,31 +306,17 @@ fn bone_scale_bound_penalty_and_its_gradient_are_per_group() {
             p.params.bone_scales[j] = 2.3; // above the upper bound 2.0
         }
     }
-    let w = ObjectiveWeights {
-        bone_scale_bounds: 10.0,
-        ..weights()
-    };
-    let e = objective(&p, w.clone())
-        .evaluate(&p.params)
-        .expect("evaluates");
-    assert!(
-        (e.bone_scale_bounds - 0.3).abs() < 1e-12,
-        "one group 0.3 above its bound: {}",
-        e.bone_scale_bounds
-    );
+    let w = ObjectiveWeights { bone_scale_bounds: 10.0, ..weights() };
+    let e = objective(&p, w.clone()).evaluate(&p.params).expect("evaluates");
+    assert!((e.bone_scale_bounds - 0.3).abs() < 1e-12, "one group 0.3 above its bound: {}", e.bone_scale_bounds);
     check_gradient(&p, w, "bone scale bounds");
 }
 
 #[test]
 fn per_frame_terms_report_missing_data_as_zero_not_errors() {
     let p = problem(3, 3);
-    let e = objective(&p, weights())
-        .evaluate(&p.params)
-        .expect("evaluates");
-    assert_eq!(
-        e.frame_terms[1].point_cloud, 0.0,
-        "frame 1 has an empty cloud"
-    );
+    let e = objective(&p, weights()).evaluate(&p.params).expect("evaluates");
+    assert_eq!(e.frame_terms[1].point_cloud, 0.0, "frame 1 has an empty cloud");
     assert!(e.frame_terms[0].point_cloud > 0.0 && e.frame_terms[0].keypoints > 0.0);
     assert_eq!(e.temporal.len(), 2);
     // A camera that sees nothing at all: every observation missing.
@@ -404,9 +326,7 @@ fn per_frame_terms_report_missing_data_as_zero_not_errors() {
             *v = f64::NAN;
         }
     }
-    let e = objective(&q, weights())
-        .evaluate(&q.params)
-        .expect("evaluates");
+    let e = objective(&q, weights()).evaluate(&q.params).expect("evaluates");
     assert!(e.frame_terms.iter().all(|f| f.keypoints == 0.0));
 }
 
@@ -415,11 +335,7 @@ fn objective_is_identical_on_one_and_two_threads() {
     let p = problem(6, 5);
     let obj = objective(&p, weights());
     let run = |n| {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(n)
-            .build()
-            .expect("pool")
-            .install(|| obj.evaluate(&p.params).expect("ok"))
+        rayon::ThreadPoolBuilder::new().num_threads(n).build().expect("pool").install(|| obj.evaluate(&p.params).expect("ok"))
     };
     let (a, b) = (run(1), run(2));
     assert_eq!(a.value, b.value);
@@ -430,18 +346,7 @@ fn objective_is_identical_on_one_and_two_threads() {
 fn observations_of_the_wrong_shape_are_errors_naming_the_frame() {
     let p = problem(2, 6);
     let short = vec![0.0; 5];
-    let frames = vec![
-        FrameData {
-            keypoints_px: &p.keypoints[0],
-            points: &p.points[0],
-        },
-        FrameData {
-            keypoints_px: &short,
-            points: &[],
-        },
-    ];
-    let err = Objective::new(&p.model, &p.cameras, frames, weights())
-        .err()
-        .expect("must fail");
+    let frames = vec![FrameData { keypoints_px: &p.keypoints[0], points: &p.points[0] }, FrameData { keypoints_px: &short, points: &[] }];
+    let err = Objective::new(&p.model, &p.cameras, frames, weights()).err().expect("must fail");
     assert!(err.to_string().contains("frame 1"), "{err}");
 }

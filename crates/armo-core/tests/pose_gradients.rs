@@ -43,11 +43,7 @@ struct LinearLoss {
 impl LinearLoss {
     fn new(model: &armo_core::BodyModel, frames: usize, seed: u64) -> Self {
         let mut r = rng(seed);
-        let mut gen = |n: usize| {
-            (0..n)
-                .map(|_| r.random_range(-1.0..1.0))
-                .collect::<Vec<f64>>()
-        };
+        let mut gen = |n: usize| (0..n).map(|_| r.random_range(-1.0..1.0)).collect::<Vec<f64>>();
         Self {
             cv: gen(frames * model.n_vertices() * 3),
             cj: gen(frames * model.n_joints() * 3),
@@ -63,10 +59,7 @@ impl LinearLoss {
 
 fn assert_close(fd: f64, an: f64, what: &str) {
     let err = (fd - an).abs() / (1e-6 + fd.abs().max(an.abs()));
-    assert!(
-        err < 1e-6 || (fd - an).abs() < 1e-9,
-        "{what}: finite difference {fd}, analytic {an}, rel err {err}"
-    );
+    assert!(err < 1e-6 || (fd - an).abs() < 1e-9, "{what}: finite difference {fd}, analytic {an}, rel err {err}");
 }
 
 #[test]
@@ -86,8 +79,7 @@ fn rest_params_give_back_the_rest_mesh_joints_and_keypoints() {
         }
     }
     // Keypoint "a" is the centroid of rest vertices 0, 5, 7.
-    let centroid =
-        (model.rest_vertices()[0] + model.rest_vertices()[5] + model.rest_vertices()[7]) / 3.0;
+    let centroid = (model.rest_vertices()[0] + model.rest_vertices()[5] + model.rest_vertices()[7]) / 3.0;
     for c in 0..3 {
         assert!((out.keypoints[c] - centroid[c]).abs() < 1e-12);
     }
@@ -119,11 +111,7 @@ fn pose_vjp_matches_central_finite_differences_for_every_parameter() {
     let grad = pose_vjp(
         &model,
         &p,
-        PoseCotangents {
-            vertices: Some(&loss.cv),
-            joints: Some(&loss.cj),
-            keypoints: Some(&loss.ck),
-        },
+        PoseCotangents { vertices: Some(&loss.cv), joints: Some(&loss.cj), keypoints: Some(&loss.ck) },
     )
     .expect("valid");
     let h = 1e-6;
@@ -138,20 +126,12 @@ fn pose_vjp_matches_central_finite_differences_for_every_parameter() {
         for j in 0..model.n_joints() {
             for c in 0..3 {
                 let fd = central(&|q: &mut Params, e| q.rotvecs[t][j][c] += e);
-                assert_close(
-                    fd,
-                    grad.rotvecs[t][j][c],
-                    &format!("rotvec t={t} j={j} c={c}"),
-                );
+                assert_close(fd, grad.rotvecs[t][j][c], &format!("rotvec t={t} j={j} c={c}"));
             }
         }
         for c in 0..3 {
             let fd = central(&|q: &mut Params, e| q.translations[t][c] += e);
-            assert_close(
-                fd,
-                grad.translations[t][c],
-                &format!("translation t={t} c={c}"),
-            );
+            assert_close(fd, grad.translations[t][c], &format!("translation t={t} c={c}"));
         }
     }
     for j in 0..model.n_joints() {
@@ -181,21 +161,10 @@ fn results_do_not_depend_on_the_number_of_threads() {
     let p = random_params(&model, 16, 9);
     let loss = LinearLoss::new(&model, 16, 3);
     let run = |threads: usize| {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .expect("pool");
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
         pool.install(|| {
-            let g = pose_vjp(
-                &model,
-                &p,
-                PoseCotangents {
-                    vertices: Some(&loss.cv),
-                    joints: None,
-                    keypoints: Some(&loss.ck),
-                },
-            )
-            .expect("valid");
+            let g = pose_vjp(&model, &p, PoseCotangents { vertices: Some(&loss.cv), joints: None, keypoints: Some(&loss.ck) })
+                .expect("valid");
             let out = pose(&model, &p, PoseRequest::ALL).expect("valid");
             (g, out)
         })
@@ -212,28 +181,14 @@ fn unequal_scales_within_a_group_and_wrong_shapes_are_errors() {
     let mut p = Params::rest(model.n_joints(), 1);
     p.bone_scales[2] = 1.1; // group g_b also holds joint 5
     let err = pose(&model, &p, PoseRequest::ALL).expect_err("must fail");
-    assert!(
-        err.to_string().contains("joint_2") && err.to_string().contains("joint_5"),
-        "{err}"
-    );
+    assert!(err.to_string().contains("joint_2") && err.to_string().contains("joint_5"), "{err}");
     let p = Params::rest(model.n_joints() + 1, 1);
     assert!(pose(&model, &p, PoseRequest::ALL).is_err());
     let p = Params::rest(model.n_joints(), 2);
     let short = vec![0.0; 5];
-    let err = pose_vjp(
-        &model,
-        &p,
-        PoseCotangents {
-            vertices: Some(&short),
-            ..Default::default()
-        },
-    )
-    .expect_err("must fail");
+    let err = pose_vjp(&model, &p, PoseCotangents { vertices: Some(&short), ..Default::default() }).expect_err("must fail");
     assert!(err.to_string().contains("d_vertices"), "{err}");
     let mut p = Params::rest(model.n_joints(), 1);
     p.rotvecs[0][3].y = f64::NAN;
-    assert!(pose(&model, &p, PoseRequest::ALL)
-        .expect_err("nan")
-        .to_string()
-        .contains("rotvecs[0, 3]"));
+    assert!(pose(&model, &p, PoseRequest::ALL).expect_err("nan").to_string().contains("rotvecs[0, 3]"));
 }

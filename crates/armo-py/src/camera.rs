@@ -10,7 +10,7 @@
 //! - `translations_camera_from_world_m`: `(C, 3)` metres
 
 use crate::arrays::{flat, to_numpy, vectors};
-use crate::error::{to_py_err, IntoPyResult};
+use crate::error::{IntoPyResult, to_py_err};
 use crate::threads::run_with_threads;
 use armo_core::camera::Camera;
 use armo_core::triangulation::{triangulate_frames, TriangulationOptions};
@@ -35,18 +35,13 @@ pub(crate) struct CameraArrays<'py>(
 impl CameraArrays<'_> {
     /// Builds and validates the cameras (module docs).
     pub(crate) fn cameras(&self) -> PyResult<Vec<Camera>> {
-        let CameraArrays(names, image_sizes_px, matrices, distortions, rotvecs, translations) =
-            self;
+        let CameraArrays(names, image_sizes_px, matrices, distortions, rotvecs, translations) = self;
         let c = names.len();
         let (_, sizes) = flat("image_sizes_px", image_sizes_px, &[Some(c), Some(2)])?;
         let (_, k) = flat("matrices", matrices, &[Some(c), Some(3), Some(3)])?;
         let (_, d) = flat("distortions", distortions, &[Some(c), Some(8)])?;
         let (_, r) = flat("rotvecs_camera_from_world", rotvecs, &[Some(c), Some(3)])?;
-        let (_, t) = flat(
-            "translations_camera_from_world_m",
-            translations,
-            &[Some(c), Some(3)],
-        )?;
+        let (_, t) = flat("translations_camera_from_world_m", translations, &[Some(c), Some(3)])?;
         let (rotvecs, translations) = (vectors(&r), vectors(&t));
         names
             .iter()
@@ -116,26 +111,13 @@ pub fn triangulate<'py>(
     crate::guard::guarded(|| {
         let cameras = cameras.cameras()?;
         let c = cameras.len();
-        let (shape, values) = flat(
-            "observations",
-            &observations,
-            &[None, Some(c), None, Some(3)],
-        )?;
+        let (shape, values) = flat("observations", &observations, &[None, Some(c), None, Some(3)])?;
         let (t, k) = (shape[0], shape[2]);
-        let options = TriangulationOptions {
-            threshold_px,
-            ..Default::default()
-        };
+        let options = TriangulationOptions { threshold_px, ..Default::default() };
         let result = py
-            .detach(|| {
-                run_with_threads(n_threads, || {
-                    triangulate_frames(&cameras, &values, t, k, &options)
-                })
-            })?
+            .detach(|| run_with_threads(n_threads, || triangulate_frames(&cameras, &values, t, k, &options)))?
             .into_py_result()?;
-        let inliers = PyArray1::from_vec(py, result.inliers)
-            .reshape(vec![t, c, k])?
-            .into_any();
+        let inliers = PyArray1::from_vec(py, result.inliers).reshape(vec![t, c, k])?.into_any();
         Ok((
             to_numpy(py, result.points, &[t, k, 3])?,
             to_numpy(py, result.reprojection_errors_px, &[t, c, k])?,

@@ -1,15 +1,13 @@
 //! The one place where core errors become Python exceptions (classes in `armo.errors`).
 
 use armo_core::ArmoError;
-use pyo3::exceptions::PyRuntimeError;
 use pyo3::prelude::*;
+use pyo3::exceptions::PyRuntimeError;
 
 /// Converts a core error into the matching `armo.errors` exception.
 pub fn to_py_err(error: ArmoError) -> PyErr {
     let class = match &error {
-        ArmoError::Io { source, .. } if source.kind() == std::io::ErrorKind::NotFound => {
-            "ModelNotFoundError"
-        }
+        ArmoError::Io { source, .. } if source.kind() == std::io::ErrorKind::NotFound => "ModelNotFoundError",
         ArmoError::Io { .. } | ArmoError::ModelFile { .. } => "ModelFileError",
         ArmoError::InvalidModel(_) => "InvalidModelError",
         ArmoError::Shape(_) => "ShapeError",
@@ -23,15 +21,15 @@ pub fn to_py_err(error: ArmoError) -> PyErr {
 /// An instance of the exception class `class` of `armo.errors` carrying `message` (a
 /// `RuntimeError` if that module cannot be imported).
 pub fn armo_exception(class: &str, message: String) -> PyErr {
-    Python::attach(
-        |py| match py.import("armo.errors").and_then(|m| m.getattr(class)) {
+    Python::attach(|py| {
+        match py.import("armo.errors").and_then(|m| m.getattr(class)) {
             Ok(cls) => match cls.call1((message.clone(),)) {
                 Ok(instance) => PyErr::from_value(instance),
                 Err(e) => e,
             },
             Err(_) => PyRuntimeError::new_err(message),
-        },
-    )
+        }
+    })
 }
 
 /// `Result` with the error already converted.

@@ -43,9 +43,7 @@ impl CancelToken {
 }
 
 fn flag_of(cancel: &Option<Py<CancelToken>>) -> Arc<AtomicBool> {
-    cancel
-        .as_ref()
-        .map_or_else(Default::default, |c| c.get().flag.clone())
+    cancel.as_ref().map_or_else(Default::default, |c| c.get().flag.clone())
 }
 
 /// The frames of the shape stage: `count` of `0..n_frames`, seeded, sorted.
@@ -56,16 +54,10 @@ pub fn shape_frame_subset(n_frames: usize, count: usize, seed: u64) -> Vec<usize
 
 /// The pose batches `(core_start, core_end, extended_start, extended_end)` of a session.
 #[pyfunction]
-pub fn pose_batches(
-    n_frames: usize,
-    batch_size: usize,
-    overlap: usize,
-) -> PyResult<Vec<(usize, usize, usize, usize)>> {
+pub fn pose_batches(n_frames: usize, batch_size: usize, overlap: usize) -> PyResult<Vec<(usize, usize, usize, usize)>> {
     crate::guard::guarded(|| {
         if batch_size == 0 {
-            return Err(to_py_err(ArmoError::Value(
-                "batch_size must be at least 1".into(),
-            )));
+            return Err(to_py_err(ArmoError::Value("batch_size must be at least 1".into())));
         }
         Ok(fit::batches(n_frames, batch_size, overlap))
     })
@@ -74,14 +66,8 @@ pub fn pose_batches(
 fn initial_roots_dict<'py>(py: Python<'py>, roots: &InitialRoots) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     let t = roots.n_frames();
-    d.set_item(
-        "root_rotvecs",
-        to_numpy(py, flatten(&roots.root_rotvecs), &[t, 3])?,
-    )?;
-    d.set_item(
-        "translations",
-        to_numpy(py, flatten(&roots.translations), &[t, 3])?,
-    )?;
+    d.set_item("root_rotvecs", to_numpy(py, flatten(&roots.root_rotvecs), &[t, 3])?)?;
+    d.set_item("translations", to_numpy(py, flatten(&roots.translations), &[t, 3])?)?;
     d.set_item("scale", roots.scale)?;
     Ok(d)
 }
@@ -95,10 +81,7 @@ fn shape_stage_dict<'py>(py: Python<'py>, stage: &ShapeStage) -> PyResult<Bound<
         crate::fitting::offsets_array(py, &stage.shape.keypoint_offsets)?,
     )?;
     d.set_item("shape_frames", stage.shape_frames.clone())?;
-    d.set_item(
-        "mean_pose",
-        to_numpy(py, flatten(&stage.mean_pose), &[stage.mean_pose.len(), 3])?,
-    )?;
+    d.set_item("mean_pose", to_numpy(py, flatten(&stage.mean_pose), &[stage.mean_pose.len(), 3])?)?;
     d.set_item("history", history_list(py, &stage.history)?)?;
     d.set_item("seconds", stage.seconds.to_vec())?;
     Ok(d)
@@ -118,40 +101,19 @@ pub fn initial_frame_roots<'py>(
     crate::guard::guarded(|| {
         let cameras = cameras.cameras()?;
         let m = model.inner.clone();
-        let (shape, kp) = flat(
-            "keypoints",
-            &keypoints,
-            &[None, Some(cameras.len()), Some(m.n_keypoints()), Some(3)],
-        )?;
+        let (shape, kp) = flat("keypoints", &keypoints, &[None, Some(cameras.len()), Some(m.n_keypoints()), Some(3)])?;
         let (options, n_threads) = fit_options_from(options)?;
         options.validate().into_py_result()?;
-        let roots = py.detach(|| {
-            run_with_threads(n_threads, || {
-                fit::frame_roots(&m, &cameras, &kp, shape[0], &options.triangulation)
-            })
-        })?;
+        let roots = py.detach(|| run_with_threads(n_threads, || fit::frame_roots(&m, &cameras, &kp, shape[0], &options.triangulation)))?;
         let roots = roots.into_py_result()?;
-        let none = (
-            Vector3::repeat(f64::NAN),
-            f64::NAN,
-            Vector3::repeat(f64::NAN),
-        );
-        let (thetas, rest): (Vec<Vector3<f64>>, Vec<(f64, Vector3<f64>)>) = roots
-            .iter()
-            .map(|r| r.unwrap_or(none))
-            .map(|(theta, sigma, gamma)| (theta, (sigma, gamma)))
-            .unzip();
+        let none = (Vector3::repeat(f64::NAN), f64::NAN, Vector3::repeat(f64::NAN));
+        let (thetas, rest): (Vec<Vector3<f64>>, Vec<(f64, Vector3<f64>)>) =
+            roots.iter().map(|r| r.unwrap_or(none)).map(|(theta, sigma, gamma)| (theta, (sigma, gamma))).unzip();
         let (scales, gammas): (Vec<f64>, Vec<Vector3<f64>>) = rest.into_iter().unzip();
         let d = PyDict::new(py);
-        d.set_item(
-            "root_rotvecs",
-            to_numpy(py, flatten(&thetas), &[roots.len(), 3])?,
-        )?;
+        d.set_item("root_rotvecs", to_numpy(py, flatten(&thetas), &[roots.len(), 3])?)?;
         d.set_item("scales", to_numpy(py, scales, &[roots.len()])?)?;
-        d.set_item(
-            "translations",
-            to_numpy(py, flatten(&gammas), &[roots.len(), 3])?,
-        )?;
+        d.set_item("translations", to_numpy(py, flatten(&gammas), &[roots.len(), 3])?)?;
         Ok(d)
     })
 }
@@ -199,28 +161,20 @@ pub fn fit_shape<'py>(
     crate::guard::guarded(|| {
         let cameras = cameras.cameras()?;
         let m = model.inner.clone();
-        let (_, kp) = flat(
-            "shape_keypoints",
-            &shape_keypoints,
-            &[None, Some(cameras.len()), Some(m.n_keypoints()), Some(3)],
-        )?;
+        let (_, kp) = flat("shape_keypoints", &shape_keypoints, &[None, Some(cameras.len()), Some(m.n_keypoints()), Some(3)])?;
         let initial = initial_roots_from_dict(initial)?;
         let clouds = clouds_from(shape_points)?;
         let (options, n_threads) = fit_options_from(options)?;
         let flag = flag_of(&cancel);
-        let stage = py.detach(|| {
-            run_with_threads(n_threads, || {
-                fit::fit_shape_from(&m, &cameras, initial, &kp, &clouds, &options, &flag)
-            })
-        })?;
+        let stage =
+            py.detach(|| run_with_threads(n_threads, || fit::fit_shape_from(&m, &cameras, initial, &kp, &clouds, &options, &flag)))?;
         shape_stage_dict(py, &stage.into_py_result()?)
     })
 }
 
 fn initial_roots_from_dict(d: &Bound<'_, PyDict>) -> PyResult<InitialRoots> {
     let get = |key: &str| -> PyResult<Bound<'_, PyAny>> {
-        d.get_item(key)?
-            .ok_or_else(|| to_py_err(ArmoError::Value(format!("the initialisation lacks {key}"))))
+        d.get_item(key)?.ok_or_else(|| to_py_err(ArmoError::Value(format!("the initialisation lacks {key}"))))
     };
     let thetas: PyReadonlyArrayDyn<'_, f64> = get("root_rotvecs")?.extract()?;
     let gammas: PyReadonlyArrayDyn<'_, f64> = get("translations")?.extract()?;
@@ -228,15 +182,9 @@ fn initial_roots_from_dict(d: &Bound<'_, PyDict>) -> PyResult<InitialRoots> {
     let (_, gammas) = flat("translations", &gammas, &[Some(shape[0]), Some(3)])?;
     let scale: f64 = get("scale")?.extract()?;
     if !(scale.is_finite() && scale > 0.0) {
-        return Err(to_py_err(ArmoError::Value(format!(
-            "the initialisation's scale must be finite and > 0, got {scale}"
-        ))));
+        return Err(to_py_err(ArmoError::Value(format!("the initialisation's scale must be finite and > 0, got {scale}"))));
     }
-    Ok(InitialRoots {
-        root_rotvecs: vectors(&thetas),
-        translations: vectors(&gammas),
-        scale,
-    })
+    Ok(InitialRoots { root_rotvecs: vectors(&thetas), translations: vectors(&gammas), scale })
 }
 
 /// One pose batch from its warm start (`pose_warm_start`). `keypoints` (T', C, K, 3) and
@@ -259,29 +207,13 @@ pub fn fit_pose_batch<'py>(
     crate::guard::guarded(|| {
         let cameras = cameras.cameras()?;
         let m = model.inner.clone();
-        let (_, kp) = flat(
-            "keypoints",
-            &keypoints,
-            &[None, Some(cameras.len()), Some(m.n_keypoints()), Some(3)],
-        )?;
+        let (_, kp) = flat("keypoints", &keypoints, &[None, Some(cameras.len()), Some(m.n_keypoints()), Some(3)])?;
         let clouds = clouds_from(points)?;
         let start = params_from_dict(&m, warm_start)?;
         let (options, n_threads) = fit_options_from(options)?;
         let flag = flag_of(&cancel);
         let result = py.detach(|| {
-            run_with_threads(n_threads, || {
-                fit::fit_pose_batch(
-                    &m,
-                    &cameras,
-                    &kp,
-                    &clouds,
-                    start,
-                    &options,
-                    batch,
-                    first_frame,
-                    &flag,
-                )
-            })
+            run_with_threads(n_threads, || fit::fit_pose_batch(&m, &cameras, &kp, &clouds, start, &options, batch, first_frame, &flag))
         })?;
         let (params, history) = result.into_py_result()?;
         let d = PyDict::new(py);
@@ -293,8 +225,7 @@ pub fn fit_pose_batch<'py>(
 
 fn params_from_dict(model: &armo_core::BodyModel, d: &Bound<'_, PyDict>) -> PyResult<Params> {
     let get = |key: &str| -> PyResult<Bound<'_, PyAny>> {
-        d.get_item(key)?
-            .ok_or_else(|| to_py_err(ArmoError::Value(format!("params lack {key}"))))
+        d.get_item(key)?.ok_or_else(|| to_py_err(ArmoError::Value(format!("params lack {key}"))))
     };
     let bone_scales: PyReadonlyArrayDyn<'_, f64> = get("bone_scales")?.extract()?;
     let rotvecs: PyReadonlyArrayDyn<'_, f64> = get("rotvecs")?.extract()?;
@@ -317,23 +248,9 @@ pub fn pose_warm_start<'py>(
     crate::guard::guarded(|| {
         let (_, alpha) = flat("bone_scales", &bone_scales, &[None])?;
         let (_, mean) = flat("mean_pose", &mean_pose, &[Some(alpha.len()), Some(3)])?;
-        let (shape, roots) = flat(
-            "initial_root_rotvecs",
-            &initial_root_rotvecs,
-            &[None, Some(3)],
-        )?;
-        let (_, gammas) = flat(
-            "initial_translations",
-            &initial_translations,
-            &[Some(shape[0]), Some(3)],
-        )?;
-        let start = fit::pose_warm_start(
-            &alpha,
-            scale,
-            &vectors(&mean),
-            &vectors(&roots),
-            &vectors(&gammas),
-        );
+        let (shape, roots) = flat("initial_root_rotvecs", &initial_root_rotvecs, &[None, Some(3)])?;
+        let (_, gammas) = flat("initial_translations", &initial_translations, &[Some(shape[0]), Some(3)])?;
+        let start = fit::pose_warm_start(&alpha, scale, &vectors(&mean), &vectors(&roots), &vectors(&gammas));
         params_dict(py, &start)
     })
 }
@@ -359,16 +276,8 @@ pub fn join_frames<'py>(
             solutions.push(match entry {
                 None => None,
                 Some((rotvecs, translations)) => {
-                    let (shape, theta) = flat(
-                        &format!("fitted[{b}] rotvecs"),
-                        rotvecs,
-                        &[None, Some(j), Some(3)],
-                    )?;
-                    let (_, gamma) = flat(
-                        &format!("fitted[{b}] translations"),
-                        translations,
-                        &[Some(shape[0]), Some(3)],
-                    )?;
+                    let (shape, theta) = flat(&format!("fitted[{b}] rotvecs"), rotvecs, &[None, Some(j), Some(3)])?;
+                    let (_, gamma) = flat(&format!("fitted[{b}] translations"), translations, &[Some(shape[0]), Some(3)])?;
                     Some(Params {
                         bone_scales: alpha.clone(),
                         rotvecs: theta.chunks_exact(j * 3).map(vectors).collect(),
@@ -380,15 +289,10 @@ pub fn join_frames<'py>(
             });
         }
         let refs: Vec<Option<&Params>> = solutions.iter().map(Option::as_ref).collect();
-        let joined =
-            fit::join_frames(&ranges, &refs, start, end, &alpha, scale).into_py_result()?;
+        let joined = fit::join_frames(&ranges, &refs, start, end, &alpha, scale).into_py_result()?;
         let t = joined.n_frames();
         Ok((
-            to_numpy(
-                py,
-                joined.rotvecs.iter().flat_map(|f| flatten(f)).collect(),
-                &[t, j, 3],
-            )?,
+            to_numpy(py, joined.rotvecs.iter().flat_map(|f| flatten(f)).collect(), &[t, j, 3])?,
             to_numpy(py, flatten(&joined.translations), &[t, 3])?,
         ))
     })

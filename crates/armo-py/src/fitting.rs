@@ -37,10 +37,7 @@ struct Fields<'a, 'py> {
 
 impl<'a, 'py> Fields<'a, 'py> {
     fn new(dict: &'a Bound<'py, PyDict>) -> Self {
-        Self {
-            dict,
-            seen: HashSet::new(),
-        }
+        Self { dict, seen: HashSet::new() }
     }
     fn get<T: for<'b> FromPyObject<'b, 'py>>(&mut self, key: &str) -> PyResult<T> {
         self.seen.insert(key.to_string());
@@ -49,18 +46,14 @@ impl<'a, 'py> Fields<'a, 'py> {
                 let e: PyErr = e.into();
                 to_py_err(ArmoError::Value(format!("option {key}: {e}")))
             }),
-            None => Err(to_py_err(ArmoError::Value(format!(
-                "option {key} is missing"
-            )))),
+            None => Err(to_py_err(ArmoError::Value(format!("option {key} is missing")))),
         }
     }
     fn finish(self) -> PyResult<()> {
         for key in self.dict.keys() {
             let key: String = key.extract()?;
             if !self.seen.contains(&key) {
-                return Err(to_py_err(ArmoError::Value(format!(
-                    "unknown option {key:?}"
-                ))));
+                return Err(to_py_err(ArmoError::Value(format!("unknown option {key:?}"))));
             }
         }
         Ok(())
@@ -114,10 +107,7 @@ pub(crate) fn fit_options_from(dict: &Bound<'_, PyDict>) -> PyResult<(FitOptions
         shape_robust_scales_px: f.get("shape_robust_scales_px")?,
         batch_size: f.get("batch_size")?,
         batch_overlap: f.get("batch_overlap")?,
-        triangulation: TriangulationOptions {
-            threshold_px: f.get("triangulation_threshold_px")?,
-            ..Default::default()
-        },
+        triangulation: TriangulationOptions { threshold_px: f.get("triangulation_threshold_px")?, ..Default::default() },
         max_points_per_frame: f.get("max_points_per_frame")?,
         seed: f.get("seed")?,
     };
@@ -136,16 +126,7 @@ fn session_from(
     keypoints: &PyReadonlyArrayDyn<'_, f64>,
     points: &Bound<'_, PyList>,
 ) -> PyResult<SessionData> {
-    let (shape, kp) = flat(
-        "keypoints",
-        keypoints,
-        &[
-            None,
-            Some(cameras.len()),
-            Some(model.n_keypoints()),
-            Some(3),
-        ],
-    )?;
+    let (shape, kp) = flat("keypoints", keypoints, &[None, Some(cameras.len()), Some(model.n_keypoints()), Some(3)])?;
     if points.len() != shape[0] {
         return Err(to_py_err(ArmoError::Shape(format!(
             "points has {} clouds but keypoints has {} frames",
@@ -161,9 +142,7 @@ pub(crate) fn clouds_from(points: &Bound<'_, PyList>) -> PyResult<Vec<Vec<Vector
     let mut clouds = Vec::with_capacity(points.len());
     for (t, cloud) in points.iter().enumerate() {
         let array: PyReadonlyArrayDyn<'_, f64> = cloud.extract().map_err(|_| {
-            to_py_err(ArmoError::Shape(format!(
-                "points[{t}] must be a float64 array of shape (P, 3)"
-            )))
+            to_py_err(ArmoError::Shape(format!("points[{t}] must be a float64 array of shape (P, 3)")))
         })?;
         let (_, values) = flat(&format!("points[{t}]"), &array, &[None, Some(3)])?;
         clouds.push(vectors(&values));
@@ -173,10 +152,7 @@ pub(crate) fn clouds_from(points: &Bound<'_, PyList>) -> PyResult<Vec<Vec<Vector
 
 /// Loss histories as a list of dicts: `stage`, `batch`, `phase`, `values` (I, 7): L then the
 /// unweighted term means (keypoints, point cloud, rotvec bounds, rest pose, temporal, bone-scale bounds).
-pub(crate) fn history_list<'py>(
-    py: Python<'py>,
-    histories: &[armo_core::fit::StageHistory],
-) -> PyResult<Bound<'py, PyList>> {
+pub(crate) fn history_list<'py>(py: Python<'py>, histories: &[armo_core::fit::StageHistory]) -> PyResult<Bound<'py, PyList>> {
     let history = PyList::empty(py);
     for h in histories {
         let entry = PyDict::new(py);
@@ -186,15 +162,7 @@ pub(crate) fn history_list<'py>(
         let n = h.iterations.len();
         let mut terms = Vec::with_capacity(n * 7);
         for r in &h.iterations {
-            terms.extend_from_slice(&[
-                r.value,
-                r.frame_term_means[0],
-                r.frame_term_means[1],
-                r.frame_term_means[2],
-                r.frame_term_means[3],
-                r.temporal,
-                r.bone_scale_bounds,
-            ]);
+            terms.extend_from_slice(&[r.value, r.frame_term_means[0], r.frame_term_means[1], r.frame_term_means[2], r.frame_term_means[3], r.temporal, r.bone_scale_bounds]);
         }
         entry.set_item("values", to_numpy(py, terms, &[n, 7])?)?;
         history.append(entry)?;
@@ -202,14 +170,9 @@ pub(crate) fn history_list<'py>(
     Ok(history)
 }
 
-pub(crate) fn frame_terms_array<'py>(
-    py: Python<'py>,
-    terms: &[FrameTerms],
-) -> PyResult<Bound<'py, PyAny>> {
-    let values: Vec<f64> = terms
-        .iter()
-        .flat_map(|f| [f.keypoints, f.point_cloud, f.rotvec_bounds, f.rest_pose])
-        .collect();
+pub(crate) fn frame_terms_array<'py>(py: Python<'py>, terms: &[FrameTerms]) -> PyResult<Bound<'py, PyAny>> {
+    let values: Vec<f64> =
+        terms.iter().flat_map(|f| [f.keypoints, f.point_cloud, f.rotvec_bounds, f.rest_pose]).collect();
     crate::arrays::to_numpy(py, values, &[terms.len(), 4])
 }
 
@@ -217,18 +180,8 @@ pub(crate) fn params_dict<'py>(py: Python<'py>, p: &Params) -> PyResult<Bound<'p
     let d = PyDict::new(py);
     let (t, j) = (p.n_frames(), p.bone_scales.len());
     d.set_item("bone_scales", to_numpy(py, p.bone_scales.clone(), &[j])?)?;
-    d.set_item(
-        "rotvecs",
-        to_numpy(
-            py,
-            p.rotvecs.iter().flat_map(|f| flatten(f)).collect(),
-            &[t, j, 3],
-        )?,
-    )?;
-    d.set_item(
-        "translations",
-        to_numpy(py, flatten(&p.translations), &[t, 3])?,
-    )?;
+    d.set_item("rotvecs", to_numpy(py, p.rotvecs.iter().flat_map(|f| flatten(f)).collect(), &[t, j, 3])?)?;
+    d.set_item("translations", to_numpy(py, flatten(&p.translations), &[t, 3])?)?;
     d.set_item("scale", p.scale)?;
     Ok(d)
 }
@@ -276,15 +229,7 @@ impl Objective {
             f.finish()?;
             let n_frames = points.len();
             let cache = Mutex::new((0..n_frames).map(|_| NearestTriangles::default()).collect());
-            let this = Self {
-                model: model.inner.clone(),
-                cameras,
-                keypoints,
-                points,
-                weights,
-                n_threads,
-                cache,
-            };
+            let this = Self { model: model.inner.clone(), cameras, keypoints, points, weights, n_threads, cache };
             this.objective()?; // validates once, here
             Ok(this)
         })
@@ -301,35 +246,20 @@ impl Objective {
         rotvecs: PyReadonlyArrayDyn<'py, f64>,
         translations: PyReadonlyArrayDyn<'py, f64>,
         scale: f64,
-    ) -> PyResult<(
-        f64,
-        Bound<'py, PyDict>,
-        Bound<'py, PyAny>,
-        Bound<'py, PyAny>,
-        f64,
-    )> {
+    ) -> PyResult<(f64, Bound<'py, PyDict>, Bound<'py, PyAny>, Bound<'py, PyAny>, f64)> {
         crate::guard::guarded(|| {
-            let params = crate::model::params_from_arrays(
-                &self.model,
-                &bone_scales,
-                &rotvecs,
-                &translations,
-                scale,
-            )?;
+            let params = crate::model::params_from_arrays(&self.model, &bone_scales, &rotvecs, &translations, scale)?;
             let objective = self.objective()?;
             // The cache lock is taken without the GIL: a thread waiting for it must not hold the
             // GIL that the thread holding it needs to return (two threads sharing one Objective
             // take turns instead of deadlocking).
             let result = py.detach(|| {
-                let mut cache = self.cache.lock().map_err(|_| {
-                    PyValueError::new_err(
-                        "the objective's cache is poisoned (an earlier call failed inside it)",
-                    )
-                })?;
+                let mut cache = self
+                    .cache
+                    .lock()
+                    .map_err(|_| PyValueError::new_err("the objective's cache is poisoned (an earlier call failed inside it)"))?;
                 let cache: &mut Vec<NearestTriangles> = &mut cache;
-                run_with_threads(self.n_threads, || {
-                    objective.evaluate_cached(&params, cache, true)
-                })
+                run_with_threads(self.n_threads, || objective.evaluate_cached(&params, cache, true))
             });
             let e = result?.into_py_result()?;
             let t = e.temporal.len();
@@ -351,13 +281,9 @@ impl Objective {
             .points
             .iter()
             .enumerate()
-            .map(|(t, p)| FrameData {
-                keypoints_px: &self.keypoints[t * per_frame..(t + 1) * per_frame],
-                points: p,
-            })
+            .map(|(t, p)| FrameData { keypoints_px: &self.keypoints[t * per_frame..(t + 1) * per_frame], points: p })
             .collect();
-        CoreObjective::new(&self.model, &self.cameras, frames, self.weights.clone())
-            .into_py_result()
+        CoreObjective::new(&self.model, &self.cameras, frames, self.weights.clone()).into_py_result()
     }
 }
 
@@ -392,9 +318,7 @@ pub fn fit<'py>(
         };
         let cancelled = AtomicBool::new(false);
         let report = |event: Progress| -> bool {
-            let Some(callback) = &progress else {
-                return true;
-            };
+            let Some(callback) = &progress else { return true };
             Python::attach(|py| {
                 let (kind, frames) = match event {
                     Progress::ShapeDone => ("shape", 0),
@@ -409,15 +333,10 @@ pub fn fit<'py>(
                 }
             })
         };
-        let session = Session {
-            keypoints_px: &keypoints,
-            points: &points,
-        };
+        let session = Session { keypoints_px: &keypoints, points: &points };
         let result = std::thread::scope(|scope| {
             let worker = scope.spawn(|| {
-                run_with_threads(n_threads, || {
-                    core_fit(&m, &cameras, &session, &options, &report, &cancelled)
-                })
+                run_with_threads(n_threads, || core_fit(&m, &cameras, &session, &options, &report, &cancelled))
             });
             while !worker.is_finished() {
                 py.detach(|| std::thread::sleep(SIGNAL_POLL));
@@ -426,9 +345,7 @@ pub fn fit<'py>(
                     cancelled.store(true, Ordering::Relaxed);
                 }
             }
-            worker
-                .join()
-                .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
+            worker.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic))
         })?;
         if let Some(e) = callback_error.lock().ok().and_then(|mut slot| slot.take()) {
             return Err(e);

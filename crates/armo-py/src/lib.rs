@@ -37,10 +37,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(guard::_panic_inside_guard, m)?)?;
     m.add_function(wrap_pyfunction!(point_cloud::knn, m)?)?;
     m.add_function(wrap_pyfunction!(point_cloud::mean_neighbour_distances, m)?)?;
-    m.add_function(wrap_pyfunction!(
-        point_cloud::statistical_outlier_inliers,
-        m
-    )?)?;
+    m.add_function(wrap_pyfunction!(point_cloud::statistical_outlier_inliers, m)?)?;
     m.add_function(wrap_pyfunction!(point_cloud::crop_box, m)?)?;
     m.add_function(wrap_pyfunction!(point_cloud::voxel_downsample, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;

@@ -1,7 +1,7 @@
 //! `armo._native.Model`: the body model, posing and its gradients.
 
 use crate::arrays::{flat, flatten, to_numpy, vectors};
-use crate::error::{to_py_err, IntoPyResult};
+use crate::error::{IntoPyResult, to_py_err};
 use crate::threads::run_with_threads;
 use armo_core::pose::{pose, pose_vjp, PoseCotangents, PoseRequest};
 use armo_core::{gltf_io, ArmoError, BodyModel, KeypointSource, Params};
@@ -13,11 +13,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 /// `(vertices, joints, keypoints)`, each a NumPy array or None when not asked for.
-type PosedArrays<'py> = (
-    Option<Bound<'py, PyAny>>,
-    Option<Bound<'py, PyAny>>,
-    Option<Bound<'py, PyAny>>,
-);
+type PosedArrays<'py> = (Option<Bound<'py, PyAny>>, Option<Bound<'py, PyAny>>, Option<Bound<'py, PyAny>>);
 
 /// `(d_bone_scales, d_rotvecs, d_translations, d_scale)`.
 type ParamGradients<'py> = (Bound<'py, PyAny>, Bound<'py, PyAny>, Bound<'py, PyAny>, f64);
@@ -79,9 +75,7 @@ impl Model {
                 None => BodyModel::default_mouse(),
                 Some(p) => gltf_io::read_model(&p),
             });
-            Ok(Self {
-                inner: Arc::new(model.into_py_result()?),
-            })
+            Ok(Self { inner: Arc::new(model.into_py_result()?) })
         })
     }
 
@@ -90,17 +84,14 @@ impl Model {
     #[pyo3(signature = (data, name="<bytes>"))]
     fn from_bytes(data: &[u8], name: &str) -> PyResult<Self> {
         crate::guard::guarded(|| {
-            Ok(Self {
-                inner: Arc::new(gltf_io::read_model_bytes(data, name, None).into_py_result()?),
-            })
+            Ok(Self { inner: Arc::new(gltf_io::read_model_bytes(data, name, None).into_py_result()?) })
         })
     }
 
     /// Writes the model as a `.glb` file.
     fn write_glb(&self, py: Python<'_>, path: PathBuf) -> PyResult<()> {
         crate::guard::guarded(|| {
-            py.detach(|| gltf_io::write_glb(&self.inner, &path))
-                .into_py_result()
+            py.detach(|| gltf_io::write_glb(&self.inner, &path)).into_py_result()
         })
     }
 
@@ -108,15 +99,10 @@ impl Model {
     /// (`{"keypoints": [{"name": .., "vertices": [..]} | {"name": .., "joint": ..}]}`).
     fn with_keypoints_json(&self, json: &str) -> PyResult<Self> {
         crate::guard::guarded(|| {
-            let value: serde_json::Value = serde_json::from_str(json).map_err(|e| {
-                to_py_err(ArmoError::Value(format!(
-                    "keypoint set is not valid JSON: {e}"
-                )))
-            })?;
+            let value: serde_json::Value = serde_json::from_str(json)
+                .map_err(|e| to_py_err(ArmoError::Value(format!("keypoint set is not valid JSON: {e}"))))?;
             let keypoints = gltf_io::keypoints_from_json(&self.inner, &value).into_py_result()?;
-            Ok(Self {
-                inner: Arc::new(self.inner.with_keypoints(keypoints).into_py_result()?),
-            })
+            Ok(Self { inner: Arc::new(self.inner.with_keypoints(keypoints).into_py_result()?) })
         })
     }
 
@@ -128,22 +114,10 @@ impl Model {
             let (n, j, f) = (m.n_vertices(), m.n_joints(), m.n_faces());
             let d = PyDict::new(py);
             d.set_item("joint_names", m.joint_names().to_vec())?;
-            d.set_item(
-                "parents",
-                m.parents()
-                    .iter()
-                    .map(|p| p.map_or(-1, |p| p as i64))
-                    .collect::<Vec<_>>(),
-            )?;
-            d.set_item(
-                "rest_vertices",
-                to_numpy(py, flatten(m.rest_vertices()), &[n, 3])?,
-            )?;
+            d.set_item("parents", m.parents().iter().map(|p| p.map_or(-1, |p| p as i64)).collect::<Vec<_>>())?;
+            d.set_item("rest_vertices", to_numpy(py, flatten(m.rest_vertices()), &[n, 3])?)?;
             let faces: Vec<i64> = m.faces().iter().flat_map(|t| t.map(i64::from)).collect();
-            d.set_item(
-                "faces",
-                numpy::PyArray1::from_vec(py, faces).reshape(vec![f, 3])?,
-            )?;
+            d.set_item("faces", numpy::PyArray1::from_vec(py, faces).reshape(vec![f, 3])?)?;
             let mut weights = vec![0.0; n * j];
             for (i, inf) in m.skin().iter().enumerate() {
                 for (jj, w) in inf.iter() {
@@ -151,22 +125,10 @@ impl Model {
                 }
             }
             d.set_item("skin_weights", to_numpy(py, weights, &[n, j])?)?;
-            d.set_item(
-                "rest_rotvecs",
-                to_numpy(py, flatten(&parts.rest_rotvecs), &[j, 3])?,
-            )?;
-            d.set_item(
-                "rest_offsets",
-                to_numpy(py, flatten(m.rest_offsets()), &[j, 3])?,
-            )?;
-            d.set_item(
-                "rest_joint_positions",
-                to_numpy(py, flatten(m.rest_joint_positions()), &[j, 3])?,
-            )?;
-            d.set_item(
-                "dof_masks",
-                m.dof_masks().iter().map(|x| x.to_vec()).collect::<Vec<_>>(),
-            )?;
+            d.set_item("rest_rotvecs", to_numpy(py, flatten(&parts.rest_rotvecs), &[j, 3])?)?;
+            d.set_item("rest_offsets", to_numpy(py, flatten(m.rest_offsets()), &[j, 3])?)?;
+            d.set_item("rest_joint_positions", to_numpy(py, flatten(m.rest_joint_positions()), &[j, 3])?)?;
+            d.set_item("dof_masks", m.dof_masks().iter().map(|x| x.to_vec()).collect::<Vec<_>>())?;
             let lo: Vec<f64> = parts.rotvec_bounds.iter().flat_map(|b| b.0).collect();
             let hi: Vec<f64> = parts.rotvec_bounds.iter().flat_map(|b| b.1).collect();
             d.set_item("rotvec_min", to_numpy(py, lo, &[j, 3])?)?;
@@ -176,13 +138,7 @@ impl Model {
             d.set_item("bone_scale_min", to_numpy(py, alo, &[j])?)?;
             d.set_item("bone_scale_max", to_numpy(py, ahi, &[j])?)?;
             d.set_item("bone_group_names", parts.bone_group_names.clone())?;
-            d.set_item(
-                "bone_groups",
-                m.bone_groups()
-                    .iter()
-                    .map(|g| g.map_or(-1, |g| g as i64))
-                    .collect::<Vec<_>>(),
-            )?;
+            d.set_item("bone_groups", m.bone_groups().iter().map(|g| g.map_or(-1, |g| g as i64)).collect::<Vec<_>>())?;
             let keypoints: Vec<(String, Option<Vec<usize>>, Option<usize>)> = m
                 .keypoints()
                 .iter()
@@ -224,28 +180,12 @@ impl Model {
             let m = self.inner.clone();
             let p = params_from_arrays(&m, &bone_scales, &rotvecs, &translations, scale)?;
             let t = p.n_frames();
-            let per_frame = 3
-                * (usize::from(vertices) * m.n_vertices()
-                    + usize::from(joints) * m.n_joints()
-                    + usize::from(keypoints) * m.n_keypoints());
+            let per_frame = 3 * (usize::from(vertices) * m.n_vertices() + usize::from(joints) * m.n_joints() + usize::from(keypoints) * m.n_keypoints());
             check_output_size("posing", t, per_frame)?;
-            let request = PoseRequest {
-                vertices,
-                joints,
-                keypoints,
-            };
-            let posed = py
-                .detach(|| run_with_threads(n_threads, || pose(&m, &p, request)))?
-                .into_py_result()?;
-            let out = |want: bool,
-                       values: Vec<f64>,
-                       count: usize|
-             -> PyResult<Option<Bound<'py, PyAny>>> {
-                if want {
-                    Ok(Some(to_numpy(py, values, &[t, count, 3])?))
-                } else {
-                    Ok(None)
-                }
+            let request = PoseRequest { vertices, joints, keypoints };
+            let posed = py.detach(|| run_with_threads(n_threads, || pose(&m, &p, request)))?.into_py_result()?;
+            let out = |want: bool, values: Vec<f64>, count: usize| -> PyResult<Option<Bound<'py, PyAny>>> {
+                if want { Ok(Some(to_numpy(py, values, &[t, count, 3])?)) } else { Ok(None) }
             };
             Ok((
                 out(vertices, posed.vertices, m.n_vertices())?,
@@ -276,13 +216,8 @@ impl Model {
             let p = params_from_arrays(&m, &bone_scales, &rotvecs, &translations, scale)?;
             let t = p.n_frames();
             let (n, j, k) = (m.n_vertices(), m.n_joints(), m.n_keypoints());
-            let cot = |name: &str,
-                       a: &Option<PyReadonlyArrayDyn<'py, f64>>,
-                       count: usize|
-             -> PyResult<Option<Vec<f64>>> {
-                a.as_ref()
-                    .map(|a| flat(name, a, &[Some(t), Some(count), Some(3)]).map(|x| x.1))
-                    .transpose()
+            let cot = |name: &str, a: &Option<PyReadonlyArrayDyn<'py, f64>>, count: usize| -> PyResult<Option<Vec<f64>>> {
+                a.as_ref().map(|a| flat(name, a, &[Some(t), Some(count), Some(3)]).map(|x| x.1)).transpose()
             };
             let dv = cot("d_vertices", &d_vertices, n)?;
             let dj = cot("d_joints", &d_joints, j)?;
@@ -293,11 +228,7 @@ impl Model {
                         pose_vjp(
                             &m,
                             &p,
-                            PoseCotangents {
-                                vertices: dv.as_deref(),
-                                joints: dj.as_deref(),
-                                keypoints: dk.as_deref(),
-                            },
+                            PoseCotangents { vertices: dv.as_deref(), joints: dj.as_deref(), keypoints: dk.as_deref() },
                         )
                     })
                 })?
@@ -322,12 +253,9 @@ impl Model {
         crate::guard::guarded(|| {
             let j = self.inner.n_joints();
             let (_, q) = flat("quaternions_xyzw", &quaternions_xyzw, &[Some(j), Some(4)])?;
-            let quats: Vec<UnitQuaternion<f64>> = q
-                .chunks_exact(4)
-                .map(|c| UnitQuaternion::from_quaternion(Quaternion::new(c[3], c[0], c[1], c[2])))
-                .collect();
-            let rotvecs =
-                gltf_io::rotvecs_from_local_rotations(&self.inner, &quats).into_py_result()?;
+            let quats: Vec<UnitQuaternion<f64>> =
+                q.chunks_exact(4).map(|c| UnitQuaternion::from_quaternion(Quaternion::new(c[3], c[0], c[1], c[2]))).collect();
+            let rotvecs = gltf_io::rotvecs_from_local_rotations(&self.inner, &quats).into_py_result()?;
             to_numpy(py, flatten(&rotvecs), &[j, 3])
         })
     }

@@ -8,15 +8,9 @@ use armo_core::point_cloud::{self as core, OutlierOptions};
 use numpy::{PyArray1, PyArrayMethods, PyReadonlyArrayDyn};
 use pyo3::prelude::*;
 
-fn indices_to_numpy<'py>(
-    py: Python<'py>,
-    indices: Vec<usize>,
-    shape: &[usize],
-) -> PyResult<Bound<'py, PyAny>> {
+fn indices_to_numpy<'py>(py: Python<'py>, indices: Vec<usize>, shape: &[usize]) -> PyResult<Bound<'py, PyAny>> {
     let wide: Vec<i64> = indices.into_iter().map(|i| i as i64).collect();
-    Ok(PyArray1::from_vec(py, wide)
-        .reshape(shape.to_vec())?
-        .into_any())
+    Ok(PyArray1::from_vec(py, wide).reshape(shape.to_vec())?.into_any())
 }
 
 /// The `k` nearest of `points` (P, 3) to each of `queries` (Q, 3): `(indices (Q, k) int64,
@@ -34,18 +28,11 @@ pub fn knn<'py>(
         let (_, points) = flat("points", &points, &[None, Some(3)])?;
         let (_, queries) = flat("queries", &queries, &[None, Some(3)])?;
         let result = py
-            .detach(|| {
-                run_with_threads(n_threads, || {
-                    core::KdTree::new(&points).and_then(|t| t.knn(&queries, k))
-                })
-            })?
+            .detach(|| run_with_threads(n_threads, || core::KdTree::new(&points).and_then(|t| t.knn(&queries, k))))?
             .into_py_result()?;
         let q = queries.len() / 3;
         let distances: Vec<f64> = result.sq_distances.iter().map(|d| d.sqrt()).collect();
-        Ok((
-            indices_to_numpy(py, result.indices, &[q, result.k])?,
-            to_numpy(py, distances, &[q, result.k])?,
-        ))
+        Ok((indices_to_numpy(py, result.indices, &[q, result.k])?, to_numpy(py, distances, &[q, result.k])?))
     })
 }
 
@@ -60,9 +47,7 @@ pub fn mean_neighbour_distances<'py>(
 ) -> PyResult<Bound<'py, PyAny>> {
     crate::guard::guarded(|| {
         let (_, points) = flat("points", &points, &[None, Some(3)])?;
-        let means = py
-            .detach(|| run_with_threads(n_threads, || core::mean_neighbour_distances(&points, k)))?
-            .into_py_result()?;
+        let means = py.detach(|| run_with_threads(n_threads, || core::mean_neighbour_distances(&points, k)))?.into_py_result()?;
         let n = means.len();
         to_numpy(py, means, &[n])
     })
@@ -82,18 +67,8 @@ pub fn statistical_outlier_inliers<'py>(
 ) -> PyResult<Bound<'py, PyAny>> {
     crate::guard::guarded(|| {
         let (_, points) = flat("points", &points, &[None, Some(3)])?;
-        let options = OutlierOptions {
-            k,
-            std_ratio,
-            max_mean_distance_m,
-        };
-        let kept = py
-            .detach(|| {
-                run_with_threads(n_threads, || {
-                    core::statistical_outlier_inliers(&points, &options)
-                })
-            })?
-            .into_py_result()?;
+        let options = OutlierOptions { k, std_ratio, max_mean_distance_m };
+        let kept = py.detach(|| run_with_threads(n_threads, || core::statistical_outlier_inliers(&points, &options)))?.into_py_result()?;
         let n = kept.len();
         indices_to_numpy(py, kept, &[n])
     })
@@ -109,9 +84,7 @@ pub fn crop_box<'py>(
 ) -> PyResult<Bound<'py, PyAny>> {
     crate::guard::guarded(|| {
         let (_, points) = flat("points", &points, &[None, Some(3)])?;
-        let kept = py
-            .detach(|| core::crop_box(&points, min_m, max_m))
-            .into_py_result()?;
+        let kept = py.detach(|| core::crop_box(&points, min_m, max_m)).into_py_result()?;
         let n = kept.len();
         indices_to_numpy(py, kept, &[n])
     })
@@ -130,18 +103,8 @@ pub fn voxel_downsample<'py>(
 ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>, f64)> {
     crate::guard::guarded(|| {
         let (_, points) = flat("points", &points, &[None, Some(3)])?;
-        let grid = py
-            .detach(|| {
-                run_with_threads(n_threads, || {
-                    core::voxel_downsample(&points, voxel_m, max_points)
-                })
-            })?
-            .into_py_result()?;
+        let grid = py.detach(|| run_with_threads(n_threads, || core::voxel_downsample(&points, voxel_m, max_points)))?.into_py_result()?;
         let m = grid.counts.len();
-        Ok((
-            to_numpy(py, grid.centroids, &[m, 3])?,
-            indices_to_numpy(py, grid.counts, &[m])?,
-            grid.voxel_m,
-        ))
+        Ok((to_numpy(py, grid.centroids, &[m, 3])?, indices_to_numpy(py, grid.counts, &[m])?, grid.voxel_m))
     })
 }

@@ -14,9 +14,7 @@ use pyo3::prelude::*;
 fn face_triples(faces: &PyReadonlyArrayDyn<'_, i64>, n_vertices: usize) -> PyResult<Vec<[u32; 3]>> {
     let shape = faces.shape();
     if shape.len() != 2 || shape[1] != 3 {
-        return Err(to_py_err(ArmoError::Shape(format!(
-            "faces has shape {shape:?}, expected (F, 3)"
-        ))));
+        return Err(to_py_err(ArmoError::Shape(format!("faces has shape {shape:?}, expected (F, 3)"))));
     }
     let mut triples = Vec::with_capacity(shape[0]);
     for (f, row) in faces.as_array().rows().into_iter().enumerate() {
@@ -25,11 +23,7 @@ fn face_triples(faces: &PyReadonlyArrayDyn<'_, i64>, n_vertices: usize) -> PyRes
             *slot = u32::try_from(index)
                 .ok()
                 .filter(|&i| (i as usize) < n_vertices)
-                .ok_or_else(|| {
-                    to_py_err(ArmoError::Value(format!(
-                        "faces[{f}] holds {index}, not a vertex index in 0..{n_vertices}"
-                    )))
-                })?;
+                .ok_or_else(|| to_py_err(ArmoError::Value(format!("faces[{f}] holds {index}, not a vertex index in 0..{n_vertices}"))))?;
         }
         triples.push(triple);
     }
@@ -53,23 +47,12 @@ pub fn nearest_on_mesh<'py>(
         let (_, vertices) = flat("vertices", &vertices, &[None, Some(3)])?;
         let faces = face_triples(&faces, vertices.len() / 3)?;
         let nearest = py
-            .detach(|| {
-                run_with_threads(n_threads, || {
-                    MeshBvh::new(&vertices, &faces).and_then(|bvh| bvh.query(&points))
-                })
-            })?
+            .detach(|| run_with_threads(n_threads, || MeshBvh::new(&vertices, &faces).and_then(|bvh| bvh.query(&points))))?
             .into_py_result()?;
         let p = nearest.len();
         let distances: Vec<f64> = nearest.iter().map(|n| n.sq_distance.sqrt()).collect();
-        let positions: Vec<f64> = nearest
-            .iter()
-            .flat_map(|n| [n.point.x, n.point.y, n.point.z])
-            .collect();
+        let positions: Vec<f64> = nearest.iter().flat_map(|n| [n.point.x, n.point.y, n.point.z]).collect();
         let triangles: Vec<i64> = nearest.iter().map(|n| i64::from(n.triangle)).collect();
-        Ok((
-            to_numpy(py, distances, &[p])?,
-            to_numpy(py, positions, &[p, 3])?,
-            PyArray1::from_vec(py, triangles).into_any(),
-        ))
+        Ok((to_numpy(py, distances, &[p])?, to_numpy(py, positions, &[p, 3])?, PyArray1::from_vec(py, triangles).into_any()))
     })
 }

@@ -8,11 +8,7 @@ use numpy::{PyArray1, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods}
 use pyo3::prelude::*;
 
 /// Face indices or ids as u32, naming the argument when one is negative or too large.
-fn indices(
-    name: &str,
-    array: &PyReadonlyArrayDyn<'_, i64>,
-    columns: Option<usize>,
-) -> PyResult<Vec<u32>> {
+fn indices(name: &str, array: &PyReadonlyArrayDyn<'_, i64>, columns: Option<usize>) -> PyResult<Vec<u32>> {
     let shape = array.shape();
     let ok = match columns {
         Some(c) => shape.len() == 2 && shape[1] == c,
@@ -28,11 +24,7 @@ fn indices(
         .as_array()
         .iter()
         .map(|&v| {
-            u32::try_from(v).map_err(|_| {
-                to_py_err(ArmoError::Value(format!(
-                    "{name} holds {v}, not an index in 0..2^32"
-                )))
-            })
+            u32::try_from(v).map_err(|_| to_py_err(ArmoError::Value(format!("{name} holds {v}, not an index in 0..2^32"))))
         })
         .collect()
 }
@@ -59,10 +51,7 @@ pub fn rasterize<'py>(
 ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>, Bound<'py, PyAny>)> {
     crate::guard::guarded(|| {
         let (_, vertices) = flat("vertices_in_camera", &vertices_in_camera, &[None, Some(3)])?;
-        let face_list: Vec<[u32; 3]> = indices("faces", &faces, Some(3))?
-            .chunks_exact(3)
-            .map(|c| [c[0], c[1], c[2]])
-            .collect();
+        let face_list: Vec<[u32; 3]> = indices("faces", &faces, Some(3))?.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
         let objects = indices("object_ids", &object_ids, None)?;
         if objects.len() != face_list.len() {
             return Err(to_py_err(ArmoError::Shape(format!(
@@ -71,31 +60,13 @@ pub fn rasterize<'py>(
                 face_list.len()
             ))));
         }
-        let camera = RasterCamera {
-            fx,
-            fy,
-            cx,
-            cy,
-            width,
-            height,
-        };
-        let options = RasterOptions {
-            near_m,
-            cull_back_faces,
-        };
-        let render = py
-            .detach(|| core_rasterize(&vertices, &face_list, Some(&objects), &camera, &options))
-            .into_py_result()?;
+        let camera = RasterCamera { fx, fy, cx, cy, width, height };
+        let options = RasterOptions { near_m, cull_back_faces };
+        let render = py.detach(|| core_rasterize(&vertices, &face_list, Some(&objects), &camera, &options)).into_py_result()?;
         let ids = |values: Vec<i32>| -> PyResult<Bound<'py, PyAny>> {
             let wide: Vec<i64> = values.into_iter().map(i64::from).collect();
-            Ok(PyArray1::from_vec(py, wide)
-                .reshape(vec![height, width])?
-                .into_any())
+            Ok(PyArray1::from_vec(py, wide).reshape(vec![height, width])?.into_any())
         };
-        Ok((
-            to_numpy(py, render.depth, &[height, width])?,
-            ids(render.triangle)?,
-            ids(render.object)?,
-        ))
+        Ok((to_numpy(py, render.depth, &[height, width])?, ids(render.triangle)?, ids(render.object)?))
     })
 }

@@ -20,15 +20,9 @@ pub fn max_threads() -> usize {
 }
 
 /// Runs `work` on a pool of `n_threads` threads (`None`: rayon's global pool, one thread per core).
-pub fn run_with_threads<T: Send>(
-    n_threads: Option<i64>,
-    work: impl FnOnce() -> T + Send,
-) -> PyResult<T> {
-    let Some(n) = n_threads else {
-        return Ok(work());
-    };
-    let n = usize::try_from(n)
-        .map_err(|_| PyValueError::new_err(format!("n_threads must be at least 1, got {n}")))?;
+pub fn run_with_threads<T: Send>(n_threads: Option<i64>, work: impl FnOnce() -> T + Send) -> PyResult<T> {
+    let Some(n) = n_threads else { return Ok(work()) };
+    let n = usize::try_from(n).map_err(|_| PyValueError::new_err(format!("n_threads must be at least 1, got {n}")))?;
     if n == 0 {
         return Err(PyValueError::new_err("n_threads must be at least 1"));
     }
@@ -41,10 +35,7 @@ pub fn run_with_threads<T: Send>(
         )));
     }
     let pool = {
-        let mut pools = POOLS
-            .get_or_init(Default::default)
-            .lock()
-            .map_err(|_| PyValueError::new_err("thread pool lock poisoned"))?;
+        let mut pools = POOLS.get_or_init(Default::default).lock().map_err(|_| PyValueError::new_err("thread pool lock poisoned"))?;
         match pools.get(&n) {
             Some(p) => p.clone(),
             None => {
@@ -52,9 +43,7 @@ pub fn run_with_threads<T: Send>(
                     rayon::ThreadPoolBuilder::new()
                         .num_threads(n)
                         .build()
-                        .map_err(|e| {
-                            PyValueError::new_err(format!("cannot start {n} threads: {e}"))
-                        })?,
+                        .map_err(|e| PyValueError::new_err(format!("cannot start {n} threads: {e}")))?,
                 );
                 pools.insert(n, p.clone());
                 p

@@ -10,11 +10,7 @@ use crate::params::Params;
 use nalgebra::Vector3;
 
 /// The contiguous batches `(core_start, core_end, extended_start, extended_end)`.
-pub fn batches(
-    n_frames: usize,
-    batch_size: usize,
-    overlap: usize,
-) -> Vec<(usize, usize, usize, usize)> {
+pub fn batches(n_frames: usize, batch_size: usize, overlap: usize) -> Vec<(usize, usize, usize, usize)> {
     (0..n_frames)
         .step_by(batch_size)
         .map(|s| {
@@ -26,21 +22,10 @@ pub fn batches(
 
 /// Joins the batches' solutions: each frame from the batch that owns it, cross-faded linearly
 /// with the neighbour over the frames both fitted.
-pub(super) fn join_batches(
-    ranges: &[(usize, usize, usize, usize)],
-    fitted: &[Params],
-    shape: &Params,
-) -> Result<Params> {
+pub(super) fn join_batches(ranges: &[(usize, usize, usize, usize)], fitted: &[Params], shape: &Params) -> Result<Params> {
     let t_frames = ranges.last().map_or(0, |r| r.1);
     let fitted: Vec<Option<&Params>> = fitted.iter().map(Some).collect();
-    join_frames(
-        ranges,
-        &fitted,
-        0,
-        t_frames,
-        &shape.bone_scales,
-        shape.scale,
-    )
+    join_frames(ranges, &fitted, 0, t_frames, &shape.bone_scales, shape.scale)
 }
 
 /// The joined parameters of frames `start..end` (see the module docs), from the batches whose
@@ -55,17 +40,11 @@ pub fn join_frames(
     scale: f64,
 ) -> Result<Params> {
     if fitted.len() != ranges.len() {
-        return Err(ArmoError::Shape(format!(
-            "{} batch solutions for {} batches",
-            fitted.len(),
-            ranges.len()
-        )));
+        return Err(ArmoError::Shape(format!("{} batch solutions for {} batches", fitted.len(), ranges.len())));
     }
     let t_frames = ranges.last().map_or(0, |r| r.1);
     if start > end || end > t_frames {
-        return Err(ArmoError::Shape(format!(
-            "frames {start}..{end} outside the {t_frames} frames of the batches"
-        )));
+        return Err(ArmoError::Shape(format!("frames {start}..{end} outside the {t_frames} frames of the batches")));
     }
     let n_joints = bone_scales.len();
     let mut out = Params {
@@ -85,13 +64,9 @@ pub fn join_frames(
                 continue;
             }
             let Some(batch) = fitted[b] else {
-                return Err(ArmoError::Value(format!(
-                    "frame {t} needs pose batch {b}, which is not given"
-                )));
+                return Err(ArmoError::Value(format!("frame {t} needs pose batch {b}, which is not given")));
             };
-            if batch.n_frames() != ext_end - ext_start
-                || batch.rotvecs.first().is_some_and(|r| r.len() != n_joints)
-            {
+            if batch.n_frames() != ext_end - ext_start || batch.rotvecs.first().is_some_and(|r| r.len() != n_joints) {
                 return Err(ArmoError::Shape(format!(
                     "pose batch {b} has {} frames; its range {ext_start}..{ext_end} needs {} with {n_joints} joints",
                     batch.n_frames(),
@@ -102,11 +77,7 @@ pub fn join_frames(
             // Without overlap (width 0) the ramp is a step at the core's edge.
             let ramp = |d: f64, width: f64| {
                 if width <= 0.0 {
-                    if d >= 0.0 {
-                        1.0
-                    } else {
-                        0.0
-                    }
+                    if d >= 0.0 { 1.0 } else { 0.0 }
                 } else {
                     (0.5 + d / width).clamp(0.0, 1.0)
                 }
@@ -118,16 +89,8 @@ pub fn join_frames(
             } else if t >= core_end {
                 ramp(core_end as f64 - tf, width)
             } else {
-                let left = if b > 0 {
-                    ramp(tf - core_start as f64, width)
-                } else {
-                    1.0
-                };
-                let right = if b + 1 < ranges.len() {
-                    ramp(core_end as f64 - tf, width)
-                } else {
-                    1.0
-                };
+                let left = if b > 0 { ramp(tf - core_start as f64, width) } else { 1.0 };
+                let right = if b + 1 < ranges.len() { ramp(core_end as f64 - tf, width) } else { 1.0 };
                 left.min(right)
             };
             if w <= 0.0 {
@@ -153,10 +116,7 @@ mod tests {
     #[test]
     fn batches_cover_every_frame_once_in_their_cores() {
         let b = batches(650, 300, 10);
-        assert_eq!(
-            b,
-            vec![(0, 300, 0, 310), (300, 600, 290, 610), (600, 650, 590, 650)]
-        );
+        assert_eq!(b, vec![(0, 300, 0, 310), (300, 600, 290, 610), (600, 650, 590, 650)]);
     }
 
     #[test]
@@ -169,13 +129,9 @@ mod tests {
             scale: 1.0,
             keypoint_offsets: Vec::new(),
         };
-        let joined =
-            join_batches(&ranges, &[mk(0.0), mk(1.0)], &mk(0.0)).expect("both batches given");
+        let joined = join_batches(&ranges, &[mk(0.0), mk(1.0)], &mk(0.0)).expect("both batches given");
         let xs: Vec<f64> = joined.translations.iter().map(|t| t.x).collect();
-        assert!(
-            xs[..20].iter().all(|&x| x == 0.0) && xs[20..].iter().all(|&x| x == 1.0),
-            "{xs:?}"
-        );
+        assert!(xs[..20].iter().all(|&x| x == 0.0) && xs[20..].iter().all(|&x| x == 1.0), "{xs:?}");
     }
 
     #[test]
@@ -191,10 +147,7 @@ mod tests {
         let fitted = vec![mk(0.0, 24), mk(1.0, 24)];
         let joined = join_batches(&ranges, &fitted, &mk(0.0, 0)).expect("both batches given");
         let xs: Vec<f64> = joined.translations.iter().map(|t| t.x).collect();
-        assert!(
-            xs[..16].iter().all(|&x| x == 0.0) && xs[24..].iter().all(|&x| x == 1.0),
-            "{xs:?}"
-        );
+        assert!(xs[..16].iter().all(|&x| x == 0.0) && xs[24..].iter().all(|&x| x == 1.0), "{xs:?}");
         assert!(xs[16..24].windows(2).all(|w| w[1] > w[0]), "{xs:?}");
         assert!((xs[19] + xs[20] - 1.0).abs() < 1e-12);
     }
@@ -206,30 +159,18 @@ mod tests {
             .iter()
             .map(|&(_, _, s, e)| Params {
                 bone_scales: vec![1.0],
-                rotvecs: (s..e)
-                    .map(|t| vec![Vector3::new(t as f64 * 0.01 + s as f64, 0.0, 0.0)])
-                    .collect(),
-                translations: (s..e)
-                    .map(|t| Vector3::new(t as f64, s as f64, 0.0))
-                    .collect(),
+                rotvecs: (s..e).map(|t| vec![Vector3::new(t as f64 * 0.01 + s as f64, 0.0, 0.0)]).collect(),
+                translations: (s..e).map(|t| Vector3::new(t as f64, s as f64, 0.0)).collect(),
                 scale: 1.0,
                 keypoint_offsets: Vec::new(),
             })
             .collect();
         let whole = join_batches(&ranges, &fitted, &fitted[0]).expect("every batch given");
         // Frames 22..38 lie in batch 1's core; batch 3 is not needed and not given.
-        let some: Vec<Option<&Params>> = fitted
-            .iter()
-            .enumerate()
-            .map(|(b, p)| (b < 3).then_some(p))
-            .collect();
-        let part = join_frames(&ranges, &some, 22, 38, &[1.0], 1.0)
-            .expect("batches 0-2 cover frames 22..38");
+        let some: Vec<Option<&Params>> = fitted.iter().enumerate().map(|(b, p)| (b < 3).then_some(p)).collect();
+        let part = join_frames(&ranges, &some, 22, 38, &[1.0], 1.0).expect("batches 0-2 cover frames 22..38");
         assert_eq!(part.rotvecs[..], whole.rotvecs[22..38]);
         assert_eq!(part.translations[..], whole.translations[22..38]);
-        assert!(
-            join_frames(&ranges, &some, 50, 60, &[1.0], 1.0).is_err(),
-            "batch 3 is missing"
-        );
+        assert!(join_frames(&ranges, &some, 50, 60, &[1.0], 1.0).is_err(), "batch 3 is missing");
     }
 }

@@ -30,26 +30,14 @@ pub struct Similarity {
 
 /// Weighted Umeyama alignment of `source` onto `target`; None with fewer than 3 usable pairs
 /// or a degenerate (collinear) configuration.
-pub fn align_similarity(
-    source: &[Vector3<f64>],
-    target: &[Vector3<f64>],
-    weights: &[f64],
-) -> Option<Similarity> {
+pub fn align_similarity(source: &[Vector3<f64>], target: &[Vector3<f64>], weights: &[f64]) -> Option<Similarity> {
     let used: Vec<usize> = (0..source.len()).filter(|&i| weights[i] > 0.0).collect();
     if used.len() < 3 {
         return None;
     }
     let w_total: f64 = used.iter().map(|&i| weights[i]).sum();
-    let mu_a = used
-        .iter()
-        .map(|&i| source[i] * weights[i])
-        .sum::<Vector3<f64>>()
-        / w_total;
-    let mu_b = used
-        .iter()
-        .map(|&i| target[i] * weights[i])
-        .sum::<Vector3<f64>>()
-        / w_total;
+    let mu_a = used.iter().map(|&i| source[i] * weights[i]).sum::<Vector3<f64>>() / w_total;
+    let mu_b = used.iter().map(|&i| target[i] * weights[i]).sum::<Vector3<f64>>() / w_total;
     let mut sigma = Matrix3::zeros();
     let mut var_a = 0.0;
     for &i in &used {
@@ -70,38 +58,21 @@ pub fn align_similarity(
     let d = (u * v_t).determinant().signum();
     let s_mat = Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d));
     let rotation = u * s_mat * v_t;
-    let trace_ds = svd.singular_values[0] * s_mat[(0, 0)]
-        + svd.singular_values[1] * s_mat[(1, 1)]
-        + svd.singular_values[2] * s_mat[(2, 2)];
+    let trace_ds = svd.singular_values[0] * s_mat[(0, 0)] + svd.singular_values[1] * s_mat[(1, 1)] + svd.singular_values[2] * s_mat[(2, 2)];
     let scale = trace_ds / var_a;
     let translation = mu_b - rotation * mu_a * scale;
-    Some(Similarity {
-        scale,
-        rotation,
-        translation,
-    })
+    Some(Similarity { scale, rotation, translation })
 }
 
 /// Alignment with gross residuals trimmed (see the module docs): the worst keypoint is dropped
 /// while its residual exceeds three times the median (and 5 mm) and 4 or more remain.
-pub fn align_trimmed(
-    source: &[Vector3<f64>],
-    target: &[Vector3<f64>],
-    weights: &[f64],
-) -> Option<Similarity> {
+pub fn align_trimmed(source: &[Vector3<f64>], target: &[Vector3<f64>], weights: &[f64]) -> Option<Similarity> {
     let mut weights = weights.to_vec();
     let mut current = align_similarity(source, target, &weights)?;
     loop {
         let residuals: Vec<(usize, f64)> = (0..source.len())
             .filter(|&i| weights[i] > 0.0)
-            .map(|i| {
-                (
-                    i,
-                    (current.rotation * source[i] * current.scale + current.translation
-                        - target[i])
-                        .norm(),
-                )
-            })
+            .map(|i| (i, (current.rotation * source[i] * current.scale + current.translation - target[i]).norm()))
             .collect();
         if residuals.len() < 4 {
             return Some(current);
@@ -109,9 +80,7 @@ pub fn align_trimmed(
         let mut sorted: Vec<f64> = residuals.iter().map(|r| r.1).collect();
         sorted.sort_by(f64::total_cmp);
         let cut = (3.0 * sorted[sorted.len() / 2]).max(5e-3);
-        let Some(&(worst, r)) = residuals.iter().max_by(|a, b| a.1.total_cmp(&b.1)) else {
-            return Some(current);
-        };
+        let Some(&(worst, r)) = residuals.iter().max_by(|a, b| a.1.total_cmp(&b.1)) else { return Some(current) };
         if r <= cut {
             return Some(current);
         }
@@ -130,8 +99,7 @@ pub type RootParams = (Vector3<f64>, f64, Vector3<f64>);
 pub fn root_params_from_similarity(model: &BodyModel, similarity: &Similarity) -> RootParams {
     let p = model.rest_joint_positions()[0];
     let theta = log_so3(&similarity.rotation);
-    let gamma =
-        similarity.translation - (Matrix3::identity() - similarity.rotation) * p * similarity.scale;
+    let gamma = similarity.translation - (Matrix3::identity() - similarity.rotation) * p * similarity.scale;
     (theta, similarity.scale, gamma)
 }
 
@@ -159,22 +127,12 @@ mod tests {
         let mut b: Vec<Vector3<f64>> = a.iter().map(|x| r * x * 1.07 + t).collect();
         let w = vec![1.0; a.len()];
         let s = align_similarity(&a, &b, &w).expect("well posed");
-        assert!(
-            (s.scale - 1.07).abs() < 1e-12
-                && (s.rotation - r).norm() < 1e-12
-                && (s.translation - t).norm() < 1e-12
-        );
+        assert!((s.scale - 1.07).abs() < 1e-12 && (s.rotation - r).norm() < 1e-12 && (s.translation - t).norm() < 1e-12);
         // A gross outlier (3 cm, as a left/right swap would make) is trimmed.
         b[4] += Vector3::new(0.0, 0.03, 0.0);
         let s = align_trimmed(&a, &b, &w).expect("well posed");
-        assert!(
-            (s.rotation - r).norm() < 1e-9,
-            "{}",
-            (s.rotation - r).norm()
-        );
-        let line: Vec<Vector3<f64>> = (0..4)
-            .map(|i| Vector3::new(i as f64 * 0.01, 0.0, 0.0))
-            .collect();
+        assert!((s.rotation - r).norm() < 1e-9, "{}", (s.rotation - r).norm());
+        let line: Vec<Vector3<f64>> = (0..4).map(|i| Vector3::new(i as f64 * 0.01, 0.0, 0.0)).collect();
         assert!(align_similarity(&line, &line, &[1.0; 4]).is_none());
     }
 }

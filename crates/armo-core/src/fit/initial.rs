@@ -66,16 +66,8 @@ pub fn frame_roots(
 ) -> Result<Vec<Option<RootParams>>> {
     let k = model.n_keypoints();
     let tri = triangulate_frames(cameras, keypoints_px, t_frames, k, triangulation)?;
-    let rest = crate::pose::pose(
-        model,
-        &Params::rest(model.n_joints(), 1),
-        crate::pose::PoseRequest::KEYPOINTS,
-    )?;
-    let source: Vec<Vector3<f64>> = rest
-        .keypoints
-        .chunks_exact(3)
-        .map(|c| Vector3::new(c[0], c[1], c[2]))
-        .collect();
+    let rest = crate::pose::pose(model, &Params::rest(model.n_joints(), 1), crate::pose::PoseRequest::KEYPOINTS)?;
+    let source: Vec<Vector3<f64>> = rest.keypoints.chunks_exact(3).map(|c| Vector3::new(c[0], c[1], c[2])).collect();
     Ok((0..t_frames)
         .into_par_iter()
         .map(|t| {
@@ -86,16 +78,9 @@ pub fn frame_roots(
                 })
                 .collect();
             let finite = |p: &Vector3<f64>| p.iter().all(|x| x.is_finite());
-            let weights: Vec<f64> = target
-                .iter()
-                .map(|p| if finite(p) { 1.0 } else { 0.0 })
-                .collect();
-            let target: Vec<Vector3<f64>> = target
-                .iter()
-                .map(|p| if finite(p) { *p } else { Vector3::zeros() })
-                .collect();
-            init::align_trimmed(&source, &target, &weights)
-                .map(|s| init::root_params_from_similarity(model, &s))
+            let weights: Vec<f64> = target.iter().map(|p| if finite(p) { 1.0 } else { 0.0 }).collect();
+            let target: Vec<Vector3<f64>> = target.iter().map(|p| if finite(p) { *p } else { Vector3::zeros() }).collect();
+            init::align_trimmed(&source, &target, &weights).map(|s| init::root_params_from_similarity(model, &s))
         })
         .collect())
 }
@@ -108,9 +93,7 @@ pub fn frame_roots(
 /// [`ArmoError::Value`] when no frame can be aligned, or σ falls outside
 /// [`MIN_INITIAL_SCALE`]..=[`MAX_INITIAL_SCALE`].
 pub fn initial_roots(per_frame: &[Option<RootParams>]) -> Result<InitialRoots> {
-    let valid: Vec<usize> = (0..per_frame.len())
-        .filter(|&t| per_frame[t].is_some())
-        .collect();
+    let valid: Vec<usize> = (0..per_frame.len()).filter(|&t| per_frame[t].is_some()).collect();
     if valid.is_empty() {
         return Err(ArmoError::Value(
             "no frame has 3 or more keypoints seen by 2 or more cameras; the fit cannot be initialised \
@@ -118,10 +101,7 @@ pub fn initial_roots(per_frame: &[Option<RootParams>]) -> Result<InitialRoots> {
                 .into(),
         ));
     }
-    let mut scales: Vec<f64> = valid
-        .iter()
-        .filter_map(|&t| per_frame[t].map(|p| p.1))
-        .collect();
+    let mut scales: Vec<f64> = valid.iter().filter_map(|&t| per_frame[t].map(|p| p.1)).collect();
     scales.sort_by(f64::total_cmp);
     let scale = scales[scales.len() / 2];
     if !(MIN_INITIAL_SCALE..=MAX_INITIAL_SCALE).contains(&scale) {
@@ -142,20 +122,13 @@ pub fn initial_roots(per_frame: &[Option<RootParams>]) -> Result<InitialRoots> {
         let source_frame = match valid.binary_search(&t) {
             Ok(_) => t,
             Err(i) => match (i.checked_sub(1).map(|i| valid[i]), valid.get(i).copied()) {
-                (Some(b), Some(a)) => {
-                    if t - b <= a - t {
-                        b
-                    } else {
-                        a
-                    }
-                }
+                (Some(b), Some(a)) => if t - b <= a - t { b } else { a },
                 (Some(b), None) => b,
                 (None, Some(a)) => a,
                 (None, None) => t,
             },
         };
-        let (theta, _, gamma) =
-            per_frame[source_frame].unwrap_or((Vector3::zeros(), scale, Vector3::zeros()));
+        let (theta, _, gamma) = per_frame[source_frame].unwrap_or((Vector3::zeros(), scale, Vector3::zeros()));
         roots.root_rotvecs.push(theta);
         roots.translations.push(gamma);
     }
@@ -166,35 +139,16 @@ pub fn initial_roots(per_frame: &[Option<RootParams>]) -> Result<InitialRoots> {
 ///
 /// # Shapes
 /// - `keypoints_px`: `(T, C, K, 3)` flat with `T = t_frames`
-pub fn initialise(
-    model: &BodyModel,
-    cameras: &[Camera],
-    keypoints_px: &[f64],
-    t_frames: usize,
-    options: &FitOptions,
-) -> Result<InitialRoots> {
-    initial_roots(&frame_roots(
-        model,
-        cameras,
-        keypoints_px,
-        t_frames,
-        &options.triangulation,
-    )?)
+pub fn initialise(model: &BodyModel, cameras: &[Camera], keypoints_px: &[f64], t_frames: usize, options: &FitOptions) -> Result<InitialRoots> {
+    initial_roots(&frame_roots(model, cameras, keypoints_px, t_frames, &options.triangulation)?)
 }
 
 /// Initial parameters of every frame (see [`initialise`]): the roots, everything else at rest.
 ///
 /// # Shapes
 /// - `keypoints_px`: `(T, C, K, 3)` flat with `T = t_frames`
-pub fn initial_params(
-    model: &BodyModel,
-    cameras: &[Camera],
-    keypoints_px: &[f64],
-    t_frames: usize,
-    options: &FitOptions,
-) -> Result<Params> {
-    Ok(initialise(model, cameras, keypoints_px, t_frames, options)?
-        .params_of(model.n_joints(), 0..t_frames))
+pub fn initial_params(model: &BodyModel, cameras: &[Camera], keypoints_px: &[f64], t_frames: usize, options: &FitOptions) -> Result<Params> {
+    Ok(initialise(model, cameras, keypoints_px, t_frames, options)?.params_of(model.n_joints(), 0..t_frames))
 }
 
 #[cfg(test)]
@@ -207,16 +161,7 @@ mod tests {
 
     #[test]
     fn unaligned_frames_take_the_nearest_aligned_root_and_scale_is_the_median() {
-        let roots = initial_roots(&[
-            None,
-            root(1.0, 0.9),
-            None,
-            None,
-            root(4.0, 1.1),
-            root(5.0, 1.0),
-            None,
-        ])
-        .unwrap();
+        let roots = initial_roots(&[None, root(1.0, 0.9), None, None, root(4.0, 1.1), root(5.0, 1.0), None]).unwrap();
         let xs: Vec<f64> = roots.root_rotvecs.iter().map(|r| r.x).collect();
         assert_eq!(xs, vec![1.0, 1.0, 1.0, 4.0, 4.0, 5.0, 5.0]);
         assert_eq!(roots.translations[3].y, 4.0);
@@ -225,10 +170,7 @@ mod tests {
 
     #[test]
     fn no_aligned_frame_and_a_wrong_unit_are_errors() {
-        assert!(matches!(
-            initial_roots(&[None, None]),
-            Err(ArmoError::Value(_))
-        ));
+        assert!(matches!(initial_roots(&[None, None]), Err(ArmoError::Value(_))));
         let error = initial_roots(&[root(0.0, 1000.0)]).unwrap_err().to_string();
         assert!(error.contains("metres"), "{error}");
     }

@@ -133,18 +133,11 @@ impl Layout {
         for frame in 0..n_frames {
             if has(VariableKind::Translations) {
                 for axis in 0..3 {
-                    slots.push((
-                        Slot::Translation { frame, axis },
-                        VariableKind::Translations,
-                    ));
+                    slots.push((Slot::Translation { frame, axis }, VariableKind::Translations));
                 }
             }
             for joint in 0..model.n_joints() {
-                let kind = if joint == 0 {
-                    VariableKind::RootRotation
-                } else {
-                    VariableKind::JointRotations
-                };
+                let kind = if joint == 0 { VariableKind::RootRotation } else { VariableKind::JointRotations };
                 if !has(kind) {
                     continue;
                 }
@@ -155,10 +148,7 @@ impl Layout {
                 }
             }
         }
-        Self {
-            slots,
-            group_of_joint: groups,
-        }
+        Self { slots, group_of_joint: groups }
     }
 
     /// Number of packed variables.
@@ -208,10 +198,7 @@ impl Layout {
 
     /// The packed values of `params` (or of a gradient shaped like them).
     pub fn pack(&self, params: &Params) -> Vec<f64> {
-        self.slots
-            .iter()
-            .map(|(s, _)| Self::read(*s, params))
-            .collect()
+        self.slots.iter().map(|(s, _)| Self::read(*s, params)).collect()
     }
 
     /// Writes packed values into `params`; a group's value goes to all its members.

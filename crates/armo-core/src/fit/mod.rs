@@ -35,10 +35,7 @@ pub mod segment_lengths;
 pub mod shape_stage;
 
 pub use batches::{batches, join_frames};
-pub use initial::{
-    frame_roots, initial_params, initial_roots, initialise, InitialRoots, MAX_INITIAL_SCALE,
-    MIN_INITIAL_SCALE,
-};
+pub use initial::{frame_roots, initial_params, initial_roots, initialise, InitialRoots, MAX_INITIAL_SCALE, MIN_INITIAL_SCALE};
 pub use pose_stage::{fit_pose_batch, pose_warm_start};
 pub use shape_stage::{fit_shape, fit_shape_from, shape_frame_subset, ShapeStage};
 
@@ -48,9 +45,9 @@ use crate::error::{ArmoError, Result};
 use crate::objective::{FrameData, FrameTerms, Objective, ObjectiveWeights};
 use crate::params::Params;
 use crate::triangulation::TriangulationOptions;
-use batches::join_batches;
 use layout::LearningRates;
 use nalgebra::Vector3;
+use batches::join_batches;
 use phase::{IterationRecord, PhaseLimits};
 use rayon::prelude::*;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -98,12 +95,7 @@ pub struct FitOptions {
 
 impl Default for FitOptions {
     fn default() -> Self {
-        let phase = |max_iterations| PhaseLimits {
-            max_iterations,
-            relative_tolerance: 1e-3,
-            window: 20,
-            nearest_refresh_every: 20,
-        };
+        let phase = |max_iterations| PhaseLimits { max_iterations, relative_tolerance: 1e-3, window: 20, nearest_refresh_every: 20 };
         Self {
             weights: ObjectiveWeights::default(),
             learning_rates: LearningRates::default(),
@@ -131,14 +123,8 @@ impl FitOptions {
         if self.batch_size == 0 {
             return Err(ArmoError::Value("batch_size must be at least 1".into()));
         }
-        if let Some(bad) = self
-            .shape_robust_scales_px
-            .iter()
-            .find(|s| !(s.is_finite() && **s > 0.0))
-        {
-            return Err(ArmoError::Value(format!(
-                "shape_robust_scales_px holds {bad}; each scale must be finite and > 0"
-            )));
+        if let Some(bad) = self.shape_robust_scales_px.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
+            return Err(ArmoError::Value(format!("shape_robust_scales_px holds {bad}; each scale must be finite and > 0")));
         }
         if self.shape_frames == 0 {
             return Err(ArmoError::Value("shape_frames must be at least 1".into()));
@@ -172,9 +158,7 @@ impl FitOptions {
             ("keypoint_offsets_m", lr.keypoint_offsets_m),
         ] {
             if !(v.is_finite() && v >= 0.0) {
-                return Err(ArmoError::Value(format!(
-                    "learning rate {name} is {v}; it must be finite and >= 0"
-                )));
+                return Err(ArmoError::Value(format!("learning rate {name} is {v}; it must be finite and >= 0")));
             }
         }
         Ok(())
@@ -241,19 +225,11 @@ pub struct Session<'a> {
 }
 
 impl<'a> Session<'a> {
-    fn frame<'b>(
-        &self,
-        t: usize,
-        per_frame: usize,
-        points: &'b [Vec<Vector3<f64>>],
-    ) -> FrameData<'b>
+    fn frame<'b>(&self, t: usize, per_frame: usize, points: &'b [Vec<Vector3<f64>>]) -> FrameData<'b>
     where
         'a: 'b,
     {
-        FrameData {
-            keypoints_px: &self.keypoints_px[t * per_frame..(t + 1) * per_frame],
-            points: &points[t],
-        }
+        FrameData { keypoints_px: &self.keypoints_px[t * per_frame..(t + 1) * per_frame], points: &points[t] }
     }
 }
 
@@ -276,14 +252,7 @@ pub fn fit(
     options: &FitOptions,
     progress: &(dyn Fn(Progress) -> bool + Sync),
 ) -> Result<FitResult> {
-    fit_cancellable(
-        model,
-        cameras,
-        session,
-        options,
-        progress,
-        &AtomicBool::new(false),
-    )
+    fit_cancellable(model, cameras, session, options, progress, &AtomicBool::new(false))
 }
 
 /// [`fit`] that also stops ([`ArmoError::Cancelled`]) at the next iteration of every running
@@ -316,19 +285,8 @@ pub fn fit_cancellable(
         )));
     }
     let shape_frames = shape_frame_subset(t_frames, options.shape_frames, options.seed);
-    let shape_clouds: Vec<Vec<Vector3<f64>>> = shape_frames
-        .iter()
-        .map(|&t| session.points[t].clone())
-        .collect();
-    let stage = fit_shape(
-        model,
-        cameras,
-        session.keypoints_px,
-        t_frames,
-        &shape_clouds,
-        options,
-        cancelled,
-    )?;
+    let shape_clouds: Vec<Vec<Vector3<f64>>> = shape_frames.iter().map(|&t| session.points[t].clone()).collect();
+    let stage = fit_shape(model, cameras, session.keypoints_px, t_frames, &shape_clouds, options, cancelled)?;
     report(Progress::ShapeDone);
     let clock = std::time::Instant::now();
     let placed;
@@ -363,9 +321,7 @@ pub fn fit_cancellable(
                 start,
                 cancelled,
             )?;
-            report(Progress::BatchDone {
-                frames: core_end - core_start,
-            });
+            report(Progress::BatchDone { frames: core_end - core_start });
             Ok(fitted)
         })
         .collect();
@@ -421,9 +377,7 @@ fn exact_frame_terms(
     for start in (0..t_frames).step_by(FINAL_TERMS_CHUNK_FRAMES) {
         let owned_end = (start + FINAL_TERMS_CHUNK_FRAMES).min(t_frames);
         let end = (owned_end + 1).min(t_frames);
-        let frames: Vec<FrameData<'_>> = (start..end)
-            .map(|t| session.frame(t, per_frame, session.points))
-            .collect();
+        let frames: Vec<FrameData<'_>> = (start..end).map(|t| session.frame(t, per_frame, session.points)).collect();
         let chunk = Params {
             bone_scales: params.bone_scales.clone(),
             rotvecs: params.rotvecs[start..end].to_vec(),
@@ -431,8 +385,7 @@ fn exact_frame_terms(
             scale: params.scale,
             keypoint_offsets: Vec::new(),
         };
-        let evaluation =
-            Objective::new(model, cameras, frames, options.weights.clone())?.evaluate(&chunk)?;
+        let evaluation = Objective::new(model, cameras, frames, options.weights.clone())?.evaluate(&chunk)?;
         frame_terms.extend(evaluation.frame_terms.into_iter().take(owned_end - start));
         temporal.extend(evaluation.temporal);
     }

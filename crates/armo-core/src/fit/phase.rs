@@ -1,11 +1,11 @@
 //! One phase of Adam over a set of variables, with early stopping and nearest-triangle reuse.
 
 use super::layout::{Layout, LearningRates, VariableKind};
-use crate::adam::Adam;
 use crate::body_model::BodyModel;
 use crate::error::{ArmoError, Result};
 use crate::objective::point_cloud_term::NearestTriangles;
 use crate::objective::{Evaluation, Objective};
+use crate::adam::Adam;
 use crate::params::Params;
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -47,18 +47,8 @@ impl IterationRecord {
             means[2] += f.rotvec_bounds / t;
             means[3] += f.rest_pose / t;
         }
-        let temporal = if e.temporal.is_empty() {
-            0.0
-        } else {
-            e.temporal.iter().sum::<f64>() / e.temporal.len() as f64
-        };
-        Self {
-            iteration,
-            value: e.value,
-            frame_term_means: means,
-            temporal,
-            bone_scale_bounds: e.bone_scale_bounds,
-        }
+        let temporal = if e.temporal.is_empty() { 0.0 } else { e.temporal.iter().sum::<f64>() / e.temporal.len() as f64 };
+        Self { iteration, value: e.value, frame_term_means: means, temporal, bone_scale_bounds: e.bone_scale_bounds }
     }
 }
 
@@ -98,9 +88,7 @@ pub fn run_phase(
     let refresh_every = limits.nearest_refresh_every.max(1);
     for iteration in 0..limits.max_iterations {
         if cancelled.load(Ordering::Relaxed) {
-            return Err(ArmoError::Cancelled(format!(
-                "the fit was stopped in {label} at iteration {iteration}"
-            )));
+            return Err(ArmoError::Cancelled(format!("the fit was stopped in {label} at iteration {iteration}")));
         }
         let refresh = iteration % refresh_every == 0;
         let evaluation = objective.evaluate_cached(params, cache, refresh).map_err(|e| match e {

@@ -74,51 +74,26 @@ pub fn fit_pose_batch(
         )));
     }
     warm_start.validate(model.n_joints())?;
-    let clouds: Vec<Vec<Vector3<f64>>> = clouds
-        .iter()
-        .map(|p| subsample_cloud(p, options.max_points_per_frame))
-        .collect();
+    let clouds: Vec<Vec<Vector3<f64>>> = clouds.iter().map(|p| subsample_cloud(p, options.max_points_per_frame)).collect();
     let frames: Vec<FrameData<'_>> = clouds
         .iter()
         .enumerate()
-        .map(|(t, points)| FrameData {
-            keypoints_px: &keypoints_px[t * per_frame..(t + 1) * per_frame],
-            points,
-        })
+        .map(|(t, points)| FrameData { keypoints_px: &keypoints_px[t * per_frame..(t + 1) * per_frame], points })
         .collect();
-    let objective = Objective::new(model, cameras, frames, options.weights.clone())?
-        .skipping_zero_weight_terms();
+    let objective = Objective::new(model, cameras, frames, options.weights.clone())?.skipping_zero_weight_terms();
     use VariableKind::*;
-    let pose_kinds: [&[VariableKind]; 2] = [
-        &[Translations, RootRotation],
-        &[Translations, RootRotation, JointRotations],
-    ];
+    let pose_kinds: [&[VariableKind]; 2] = [&[Translations, RootRotation], &[Translations, RootRotation, JointRotations]];
     let mut params = warm_start;
     let mut history = Vec::new();
     let mut cache = objective.new_cache();
     let end = first_frame + t_frames;
     for (phase, kinds) in pose_kinds.iter().enumerate() {
-        let label = format!(
-            "pose batch {batch} (frames {first_frame}..{end}), phase {}",
-            phase + 1
-        );
+        let label = format!("pose batch {batch} (frames {first_frame}..{end}), phase {}", phase + 1);
         let iterations = run_phase(
-            model,
-            &objective,
-            &mut params,
-            kinds,
-            &options.learning_rates,
-            &options.pose_phases[phase],
-            &label,
-            &mut cache,
-            cancelled,
+            model, &objective, &mut params, kinds, &options.learning_rates, &options.pose_phases[phase], &label,
+            &mut cache, cancelled,
         )?;
-        history.push(StageHistory {
-            stage: "pose",
-            batch,
-            phase: phase + 1,
-            iterations,
-        });
+        history.push(StageHistory { stage: "pose", batch, phase: phase + 1, iterations });
     }
     Ok((params, history))
 }

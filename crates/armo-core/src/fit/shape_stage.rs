@@ -87,23 +87,9 @@ pub fn fit_shape(
     let initial = initialise(model, cameras, keypoints_px, n_frames, options)?;
     let init_seconds = clock.elapsed().as_secs_f64();
     let shape_frames = shape_frame_subset(n_frames, options.shape_frames, options.seed);
-    let shape_keypoints: Vec<f64> = shape_frames
-        .iter()
-        .flat_map(|&t| {
-            keypoints_px[t * per_frame..(t + 1) * per_frame]
-                .iter()
-                .copied()
-        })
-        .collect();
-    let mut stage = fit_shape_from(
-        model,
-        cameras,
-        initial,
-        &shape_keypoints,
-        shape_clouds,
-        options,
-        cancelled,
-    )?;
+    let shape_keypoints: Vec<f64> =
+        shape_frames.iter().flat_map(|&t| keypoints_px[t * per_frame..(t + 1) * per_frame].iter().copied()).collect();
+    let mut stage = fit_shape_from(model, cameras, initial, &shape_keypoints, shape_clouds, options, cancelled)?;
     stage.seconds[0] = init_seconds;
     Ok(stage)
 }
@@ -151,37 +137,20 @@ pub fn fit_shape_from(
         )));
     }
     let clock = std::time::Instant::now();
-    let clouds: Vec<Vec<Vector3<f64>>> = shape_clouds
-        .iter()
-        .map(|p| subsample_cloud(p, options.max_points_per_frame))
-        .collect();
+    let clouds: Vec<Vec<Vector3<f64>>> = shape_clouds.iter().map(|p| subsample_cloud(p, options.max_points_per_frame)).collect();
     let final_scale = options.weights.geman_mcclure_scale_px;
     // The rounds' Geman–McClure scales: the graduated ones first, then the final scale.
-    let round_scales: Vec<f64> = options
-        .shape_robust_scales_px
-        .iter()
-        .copied()
-        .chain(std::iter::repeat_n(
-            final_scale,
-            options.shape_rounds.max(1),
-        ))
-        .collect();
+    let round_scales: Vec<f64> =
+        options.shape_robust_scales_px.iter().copied().chain(std::iter::repeat_n(final_scale, options.shape_rounds.max(1))).collect();
     let frames = || -> Vec<FrameData<'_>> {
         clouds
             .iter()
             .enumerate()
-            .map(|(i, points)| FrameData {
-                keypoints_px: &shape_keypoints_px[i * per_frame..(i + 1) * per_frame],
-                points,
-            })
+            .map(|(i, points)| FrameData { keypoints_px: &shape_keypoints_px[i * per_frame..(i + 1) * per_frame], points })
             .collect()
     };
     let objective_at = |scale_px: f64| -> Result<Objective<'_>> {
-        let weights = ObjectiveWeights {
-            temporal: 0.0,
-            geman_mcclure_scale_px: scale_px,
-            ..options.weights.clone()
-        };
+        let weights = ObjectiveWeights { temporal: 0.0, geman_mcclure_scale_px: scale_px, ..options.weights.clone() };
         Ok(Objective::new(model, cameras, frames(), weights)?.skipping_zero_weight_terms())
     };
     let mut shape = initial.params_of(model.n_joints(), shape_frames.iter().copied());
@@ -222,22 +191,10 @@ pub fn fit_shape_from(
         for (phase, kinds) in phase_kinds.iter().enumerate() {
             let label = format!("the shape stage, round {}, phase {}", round + 1, phase + 1);
             let iterations = run_phase(
-                model,
-                &objective,
-                &mut shape,
-                kinds,
-                &options.learning_rates,
-                &options.shape_phases[phase],
-                &label,
-                &mut cache,
-                cancelled,
+                model, &objective, &mut shape, kinds, &options.learning_rates, &options.shape_phases[phase], &label,
+                &mut cache, cancelled,
             )?;
-            history.push(StageHistory {
-                stage: "shape",
-                batch: round,
-                phase: phase + 1,
-                iterations,
-            });
+            history.push(StageHistory { stage: "shape", batch: round, phase: phase + 1, iterations });
         }
     }
     let mut mean_pose = vec![Vector3::zeros(); model.n_joints()];
@@ -247,14 +204,7 @@ pub fn fit_shape_from(
         }
     }
     let seconds = [0.0, clock.elapsed().as_secs_f64()];
-    Ok(ShapeStage {
-        initial,
-        shape_frames,
-        shape,
-        mean_pose,
-        history,
-        seconds,
-    })
+    Ok(ShapeStage { initial, shape_frames, shape, mean_pose, history, seconds })
 }
 
 #[cfg(test)]

@@ -60,35 +60,19 @@ fn decode(bytes: &[u8], data_type: DataType, normalized: bool) -> f64 {
     match data_type {
         DataType::I8 => {
             let v = f64::from(i8::from_le_bytes([b4[0]]));
-            if normalized {
-                (v / 127.0).max(-1.0)
-            } else {
-                v
-            }
+            if normalized { (v / 127.0).max(-1.0) } else { v }
         }
         DataType::U8 => {
             let v = f64::from(b4[0]);
-            if normalized {
-                v / 255.0
-            } else {
-                v
-            }
+            if normalized { v / 255.0 } else { v }
         }
         DataType::I16 => {
             let v = f64::from(i16::from_le_bytes([b4[0], b4[1]]));
-            if normalized {
-                (v / 32767.0).max(-1.0)
-            } else {
-                v
-            }
+            if normalized { (v / 32767.0).max(-1.0) } else { v }
         }
         DataType::U16 => {
             let v = f64::from(u16::from_le_bytes([b4[0], b4[1]]));
-            if normalized {
-                v / 65535.0
-            } else {
-                v
-            }
+            if normalized { v / 65535.0 } else { v }
         }
         DataType::U32 => f64::from(u32::from_le_bytes(b4)),
         DataType::F32 => f64::from(f32::from_le_bytes(b4)),
@@ -102,11 +86,7 @@ fn view_bytes<'b>(
     ctx: &FileContext,
 ) -> Result<&'b [u8]> {
     let buffer = buffers.get(view.buffer().index()).ok_or_else(|| {
-        ctx.error(format!(
-            "bufferView {} uses buffer {}, which does not exist",
-            view.index(),
-            view.buffer().index()
-        ))
+        ctx.error(format!("bufferView {} uses buffer {}, which does not exist", view.index(), view.buffer().index()))
     })?;
     let start = view.offset();
     let end = start.checked_add(view.length());
@@ -177,9 +157,7 @@ pub(crate) fn read_accessor(
     let dims = accessor.dimensions();
     let components = dims.multiplicity();
     let data_type = accessor.data_type();
-    if matches!(dims, Dimensions::Mat2 | Dimensions::Mat3 | Dimensions::Mat4)
-        && data_type != DataType::F32
-    {
+    if matches!(dims, Dimensions::Mat2 | Dimensions::Mat3 | Dimensions::Mat4) && data_type != DataType::F32 {
         return Err(ctx.error(format!(
             "{what} is a {} matrix of {}; armo reads matrices only as FLOAT",
             type_name(dims),
@@ -208,17 +186,7 @@ pub(crate) fn read_accessor(
                     "{what}: byteStride {stride} is smaller than one element ({element_bytes} bytes)"
                 )));
             }
-            read_strided(
-                bytes,
-                accessor.offset(),
-                stride,
-                count,
-                components,
-                data_type,
-                normalized,
-                &what,
-                ctx,
-            )?
+            read_strided(bytes, accessor.offset(), stride, count, components, data_type, normalized, &what, ctx)?
         }
     };
     if let Some(sparse) = accessor.sparse() {

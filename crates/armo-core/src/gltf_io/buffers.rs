@@ -31,9 +31,7 @@ fn percent_decode(uri: &str) -> String {
 /// The bytes of a `data:` URI (base64 only, as glTF requires).
 fn decode_data_uri(uri: &str, buffer_index: usize, ctx: &FileContext) -> Result<Vec<u8>> {
     let (header, payload) = uri.split_once(',').ok_or_else(|| {
-        ctx.error(format!(
-            "buffer {buffer_index} has a data URI without a ',' separating header and data"
-        ))
+        ctx.error(format!("buffer {buffer_index} has a data URI without a ',' separating header and data"))
     })?;
     if !header.ends_with(";base64") {
         return Err(ctx.error(format!(
@@ -78,21 +76,10 @@ fn confined_relative_path(uri: &str, buffer_index: usize, ctx: &FileContext) -> 
 
 /// Reads the `length` bytes of an external buffer: a regular file inside `folder` (after
 /// resolving symbolic links), at least `length` bytes long; nothing beyond `length` is read.
-fn read_external_buffer(
-    folder: &Path,
-    uri: &str,
-    buffer_index: usize,
-    length: usize,
-    ctx: &FileContext,
-) -> Result<Vec<u8>> {
+fn read_external_buffer(folder: &Path, uri: &str, buffer_index: usize, length: usize, ctx: &FileContext) -> Result<Vec<u8>> {
     let relative = confined_relative_path(uri, buffer_index, ctx)?;
     let file = folder.join(&relative);
-    let cannot = |e: std::io::Error| {
-        ctx.error(format!(
-            "cannot read buffer {buffer_index} from {}: {e}",
-            file.display()
-        ))
-    };
+    let cannot = |e: std::io::Error| ctx.error(format!("cannot read buffer {buffer_index} from {}: {e}", file.display()));
     let real_folder = folder.canonicalize().map_err(cannot)?;
     let real_file = file.canonicalize().map_err(cannot)?;
     if !real_file.starts_with(&real_folder) {
@@ -182,26 +169,11 @@ mod tests {
 
     #[test]
     fn buffer_uris_cannot_leave_the_models_folder() {
-        let ctx = FileContext {
-            path: "model.gltf".into(),
-        };
-        for uri in [
-            "/etc/passwd",
-            "../secret.bin",
-            "a/../../b.bin",
-            "file:///dev/zero",
-            "C:/x.bin",
-            "%2E%2E/x.bin",
-            "\\\\server\\x",
-        ] {
+        let ctx = FileContext { path: "model.gltf".into() };
+        for uri in ["/etc/passwd", "../secret.bin", "a/../../b.bin", "file:///dev/zero", "C:/x.bin", "%2E%2E/x.bin", "\\\\server\\x"] {
             assert!(confined_relative_path(uri, 0, &ctx).is_err(), "{uri}");
         }
-        for uri in [
-            "model.bin",
-            "sub/model.bin",
-            "./model.bin",
-            "my%20model.bin",
-        ] {
+        for uri in ["model.bin", "sub/model.bin", "./model.bin", "my%20model.bin"] {
             assert!(confined_relative_path(uri, 0, &ctx).is_ok(), "{uri}");
         }
     }

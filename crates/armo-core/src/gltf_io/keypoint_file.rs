@@ -14,17 +14,8 @@ struct KeypointFile {
     keypoints: Vec<KeypointSpec>,
 }
 
-fn parse(
-    model: &BodyModel,
-    file: KeypointFile,
-    where_: &str,
-) -> std::result::Result<Vec<Keypoint>, String> {
-    keypoints_from_specs(
-        &file.keypoints,
-        model.joint_names(),
-        model.n_vertices(),
-        where_,
-    )
+fn parse(model: &BodyModel, file: KeypointFile, where_: &str) -> std::result::Result<Vec<Keypoint>, String> {
+    keypoints_from_specs(&file.keypoints, model.joint_names(), model.n_vertices(), where_)
 }
 
 /// Reads a keypoint set for `model` from a JSON file
@@ -37,14 +28,8 @@ fn parse(
 /// duplicate names, or an entry with both or neither of `vertices` and `joint`.
 pub fn read_keypoints_file(model: &BodyModel, path: &Path) -> Result<Vec<Keypoint>> {
     let name = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|source| ArmoError::Io {
-        path: name.clone(),
-        source,
-    })?;
-    let bad = |message: String| ArmoError::ModelFile {
-        path: name.clone(),
-        message,
-    };
+    let text = std::fs::read_to_string(path).map_err(|source| ArmoError::Io { path: name.clone(), source })?;
+    let bad = |message: String| ArmoError::ModelFile { path: name.clone(), message };
     let file: KeypointFile = serde_json::from_str(&text)
         .map_err(|e| bad(format!("not a keypoint file ({e}); expected {{\"keypoints\": [{{\"name\": ..., \"vertices\": [...]}} or {{\"name\": ..., \"joint\": ...}}]}}")))?;
     parse(model, file, "keypoint file").map_err(bad)

@@ -102,9 +102,7 @@ pub(crate) fn read_mesh(
         let base = rest_vertices.len();
         // POSITION
         let positions = primitive.get(&Semantic::Positions).ok_or_else(|| {
-            ctx.error(format!(
-                "{here} has no POSITION attribute; armo needs vertex positions"
-            ))
+            ctx.error(format!("{here} has no POSITION attribute; armo needs vertex positions"))
         })?;
         if positions.dimensions() != Dimensions::Vec3 || positions.data_type() != DataType::F32 {
             return Err(ctx.error(format!(
@@ -174,11 +172,7 @@ pub(crate) fn read_mesh(
                     "WEIGHTS_{set} of {here} is {} of {}{}; glTF needs VEC4 of FLOAT, or of \
                      normalized UNSIGNED_BYTE or UNSIGNED_SHORT",
                     type_name(weights.dimensions()),
-                    if weights.normalized() {
-                        "normalized "
-                    } else {
-                        ""
-                    },
+                    if weights.normalized() { "normalized " } else { "" },
                     component_name(weights.data_type())
                 )));
             }
@@ -254,10 +248,7 @@ pub(crate) fn read_mesh(
             None => (0..n).collect(),
             Some(acc) => {
                 if acc.dimensions() != Dimensions::Scalar
-                    || !matches!(
-                        acc.data_type(),
-                        DataType::U8 | DataType::U16 | DataType::U32
-                    )
+                    || !matches!(acc.data_type(), DataType::U8 | DataType::U16 | DataType::U32)
                 {
                     return Err(ctx.error(format!(
                         "the indices of {here} are {} of {}; glTF needs SCALAR of UNSIGNED_BYTE, \
@@ -285,21 +276,14 @@ pub(crate) fn read_mesh(
             )));
         }
         let to_u32 = |i: usize| -> Result<u32> {
-            u32::try_from(base + i)
-                .map_err(|_| ctx.error("the merged mesh has more than 2^32 vertices"))
+            u32::try_from(base + i).map_err(|_| ctx.error("the merged mesh has more than 2^32 vertices"))
         };
         for t in triangle_indices.chunks_exact(3) {
             faces.push([to_u32(t[0])?, to_u32(t[1])?, to_u32(t[2])?]);
         }
     }
     if rest_vertices.is_empty() {
-        return Err(ctx.error(format!(
-            "mesh {m} has no vertices; armo needs a triangle mesh"
-        )));
+        return Err(ctx.error(format!("mesh {m} has no vertices; armo needs a triangle mesh")));
     }
-    Ok(SkinnedMesh {
-        rest_vertices,
-        faces,
-        skin,
-    })
+    Ok(SkinnedMesh { rest_vertices, faces, skin })
 }

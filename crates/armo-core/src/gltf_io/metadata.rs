@@ -112,11 +112,7 @@ pub(crate) struct SourcedMetadata {
 
 impl SourcedMetadata {
     fn source(&self, key: &str) -> &str {
-        self.sources
-            .iter()
-            .find(|(k, _)| *k == key)
-            .map(|(_, s)| s.as_str())
-            .unwrap_or("metadata")
+        self.sources.iter().find(|(k, _)| *k == key).map(|(_, s)| s.as_str()).unwrap_or("metadata")
     }
 }
 
@@ -193,11 +189,7 @@ fn joint_indices<'a>(
 
 /// The joint names for an error message (all of them; models have tens of joints).
 fn joint_list(joint_names: &[String]) -> String {
-    joint_names
-        .iter()
-        .map(|n| format!("{n:?}"))
-        .collect::<Vec<_>>()
-        .join(", ")
+    joint_names.iter().map(|n| format!("{n:?}")).collect::<Vec<_>>().join(", ")
 }
 
 /// Turns keypoint specs into keypoints: unknown joints, out-of-range vertices, empty vertex
@@ -212,9 +204,7 @@ pub(crate) fn keypoints_from_specs(
     for (k, spec) in specs.iter().enumerate() {
         let name = &spec.name;
         if out.iter().any(|kp| kp.name == *name) {
-            return Err(format!(
-                "{where_}: keypoint {name:?} is defined twice; names must be unique"
-            ));
+            return Err(format!("{where_}: keypoint {name:?} is defined twice; names must be unique"));
         }
         let source = match (&spec.vertices, &spec.joint) {
             (Some(vs), None) => {
@@ -304,9 +294,7 @@ pub(crate) fn metadata_parts(
     }
 
     let keypoints = match &meta.keypoints {
-        Some(specs) => {
-            keypoints_from_specs(specs, joint_names, n_vertices, sourced.source("keypoints"))?
-        }
+        Some(specs) => keypoints_from_specs(specs, joint_names, n_vertices, sourced.source("keypoints"))?,
         None => joint_names
             .iter()
             .enumerate()
@@ -334,10 +322,7 @@ pub(crate) fn metadata_parts(
 
     let mut bone_scale_bounds = vec![DEFAULT_BONE_SCALE_BOUNDS; n_joints];
     if let Some(map) = &meta.bone_scale_bounds {
-        let where_ = format!(
-            "{}: \"bone_scale_bounds\"",
-            sourced.source("bone_scale_bounds")
-        );
+        let where_ = format!("{}: \"bone_scale_bounds\"", sourced.source("bone_scale_bounds"));
         let idx = joint_indices(map.0.iter().map(|(k, _)| k.as_str()), joint_names, &where_)?;
         for (&j, (_, b)) in idx.iter().zip(&map.0) {
             bone_scale_bounds[j] = (b[0], b[1]);
@@ -357,18 +342,11 @@ pub(crate) fn metadata_parts(
             (names, groups)
         }
         Some(map) => {
-            let where_ = format!(
-                "{}: \"bone_scale_groups\"",
-                sourced.source("bone_scale_groups")
-            );
+            let where_ = format!("{}: \"bone_scale_groups\"", sourced.source("bone_scale_groups"));
             let mut groups: Vec<Option<usize>> = vec![None; n_joints];
             let mut names = Vec::new();
             for (g, (group, members)) in map.0.iter().enumerate() {
-                let idx = joint_indices(
-                    members.iter().map(String::as_str),
-                    joint_names,
-                    &format!("{where_} group {group:?}"),
-                )?;
+                let idx = joint_indices(members.iter().map(String::as_str), joint_names, &format!("{where_} group {group:?}"))?;
                 for j in idx {
                     if let Some(other) = groups[j] {
                         return Err(format!(
@@ -385,14 +363,7 @@ pub(crate) fn metadata_parts(
         }
     };
 
-    Ok(MetadataParts {
-        keypoints,
-        dof_masks,
-        rotvec_bounds,
-        bone_scale_bounds,
-        bone_group_names,
-        bone_groups,
-    })
+    Ok(MetadataParts { keypoints, dof_masks, rotvec_bounds, bone_scale_bounds, bone_group_names, bone_groups })
 }
 
 /// The complete metadata of `model` (every key explicit, so reading it back is exact).
@@ -417,45 +388,22 @@ pub(crate) fn metadata_of(model: &BodyModel) -> ArmoMetadata {
             }
         })
         .collect();
-    let dof_masks = OrderedMap(
-        names
-            .iter()
-            .cloned()
-            .zip(parts.dof_masks.iter().copied())
-            .collect(),
-    );
+    let dof_masks = OrderedMap(names.iter().cloned().zip(parts.dof_masks.iter().copied()).collect());
     let rotvec_bounds = OrderedMap(
         names
             .iter()
             .cloned()
-            .zip(
-                parts
-                    .rotvec_bounds
-                    .iter()
-                    .map(|&(lo, hi)| RotvecBoundsSpec {
-                        min: Some(lo),
-                        max: Some(hi),
-                    }),
-            )
+            .zip(parts.rotvec_bounds.iter().map(|&(lo, hi)| RotvecBoundsSpec { min: Some(lo), max: Some(hi) }))
             .collect(),
     );
-    let bone_scale_bounds = OrderedMap(
-        names
-            .iter()
-            .cloned()
-            .zip(parts.bone_scale_bounds.iter().map(|&(lo, hi)| [lo, hi]))
-            .collect(),
-    );
+    let bone_scale_bounds = OrderedMap(names.iter().cloned().zip(parts.bone_scale_bounds.iter().map(|&(lo, hi)| [lo, hi])).collect());
     let bone_scale_groups = OrderedMap(
         parts
             .bone_group_names
             .iter()
             .enumerate()
             .map(|(g, group)| {
-                let members = (0..names.len())
-                    .filter(|&j| parts.bone_groups[j] == Some(g))
-                    .map(|j| names[j].clone())
-                    .collect();
+                let members = (0..names.len()).filter(|&j| parts.bone_groups[j] == Some(g)).map(|j| names[j].clone()).collect();
                 (group.clone(), members)
             })
             .collect(),

@@ -44,14 +44,8 @@ pub const SIDECAR_SUFFIX: &str = ".armo.json";
 /// is used): `<stem>.armo.json` (`mouse.glb` → `mouse.armo.json`), then
 /// `<file name>.armo.json` (`mouse.glb.armo.json`).
 pub fn sidecar_paths(model_path: &std::path::Path) -> [std::path::PathBuf; 2] {
-    let stem = model_path
-        .file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let name = model_path
-        .file_name()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_default();
+    let stem = model_path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let name = model_path.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
     [
         model_path.with_file_name(format!("{stem}{SIDECAR_SUFFIX}")),
         model_path.with_file_name(format!("{name}{SIDECAR_SUFFIX}")),
@@ -66,9 +60,6 @@ pub(crate) struct FileContext {
 
 impl FileContext {
     pub(crate) fn error(&self, message: impl Into<String>) -> ArmoError {
-        ArmoError::ModelFile {
-            path: self.path.clone(),
-            message: message.into(),
-        }
+        ArmoError::ModelFile { path: self.path.clone(), message: message.into() }
     }
 }

@@ -34,11 +34,7 @@ pub fn rotvecs_from_local_rotations(
         )));
     }
     let mut out = Vec::with_capacity(local_rotations.len());
-    for (j, (q, rest)) in local_rotations
-        .iter()
-        .zip(model.rest_rotations())
-        .enumerate()
-    {
+    for (j, (q, rest)) in local_rotations.iter().zip(model.rest_rotations()).enumerate() {
         if !q.coords.iter().all(|c| c.is_finite()) {
             return Err(ArmoError::Value(format!(
                 "local rotation of joint {j} ({}) is not finite: {:?}",
@@ -57,10 +53,7 @@ pub fn rotvecs_from_local_rotations(
 ///
 /// # Errors
 /// [`ArmoError::InvalidModel`] naming every name the model does not have.
-pub fn joint_order_from_gltf<S: AsRef<str>>(
-    model: &BodyModel,
-    gltf_joint_names: &[S],
-) -> Result<Vec<usize>> {
+pub fn joint_order_from_gltf<S: AsRef<str>>(model: &BodyModel, gltf_joint_names: &[S]) -> Result<Vec<usize>> {
     let mut out = Vec::with_capacity(gltf_joint_names.len());
     let mut unknown = Vec::new();
     for name in gltf_joint_names {

@@ -41,33 +41,16 @@ pub fn read_model(path: &Path) -> Result<BodyModel> {
 
 /// [`read_model`] with [`ReadOptions`].
 pub fn read_model_with(path: &Path, options: &ReadOptions) -> Result<BodyModel> {
-    let bytes = std::fs::read(path).map_err(|source| ArmoError::Io {
-        path: path.display().to_string(),
-        source,
-    })?;
-    let folder = path.parent().map(|p| {
-        if p.as_os_str().is_empty() {
-            Path::new(".")
-        } else {
-            p
-        }
-    });
+    let bytes = std::fs::read(path).map_err(|source| ArmoError::Io { path: path.display().to_string(), source })?;
+    let folder = path.parent().map(|p| if p.as_os_str().is_empty() { Path::new(".") } else { p });
     let mut options = options.clone();
     if options.sidecar_json.is_none() {
         for sidecar in sidecar_paths(path) {
             if sidecar.is_file() {
-                let text = std::fs::read_to_string(&sidecar).map_err(|source| ArmoError::Io {
-                    path: sidecar.display().to_string(),
-                    source,
-                })?;
+                let text = std::fs::read_to_string(&sidecar)
+                    .map_err(|source| ArmoError::Io { path: sidecar.display().to_string(), source })?;
                 options.sidecar_json = Some(text);
-                return read_impl(
-                    &bytes,
-                    &path.display().to_string(),
-                    folder,
-                    &options,
-                    Some(&sidecar.display().to_string()),
-                );
+                return read_impl(&bytes, &path.display().to_string(), folder, &options, Some(&sidecar.display().to_string()));
             }
         }
     }
@@ -80,11 +63,7 @@ pub fn read_model_with(path: &Path, options: &ReadOptions) -> Result<BodyModel> 
 ///
 /// # Errors
 /// As [`read_model`], without [`ArmoError::Io`] for the model itself.
-pub fn read_model_bytes(
-    bytes: &[u8],
-    name_for_errors: &str,
-    folder: Option<&Path>,
-) -> Result<BodyModel> {
+pub fn read_model_bytes(bytes: &[u8], name_for_errors: &str, folder: Option<&Path>) -> Result<BodyModel> {
     read_model_bytes_with(bytes, name_for_errors, folder, &ReadOptions::default())
 }
 
@@ -119,21 +98,10 @@ fn check_position_accessors(bytes: &[u8], ctx: &FileContext) -> Result<()> {
     let Ok(root) = serde_json::from_slice::<serde_json::Value>(&json) else {
         return Ok(()); // not JSON: the library says so
     };
-    let n_accessors = root
-        .get("accessors")
-        .and_then(|a| a.as_array())
-        .map_or(0, |a| a.len());
-    let meshes = root
-        .get("meshes")
-        .and_then(|m| m.as_array())
-        .map(|m| m.as_slice())
-        .unwrap_or(&[]);
+    let n_accessors = root.get("accessors").and_then(|a| a.as_array()).map_or(0, |a| a.len());
+    let meshes = root.get("meshes").and_then(|m| m.as_array()).map(|m| m.as_slice()).unwrap_or(&[]);
     for (m, mesh) in meshes.iter().enumerate() {
-        let primitives = mesh
-            .get("primitives")
-            .and_then(|p| p.as_array())
-            .map(|p| p.as_slice())
-            .unwrap_or(&[]);
+        let primitives = mesh.get("primitives").and_then(|p| p.as_array()).map(|p| p.as_slice()).unwrap_or(&[]);
         for (p, primitive) in primitives.iter().enumerate() {
             if let Some(index) = primitive.get("attributes").and_then(|a| a.get("POSITION")) {
                 let ok = index.as_u64().is_some_and(|i| i < n_accessors as u64);
@@ -156,9 +124,7 @@ fn read_impl(
     options: &ReadOptions,
     sidecar_name: Option<&str>,
 ) -> Result<BodyModel> {
-    let ctx = FileContext {
-        path: name.to_owned(),
-    };
+    let ctx = FileContext { path: name.to_owned() };
     check_position_accessors(bytes, &ctx)?;
     // The glTF library indexes unchecked in places (a POSITION accessor index, checked above); a
     // panic inside it is this file's error, not a crash.
@@ -168,25 +134,18 @@ fn read_impl(
             .map(|s| s.to_string())
             .or_else(|| panic.downcast_ref::<String>().cloned())
             .unwrap_or_else(|| "unknown".into());
-        ctx.error(format!(
-            "the glTF library could not read this file (it failed with: {what})"
-        ))
+        ctx.error(format!("the glTF library could not read this file (it failed with: {what})"))
     })?;
     let gltf = parsed.map_err(|e| match e {
         gltf::Error::Validation(errors) => {
-            let list: Vec<String> = errors
-                .iter()
-                .map(|(path, err)| format!("{}: {err}", path))
-                .collect();
+            let list: Vec<String> = errors.iter().map(|(path, err)| format!("{}: {err}", path)).collect();
             ctx.error(format!(
                 "the glTF does not follow the glTF 2.0 specification: {} (fix these entries; \
                  every mesh primitive needs POSITION, and indices must point at existing objects)",
                 list.join("; ")
             ))
         }
-        other => ctx.error(format!(
-            "not a valid glTF 2.0 file ({other}); armo reads .glb or .gltf skinned meshes"
-        )),
+        other => ctx.error(format!("not a valid glTF 2.0 file ({other}); armo reads .glb or .gltf skinned meshes")),
     })?;
     let document = &gltf.document;
     let skin = match &options.skin_name {
@@ -207,9 +166,8 @@ fn read_impl(
     let embedded = match skin.extras() {
         None => None,
         Some(raw) => {
-            let extras: SkinExtras = serde_json::from_str(raw.get()).map_err(|e| {
-                ctx.error(format!("invalid armo metadata in {embedded_label}: {e}"))
-            })?;
+            let extras: SkinExtras = serde_json::from_str(raw.get())
+                .map_err(|e| ctx.error(format!("invalid armo metadata in {embedded_label}: {e}")))?;
             extras.armo.map(|m| (m, embedded_label.clone()))
         }
     };
@@ -223,13 +181,8 @@ fn read_impl(
         }
     };
     let sourced = merge(embedded, sidecar);
-    let meta = metadata_parts(
-        &sourced,
-        &skeleton.names,
-        &skeleton.parents,
-        skinned.rest_vertices.len(),
-    )
-    .map_err(|m| ctx.error(m))?;
+    let meta = metadata_parts(&sourced, &skeleton.names, &skeleton.parents, skinned.rest_vertices.len())
+        .map_err(|m| ctx.error(m))?;
 
     let model = BodyModel::new(BodyModelParts {
         joint_names: skeleton.names,

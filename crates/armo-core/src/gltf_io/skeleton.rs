@@ -30,9 +30,7 @@ pub(crate) struct Skeleton {
 
 /// The name armo gives a node: its own, or `node_<index>` when it has none.
 pub(crate) fn node_name(node: &gltf::Node) -> String {
-    node.name()
-        .map(str::to_owned)
-        .unwrap_or_else(|| format!("node_{}", node.index()))
+    node.name().map(str::to_owned).unwrap_or_else(|| format!("node_{}", node.index()))
 }
 
 /// The parent node of every node, from the `children` lists; errors where a node has two.
@@ -99,22 +97,14 @@ fn joint_parents(
             known_top = Some(current);
         }
         // Answer the walked nodes top down.
-        let mut above: Option<usize> =
-            known_top.and_then(|top| skin_index_of_node[top].or(nearest_above[top].flatten()));
+        let mut above: Option<usize> = known_top.and_then(|top| skin_index_of_node[top].or(nearest_above[top].flatten()));
         for (i, &n) in path.iter().enumerate().rev() {
-            let answer = if i + 1 == path.len() && known_top.is_none() {
-                None
-            } else {
-                above
-            };
+            let answer = if i + 1 == path.len() && known_top.is_none() { None } else { above };
             nearest_above[n] = Some(answer);
             above = skin_index_of_node[n].or(answer);
         }
     }
-    Ok(joint_nodes
-        .iter()
-        .map(|&n| nearest_above[n].flatten())
-        .collect())
+    Ok(joint_nodes.iter().map(|&n| nearest_above[n].flatten()).collect())
 }
 
 /// Checks that an inverse bind matrix is finite and rigid; returns `G*_j = IBM^{-1}` as
@@ -133,13 +123,10 @@ fn rest_transform_from_ibm(
     let r: Matrix3<f64> = ibm.fixed_view::<3, 3>(0, 0).into_owned();
     let t: Vector3<f64> = ibm.fixed_view::<3, 1>(0, 3).into_owned();
     let bottom = [ibm[(3, 0)], ibm[(3, 1)], ibm[(3, 2)], ibm[(3, 3)]];
-    let bottom_ok =
-        (bottom[0].abs() + bottom[1].abs() + bottom[2].abs() + (bottom[3] - 1.0).abs()) < 1e-6;
+    let bottom_ok = (bottom[0].abs() + bottom[1].abs() + bottom[2].abs() + (bottom[3] - 1.0).abs()) < 1e-6;
     let deviation = (r.transpose() * r - Matrix3::identity()).abs().max();
     if !bottom_ok || deviation > RIGID_TOLERANCE || r.determinant() <= 0.0 {
-        let scales: Vec<String> = (0..3)
-            .map(|c| format!("{:.6}", r.column(c).norm()))
-            .collect();
+        let scales: Vec<String> = (0..3).map(|c| format!("{:.6}", r.column(c).norm())).collect();
         return Err(ctx.error(format!(
             "the inverse bind matrix of joint {joint:?} is not rigid (axis lengths {}, determinant \
              {:.6}, bottom row {bottom:?}); armo needs rotation + translation only, in metres: \
@@ -165,19 +152,11 @@ pub(crate) fn read_skeleton(
     let joints: Vec<gltf::Node> = skin.joints().collect();
     let n_joints = joints.len();
     if n_joints == 0 {
-        return Err(ctx.error(format!(
-            "skin {} has no joints; armo needs at least one",
-            skin.index()
-        )));
+        return Err(ctx.error(format!("skin {} has no joints; armo needs at least one", skin.index())));
     }
     let n_nodes = document.nodes().len();
     let all_names: Vec<String> = document.nodes().map(|n| node_name(&n)).collect();
-    let names_of = |n: usize| {
-        all_names
-            .get(n)
-            .cloned()
-            .unwrap_or_else(|| format!("node_{n}"))
-    };
+    let names_of = |n: usize| all_names.get(n).cloned().unwrap_or_else(|| format!("node_{n}"));
     let mut skin_index_of_node: Vec<Option<usize>> = vec![None; n_nodes];
     for (s, node) in joints.iter().enumerate() {
         if let Some(first) = skin_index_of_node[node.index()] {
@@ -204,16 +183,8 @@ pub(crate) fn read_skeleton(
 
     let node_parent = node_parents(document, ctx)?;
     let joint_nodes: Vec<usize> = joints.iter().map(|node| node.index()).collect();
-    let skin_parent = joint_parents(
-        &joint_nodes,
-        &node_parent,
-        &skin_index_of_node,
-        &names_of,
-        ctx,
-    )?;
-    let roots: Vec<usize> = (0..n_joints)
-        .filter(|&s| skin_parent[s].is_none())
-        .collect();
+    let skin_parent = joint_parents(&joint_nodes, &node_parent, &skin_index_of_node, &names_of, ctx)?;
+    let roots: Vec<usize> = (0..n_joints).filter(|&s| skin_parent[s].is_none()).collect();
     if roots.len() != 1 {
         let names: Vec<&str> = roots.iter().map(|&s| skin_names[s].as_str()).collect();
         return Err(ctx.error(format!(
@@ -246,8 +217,7 @@ pub(crate) fn read_skeleton(
     }
 
     // Rest transforms G*_j in the model frame, skin order.
-    let mut rest_world: Vec<(Matrix3<f64>, Vector3<f64>)> =
-        vec![(Matrix3::identity(), Vector3::zeros()); n_joints];
+    let mut rest_world: Vec<(Matrix3<f64>, Vector3<f64>)> = vec![(Matrix3::identity(), Vector3::zeros()); n_joints];
     if let Some(accessor) = skin.inverse_bind_matrices() {
         if accessor.dimensions() != Dimensions::Mat4 || accessor.data_type() != DataType::F32 {
             return Err(ctx.error(format!(
@@ -257,12 +227,7 @@ pub(crate) fn read_skeleton(
                 component_name(accessor.data_type())
             )));
         }
-        let ibms = read_accessor(
-            &accessor,
-            buffers,
-            &format!("inverseBindMatrices of skin {}", skin.index()),
-            ctx,
-        )?;
+        let ibms = read_accessor(&accessor, buffers, &format!("inverseBindMatrices of skin {}", skin.index()), ctx)?;
         if ibms.count() < n_joints {
             return Err(ctx.error(format!(
                 "skin {} has {n_joints} joints but its inverseBindMatrices accessor has only {} \
@@ -298,13 +263,7 @@ pub(crate) fn read_skeleton(
             }
         }
     }
-    Ok(Skeleton {
-        names,
-        parents,
-        rest_rotvecs,
-        rest_offsets,
-        armo_from_skin,
-    })
+    Ok(Skeleton { names, parents, rest_rotvecs, rest_offsets, armo_from_skin })
 }
 
 #[cfg(test)]
@@ -313,9 +272,7 @@ mod tests {
     use crate::gltf_io::FileContext;
 
     fn ctx() -> FileContext {
-        FileContext {
-            path: "chain.gltf".into(),
-        }
+        FileContext { path: "chain.gltf".into() }
     }
 
     #[test]
@@ -330,20 +287,9 @@ mod tests {
             skin_index_of_node[n] = Some(s);
         }
         let names = |n: usize| format!("node{n}");
-        let parents = joint_parents(
-            &joint_nodes,
-            &node_parent,
-            &skin_index_of_node,
-            &names,
-            &ctx(),
-        )
-        .expect("a tree");
+        let parents = joint_parents(&joint_nodes, &node_parent, &skin_index_of_node, &names, &ctx()).expect("a tree");
         for (s, &n) in joint_nodes.iter().enumerate() {
-            let expected = if n == 0 {
-                None
-            } else {
-                skin_index_of_node[n - 3]
-            };
+            let expected = if n == 0 { None } else { skin_index_of_node[n - 3] };
             assert_eq!(parents[s], expected, "joint at node {n}");
         }
     }
@@ -354,12 +300,8 @@ mod tests {
         let node_parent = vec![Some(2), Some(0), Some(1), Some(0)];
         let skin_index_of_node = vec![None, None, None, Some(0)];
         let names = |n: usize| format!("node{n}");
-        let error = joint_parents(&[3], &node_parent, &skin_index_of_node, &names, &ctx())
-            .expect_err("a cycle");
+        let error = joint_parents(&[3], &node_parent, &skin_index_of_node, &names, &ctx()).expect_err("a cycle");
         let message = error.to_string();
-        assert!(
-            message.contains("cycle") && message.contains("node0") && message.contains("node2"),
-            "{message}"
-        );
+        assert!(message.contains("cycle") && message.contains("node0") && message.contains("node2"), "{message}");
     }
 }

@@ -52,12 +52,7 @@ struct DocumentOut<'a> {
 }
 
 /// Appends a buffer view holding `bytes` (4-byte aligned) and returns its index.
-fn push_view(
-    bin: &mut Vec<u8>,
-    views: &mut Vec<Value>,
-    bytes: &[u8],
-    target: Option<u32>,
-) -> usize {
+fn push_view(bin: &mut Vec<u8>, views: &mut Vec<Value>, bytes: &[u8], target: Option<u32>) -> usize {
     while bin.len() % 4 != 0 {
         bin.push(0);
     }
@@ -84,20 +79,14 @@ pub fn to_glb_bytes(model: &BodyModel) -> Result<Vec<u8>> {
         )));
     }
     if u32::try_from(n_vertices).is_err() {
-        return Err(ArmoError::Value(format!(
-            "the model has {n_vertices} vertices; glTF indices hold at most 2^32"
-        )));
+        return Err(ArmoError::Value(format!("the model has {n_vertices} vertices; glTF indices hold at most 2^32")));
     }
     let mut bin = Vec::new();
     let mut views = Vec::new();
     let mut accessors = Vec::new();
 
     // POSITION, with exact float32 min/max.
-    let positions: Vec<[f32; 3]> = model
-        .rest_vertices()
-        .iter()
-        .map(|v| [v.x as f32, v.y as f32, v.z as f32])
-        .collect();
+    let positions: Vec<[f32; 3]> = model.rest_vertices().iter().map(|v| [v.x as f32, v.y as f32, v.z as f32]).collect();
     let mut lo = [f32::INFINITY; 3];
     let mut hi = [f32::NEG_INFINITY; 3];
     let mut bytes = Vec::with_capacity(n_vertices * 12);
@@ -110,10 +99,8 @@ pub fn to_glb_bytes(model: &BodyModel) -> Result<Vec<u8>> {
     }
     let view = push_view(&mut bin, &mut views, &bytes, Some(ARRAY_BUFFER));
     let f64s = |a: [f32; 3]| a.map(f64::from).to_vec();
-    accessors.push(
-        json!({"bufferView": view, "componentType": FLOAT, "count": n_vertices, "type": "VEC3",
-                          "min": f64s(lo), "max": f64s(hi)}),
-    );
+    accessors.push(json!({"bufferView": view, "componentType": FLOAT, "count": n_vertices, "type": "VEC3",
+                          "min": f64s(lo), "max": f64s(hi)}));
     let position_accessor = accessors.len() - 1;
 
     // JOINTS_0 and WEIGHTS_0 (unused slots: joint 0 with weight 0).
@@ -132,9 +119,7 @@ pub fn to_glb_bytes(model: &BodyModel) -> Result<Vec<u8>> {
     accessors.push(json!({"bufferView": view, "componentType": UNSIGNED_SHORT, "count": n_vertices, "type": "VEC4"}));
     let joints_accessor = accessors.len() - 1;
     let view = push_view(&mut bin, &mut views, &weight_bytes, Some(ARRAY_BUFFER));
-    accessors.push(
-        json!({"bufferView": view, "componentType": FLOAT, "count": n_vertices, "type": "VEC4"}),
-    );
+    accessors.push(json!({"bufferView": view, "componentType": FLOAT, "count": n_vertices, "type": "VEC4"}));
     let weights_accessor = accessors.len() - 1;
 
     // Indices.
@@ -144,22 +129,13 @@ pub fn to_glb_bytes(model: &BodyModel) -> Result<Vec<u8>> {
             index_bytes.extend_from_slice(&v.to_le_bytes());
         }
     }
-    let view = push_view(
-        &mut bin,
-        &mut views,
-        &index_bytes,
-        Some(ELEMENT_ARRAY_BUFFER),
-    );
+    let view = push_view(&mut bin, &mut views, &index_bytes, Some(ELEMENT_ARRAY_BUFFER));
     accessors.push(json!({"bufferView": view, "componentType": UNSIGNED_INT, "count": model.n_faces() * 3, "type": "SCALAR"}));
     let indices_accessor = accessors.len() - 1;
 
     // Inverse bind matrices (G*_j)^{-1} = [Rᵀ | −Rᵀ t], column-major.
     let mut ibm_bytes = Vec::with_capacity(n_joints * 64);
-    for (r, t) in model
-        .rest_world_rotations()
-        .iter()
-        .zip(model.rest_joint_positions())
-    {
+    for (r, t) in model.rest_world_rotations().iter().zip(model.rest_joint_positions()) {
         let rt = r.transpose();
         let tt = -(rt * t);
         let mut m = nalgebra::Matrix4::<f64>::identity();
@@ -170,17 +146,13 @@ pub fn to_glb_bytes(model: &BodyModel) -> Result<Vec<u8>> {
         }
     }
     let view = push_view(&mut bin, &mut views, &ibm_bytes, None);
-    accessors.push(
-        json!({"bufferView": view, "componentType": FLOAT, "count": n_joints, "type": "MAT4"}),
-    );
+    accessors.push(json!({"bufferView": view, "componentType": FLOAT, "count": n_joints, "type": "MAT4"}));
     let ibm_accessor = accessors.len() - 1;
 
     // Joint nodes (node j = joint j), then the mesh node.
     let mut nodes = Vec::with_capacity(n_joints + 1);
     for j in 0..n_joints {
-        let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
-            model.rest_rotations()[j],
-        ));
+        let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(model.rest_rotations()[j]));
         let o = model.rest_offsets()[j];
         let mut node = json!({
             "name": model.joint_names()[j],
@@ -224,11 +196,8 @@ pub fn to_glb_bytes(model: &BodyModel) -> Result<Vec<u8>> {
         bin.push(0);
     }
     let total = 12 + 8 + json_bytes.len() + 8 + bin.len();
-    let total = u32::try_from(total).map_err(|_| {
-        ArmoError::Value(format!(
-            "the GLB would be {total} bytes; GLB files hold at most 4 GiB"
-        ))
-    })?;
+    let total = u32::try_from(total)
+        .map_err(|_| ArmoError::Value(format!("the GLB would be {total} bytes; GLB files hold at most 4 GiB")))?;
     let mut out = Vec::with_capacity(total as usize);
     out.extend_from_slice(GLB_MAGIC);
     out.extend_from_slice(&GLB_VERSION.to_le_bytes());
@@ -250,8 +219,5 @@ pub fn to_glb_bytes(model: &BodyModel) -> Result<Vec<u8>> {
 /// As [`to_glb_bytes`], and [`ArmoError::Io`] if the file cannot be written.
 pub fn write_glb(model: &BodyModel, path: &Path) -> Result<()> {
     let bytes = to_glb_bytes(model)?;
-    std::fs::write(path, bytes).map_err(|source| ArmoError::Io {
-        path: path.display().to_string(),
-        source,
-    })
+    std::fs::write(path, bytes).map_err(|source| ArmoError::Io { path: path.display().to_string(), source })
 }

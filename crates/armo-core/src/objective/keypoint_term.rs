@@ -14,10 +14,7 @@ use nalgebra::Vector3;
 
 /// Is this observation `(x, y, confidence)` usable?
 pub fn is_observed(observation: &[f64]) -> bool {
-    observation[0].is_finite()
-        && observation[1].is_finite()
-        && observation[2].is_finite()
-        && observation[2] > 0.0
+    observation[0].is_finite() && observation[1].is_finite() && observation[2].is_finite() && observation[2] > 0.0
 }
 
 /// L_kp of one frame; adds `weight · ∂L_kp/∂P` into `d_keypoints` when given.
@@ -42,9 +39,7 @@ pub fn keypoint_term(
             if !is_observed(obs) {
                 continue;
             }
-            let Some((pixel, jacobian)) = camera.project_with_jacobian(p) else {
-                continue;
-            };
+            let Some((pixel, jacobian)) = camera.project_with_jacobian(p) else { continue };
             let residual = nalgebra::Vector2::new(pixel.x - obs[0], pixel.y - obs[1]);
             let q = residual.norm_squared();
             total += obs[2] * geman_mcclure(q, scale_px);

@@ -83,9 +83,7 @@ impl ObjectiveWeights {
             ("keypoint offsets", self.keypoint_offsets),
         ] {
             if !(w.is_finite() && w >= 0.0) {
-                return Err(ArmoError::Value(format!(
-                    "the weight of the {name} term is {w}; it must be finite and >= 0"
-                )));
+                return Err(ArmoError::Value(format!("the weight of the {name} term is {w}; it must be finite and >= 0")));
             }
         }
         if !(self.geman_mcclure_scale_px.is_finite() && self.geman_mcclure_scale_px > 0.0) {
@@ -179,24 +177,11 @@ impl<'a> Objective<'a> {
                     model.n_keypoints()
                 )));
             }
-            if let Some(i) = f
-                .points
-                .iter()
-                .position(|p| !p.iter().all(|x| x.is_finite()))
-            {
-                return Err(ArmoError::Value(format!(
-                    "point {i} of the cloud of frame {t} is not finite"
-                )));
+            if let Some(i) = f.points.iter().position(|p| !p.iter().all(|x| x.is_finite())) {
+                return Err(ArmoError::Value(format!("point {i} of the cloud of frame {t} is not finite")));
             }
         }
-        Ok(Self {
-            model,
-            cameras,
-            frames,
-            point_cloud: PointCloudTerm::new(model),
-            weights,
-            skip_zero_weight_terms: false,
-        })
+        Ok(Self { model, cameras, frames, point_cloud: PointCloudTerm::new(model), weights, skip_zero_weight_terms: false })
     }
 
     /// This objective, not computing the data terms whose weight is 0 (their per-frame values
@@ -219,10 +204,7 @@ impl<'a> Objective<'a> {
 
     /// A fresh nearest-triangle cache for these frames (see [`Objective::evaluate_cached`]).
     pub fn new_cache(&self) -> Vec<NearestTriangles> {
-        self.frames
-            .iter()
-            .map(|_| NearestTriangles::default())
-            .collect()
+        self.frames.iter().map(|_| NearestTriangles::default()).collect()
     }
 
     /// Value, gradient and terms at `params`, with exact nearest triangles.
@@ -234,12 +216,7 @@ impl<'a> Objective<'a> {
     /// As [`Objective::evaluate`]; with `refresh = false` the point-cloud term reuses the
     /// nearest triangles of the last refresh in `cache` (exact closest points on those
     /// triangles, an upper bound of the exact term), which is much cheaper between refreshes.
-    pub fn evaluate_cached(
-        &self,
-        params: &Params,
-        cache: &mut [NearestTriangles],
-        refresh: bool,
-    ) -> Result<Evaluation> {
+    pub fn evaluate_cached(&self, params: &Params, cache: &mut [NearestTriangles], refresh: bool) -> Result<Evaluation> {
         validate_params(self.model, params)?;
         let t_frames = self.frames.len();
         if params.n_frames() != t_frames {
@@ -249,16 +226,9 @@ impl<'a> Objective<'a> {
             )));
         }
         if cache.len() != t_frames {
-            return Err(ArmoError::Shape(format!(
-                "the cache holds {} frames, expected {t_frames}",
-                cache.len()
-            )));
+            return Err(ArmoError::Shape(format!("the cache holds {} frames, expected {t_frames}", cache.len())));
         }
-        let inv_t = if t_frames > 0 {
-            1.0 / t_frames as f64
-        } else {
-            0.0
-        };
+        let inv_t = if t_frames > 0 { 1.0 / t_frames as f64 } else { 0.0 };
         let per_frame: Vec<FrameContribution> = cache
             .par_iter_mut()
             .enumerate()
@@ -309,18 +279,9 @@ impl<'a> Objective<'a> {
         let masked: Vec<Vec<Vector3<f64>>> = params
             .rotvecs
             .iter()
-            .map(|f| {
-                f.iter()
-                    .enumerate()
-                    .map(|(jj, r)| masked_rotvec(self.model, jj, r))
-                    .collect()
-            })
+            .map(|f| f.iter().enumerate().map(|(jj, r)| masked_rotvec(self.model, jj, r)).collect())
             .collect();
-        let temporal_scale = if t_frames > 1 {
-            w.temporal / (t_frames - 1) as f64
-        } else {
-            0.0
-        };
+        let temporal_scale = if t_frames > 1 { w.temporal / (t_frames - 1) as f64 } else { 0.0 };
         let temporal = regularizers::temporal_smoothness(
             &masked,
             &params.translations,
@@ -329,12 +290,8 @@ impl<'a> Objective<'a> {
             &mut gradient.translations,
         );
         value += temporal_scale * temporal.iter().sum::<f64>();
-        let bone_scale_bounds = regularizers::bone_scale_penalty(
-            self.model,
-            &params.bone_scales,
-            w.bone_scale_bounds,
-            &mut gradient.bone_scales,
-        );
+        let bone_scale_bounds =
+            regularizers::bone_scale_penalty(self.model, &params.bone_scales, w.bone_scale_bounds, &mut gradient.bone_scales);
         value += w.bone_scale_bounds * bone_scale_bounds;
         for frame in gradient.rotvecs.iter_mut() {
             for (jj, d) in frame.iter_mut().enumerate() {
@@ -342,9 +299,7 @@ impl<'a> Objective<'a> {
             }
         }
         if !value.is_finite() {
-            return Err(ArmoError::Value(format!(
-                "the objective is {value} at these parameters"
-            )));
+            return Err(ArmoError::Value(format!("the objective is {value} at these parameters")));
         }
         Ok(Evaluation {
             value,
@@ -410,32 +365,16 @@ impl<'a> Objective<'a> {
         if wanted(w.point_cloud) && !data.points.is_empty() {
             let mut vertices = vec![0.0; model.n_vertices() * 3];
             skin_vertices(model, &transforms, params.scale, &gamma, &mut vertices);
-            let (value, d_vertices) = self.point_cloud.value_and_vjp(
-                &vertices,
-                data.points,
-                cache,
-                refresh,
-                w.point_cloud * inv_t,
-            )?;
+            let (value, d_vertices) =
+                self.point_cloud.value_and_vjp(&vertices, data.points, cache, refresh, w.point_cloud * inv_t)?;
             terms.point_cloud = value;
             sums.add_vertices(model, &d_vertices);
         }
-        let (cot, d_scale, d_translation) =
-            sums.into_joint_cotangents(&transforms, params.scale, None);
-        let (mut d_rotvecs, d_bone_scales) =
-            forward_kinematics_vjp(model, rotvecs, &transforms, cot);
-        let masked: Vec<Vector3<f64>> = rotvecs
-            .iter()
-            .enumerate()
-            .map(|(j, r)| masked_rotvec(model, j, r))
-            .collect();
-        let (bounds, rest) = regularizers::rotvec_penalties(
-            model,
-            &masked,
-            w.rotvec_bounds * inv_t,
-            w.rest_pose * inv_t,
-            &mut d_rotvecs,
-        );
+        let (cot, d_scale, d_translation) = sums.into_joint_cotangents(&transforms, params.scale, None);
+        let (mut d_rotvecs, d_bone_scales) = forward_kinematics_vjp(model, rotvecs, &transforms, cot);
+        let masked: Vec<Vector3<f64>> = rotvecs.iter().enumerate().map(|(j, r)| masked_rotvec(model, j, r)).collect();
+        let (bounds, rest) =
+            regularizers::rotvec_penalties(model, &masked, w.rotvec_bounds * inv_t, w.rest_pose * inv_t, &mut d_rotvecs);
         terms.rotvec_bounds = bounds;
         terms.rest_pose = rest;
         if d_offsets.len() != offsets.len() {

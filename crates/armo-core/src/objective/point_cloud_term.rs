@@ -27,9 +27,7 @@ pub struct PointCloudTerm {
 impl PointCloudTerm {
     /// For the faces of `model`.
     pub fn new(model: &BodyModel) -> Self {
-        Self {
-            faces: model.faces().to_vec(),
-        }
+        Self { faces: model.faces().to_vec() }
     }
 
     /// `L_pc` and `weight · ∂L_pc/∂vertices` (`(N, 3)` flat) for posed `vertices` (`(N, 3)` flat).

@@ -45,13 +45,7 @@ pub fn rotvec_penalties(
             let (p, slope) = box_penalty(theta[c], lo[c], hi[c]);
             l_bounds += p;
             l_rest += theta[c].abs();
-            let sign = if theta[c] > 0.0 {
-                1.0
-            } else if theta[c] < 0.0 {
-                -1.0
-            } else {
-                0.0
-            };
+            let sign = if theta[c] > 0.0 { 1.0 } else if theta[c] < 0.0 { -1.0 } else { 0.0 };
             d_rotvecs[j][c] += bounds_weight * slope + rest_weight * sign;
         }
     }
@@ -61,12 +55,7 @@ pub fn rotvec_penalties(
 /// `L_α` over groups (each group counted once, through its first member), adding `weight ∂L_α`
 /// into `d_bone_scales` for every member (the group's shared-value derivative, as in
 /// [`crate::pose`]).
-pub fn bone_scale_penalty(
-    model: &BodyModel,
-    bone_scales: &[f64],
-    weight: f64,
-    d_bone_scales: &mut [f64],
-) -> f64 {
+pub fn bone_scale_penalty(model: &BodyModel, bone_scales: &[f64], weight: f64, d_bone_scales: &mut [f64]) -> f64 {
     let groups = model.bone_groups();
     let bounds = &model.parts().bone_scale_bounds;
     let n_groups = model.parts().bone_group_names.len();

@@ -28,12 +28,8 @@ mod tests {
     fn derivative_matches_finite_differences_and_outliers_saturate() {
         for q in [0.0, 0.3, 4.0, 100.0, 1e6] {
             let h = 1e-6 * (1.0 + q);
-            let fd =
-                (geman_mcclure(q + h, 5.0) - geman_mcclure((q - h).max(0.0), 5.0)) / (h + h.min(q));
-            assert!(
-                (fd - geman_mcclure_derivative(q, 5.0)).abs() < 1e-6,
-                "q={q}"
-            );
+            let fd = (geman_mcclure(q + h, 5.0) - geman_mcclure((q - h).max(0.0), 5.0)) / (h + h.min(q));
+            assert!((fd - geman_mcclure_derivative(q, 5.0)).abs() < 1e-6, "q={q}");
         }
         assert!(geman_mcclure(1e12, 5.0) < 25.0 && geman_mcclure(1e12, 5.0) > 24.99);
         assert!((geman_mcclure(1e-4, 5.0) - 1e-4).abs() < 1e-9);

@@ -16,9 +16,7 @@ pub fn crop_box(points: &[f64], min_m: [f64; 3], max_m: [f64; 3]) -> Result<Vec<
     check_cloud("points", points)?;
     for axis in 0..3 {
         if !min_m[axis].is_finite() || !max_m[axis].is_finite() {
-            return Err(ArmoError::Value(format!(
-                "crop box corners must be finite, got min {min_m:?}, max {max_m:?}"
-            )));
+            return Err(ArmoError::Value(format!("crop box corners must be finite, got min {min_m:?}, max {max_m:?}")));
         }
         if min_m[axis] > max_m[axis] {
             return Err(ArmoError::Value(format!(

@@ -116,21 +116,14 @@ impl KdTree {
     /// more; [`ArmoError::Value`] for a non-finite coordinate.
     pub fn new(points: &[f64]) -> Result<Self> {
         let n = check_cloud("points", points)?;
-        let mut items: Vec<([f64; 3], u32)> = points
-            .chunks_exact(3)
-            .enumerate()
-            .map(|(i, p)| ([p[0], p[1], p[2]], i as u32))
-            .collect();
+        let mut items: Vec<([f64; 3], u32)> =
+            points.chunks_exact(3).enumerate().map(|(i, p)| ([p[0], p[1], p[2]], i as u32)).collect();
         let mut nodes = Vec::with_capacity(2 * n / LEAF_SIZE + 1);
         if n > 0 {
             build(&mut items, 0, &mut nodes);
         }
         let (points, original) = items.into_iter().unzip();
-        Ok(Self {
-            points,
-            original,
-            nodes,
-        })
+        Ok(Self { points, original, nodes })
     }
 
     /// Number of points P.
@@ -159,11 +152,7 @@ impl KdTree {
         let k = k.min(self.len());
         let rows: Vec<Vec<(f64, u32)>> = queries
             .par_chunks(3 * QUERIES_PER_TASK)
-            .flat_map_iter(|chunk| {
-                chunk
-                    .chunks_exact(3)
-                    .map(|p| self.search(&[p[0], p[1], p[2]], k, None))
-            })
+            .flat_map_iter(|chunk| chunk.chunks_exact(3).map(|p| self.search(&[p[0], p[1], p[2]], k, None)))
             .collect();
         Ok(self.to_neighbours(rows, k))
     }
@@ -180,10 +169,7 @@ impl KdTree {
             return Err(ArmoError::Value("k must be at least 1".into()));
         }
         if self.len() < 2 {
-            return Err(ArmoError::Shape(format!(
-                "a point needs other points to have neighbours; the cloud has {}",
-                self.len()
-            )));
+            return Err(ArmoError::Shape(format!("a point needs other points to have neighbours; the cloud has {}", self.len())));
         }
         let k = k.min(self.len() - 1);
         // queries in tree order: consecutive queries are spatial neighbours (warm caches);
@@ -216,9 +202,7 @@ impl KdTree {
             return Err(ArmoError::Value("k must be at least 1".into()));
         }
         if self.is_empty() && n_queries > 0 {
-            return Err(ArmoError::Shape(
-                "the tree has no points, so queries have no neighbours".into(),
-            ));
+            return Err(ArmoError::Shape("the tree has no points, so queries have no neighbours".into()));
         }
         Ok(())
     }
@@ -232,11 +216,7 @@ impl KdTree {
                 sq_distances.push(d);
             }
         }
-        Neighbours {
-            k,
-            indices,
-            sq_distances,
-        }
+        Neighbours { k, indices, sq_distances }
     }
 
     /// Exact search; `exclude` is an original index to skip.
@@ -245,17 +225,8 @@ impl KdTree {
     }
 
     /// [`Self::search`] with a caller's stack of (node, lower bound) (reused between queries).
-    fn search_with(
-        &self,
-        q: &[f64; 3],
-        k: usize,
-        exclude: Option<u32>,
-        stack: &mut Vec<(u32, f64)>,
-    ) -> Vec<(f64, u32)> {
-        let mut best = Best {
-            k,
-            items: Vec::with_capacity(k + 1),
-        };
+    fn search_with(&self, q: &[f64; 3], k: usize, exclude: Option<u32>, stack: &mut Vec<(u32, f64)>) -> Vec<(f64, u32)> {
+        let mut best = Best { k, items: Vec::with_capacity(k + 1) };
         stack.clear();
         stack.push((0, box_sq_dist(q, &self.nodes[0].lo, &self.nodes[0].hi)));
         while let Some((id, bound)) = stack.pop() {
@@ -279,18 +250,11 @@ impl KdTree {
                 }
                 continue;
             }
-            let (l, r) = (
-                &self.nodes[node.left as usize],
-                &self.nodes[node.right as usize],
-            );
+            let (l, r) = (&self.nodes[node.left as usize], &self.nodes[node.right as usize]);
             let (dl, dr) = (box_sq_dist(q, &l.lo, &l.hi), box_sq_dist(q, &r.lo, &r.hi));
             let worst = best.worst();
             // Push the farther first so the nearer is visited first; skip boxes beyond the k-th best.
-            let (near, far) = if dl <= dr {
-                ((node.left, dl), (node.right, dr))
-            } else {
-                ((node.right, dr), (node.left, dl))
-            };
+            let (near, far) = if dl <= dr { ((node.left, dl), (node.right, dr)) } else { ((node.right, dr), (node.left, dl)) };
             if far.1 <= worst {
                 stack.push(far);
             }
@@ -314,14 +278,7 @@ fn build(items: &mut [([f64; 3], u32)], offset: usize, nodes: &mut Vec<Node>) ->
         }
     }
     let id = nodes.len() as u32;
-    nodes.push(Node {
-        lo,
-        hi,
-        start: offset as u32,
-        end: (offset + items.len()) as u32,
-        left: LEAF,
-        right: LEAF,
-    });
+    nodes.push(Node { lo, hi, start: offset as u32, end: (offset + items.len()) as u32, left: LEAF, right: LEAF });
     let extent = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
     if items.len() <= LEAF_SIZE || extent.iter().all(|&e| e == 0.0) {
         return id;
@@ -334,9 +291,7 @@ fn build(items: &mut [([f64; 3], u32)], offset: usize, nodes: &mut Vec<Node>) ->
         2
     };
     let mid = items.len() / 2;
-    items.select_nth_unstable_by(mid, |a, b| {
-        a.0[axis].total_cmp(&b.0[axis]).then(a.1.cmp(&b.1))
-    });
+    items.select_nth_unstable_by(mid, |a, b| a.0[axis].total_cmp(&b.0[axis]).then(a.1.cmp(&b.1)));
     let (left_items, right_items) = items.split_at_mut(mid);
     let left = build(left_items, offset, nodes);
     let right = build(right_items, offset + mid, nodes);

@@ -62,9 +62,7 @@ pub(crate) fn check_cloud(name: &str, points: &[f64]) -> Result<usize> {
     }
     let n = points.len() / 3;
     if n >= u32::MAX as usize {
-        return Err(ArmoError::Shape(format!(
-            "{name} has {n} points; at most 2^32 - 2 are supported"
-        )));
+        return Err(ArmoError::Shape(format!("{name} has {n} points; at most 2^32 - 2 are supported")));
     }
     if let Some(i) = points.iter().position(|v| !v.is_finite()) {
         return Err(ArmoError::Value(format!(
@@ -85,9 +83,7 @@ pub fn gather_points(points: &[f64], indices: &[usize]) -> Result<Vec<f64>> {
     let mut out = Vec::with_capacity(indices.len() * 3);
     for &i in indices {
         if i >= n {
-            return Err(ArmoError::Shape(format!(
-                "index {i} is out of range for {n} points"
-            )));
+            return Err(ArmoError::Shape(format!("index {i} is out of range for {n} points")));
         }
         out.extend_from_slice(&points[3 * i..3 * i + 3]);
     }

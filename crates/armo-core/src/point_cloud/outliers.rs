@@ -18,11 +18,7 @@ pub struct OutlierOptions {
 
 impl Default for OutlierOptions {
     fn default() -> Self {
-        Self {
-            k: 20,
-            std_ratio: Some(2.0),
-            max_mean_distance_m: None,
-        }
+        Self { k: 20, std_ratio: Some(2.0), max_mean_distance_m: None }
     }
 }
 
@@ -62,16 +58,12 @@ pub fn mean_neighbour_distances(points: &[f64], k: usize) -> Result<Vec<f64>> {
 pub fn statistical_outlier_inliers(points: &[f64], options: &OutlierOptions) -> Result<Vec<usize>> {
     if let Some(n) = options.std_ratio {
         if !n.is_finite() || n < 0.0 {
-            return Err(ArmoError::Value(format!(
-                "outlier std_ratio must be finite and ≥ 0, got {n}"
-            )));
+            return Err(ArmoError::Value(format!("outlier std_ratio must be finite and ≥ 0, got {n}")));
         }
     }
     if let Some(d) = options.max_mean_distance_m {
         if !d.is_finite() || d < 0.0 {
-            return Err(ArmoError::Value(format!(
-                "outlier max_mean_distance_m must be finite and ≥ 0, got {d}"
-            )));
+            return Err(ArmoError::Value(format!("outlier max_mean_distance_m must be finite and ≥ 0, got {d}")));
         }
     }
     let mean_distances = mean_neighbour_distances(points, options.k)?;
@@ -80,17 +72,8 @@ pub fn statistical_outlier_inliers(points: &[f64], options: &OutlierOptions) -> 
     if let (Some(n), true) = (options.std_ratio, p >= 3) {
         // serial sums in point order: the same for any thread count
         let mu = mean_distances.iter().sum::<f64>() / p as f64;
-        let var = mean_distances
-            .iter()
-            .map(|d| (d - mu) * (d - mu))
-            .sum::<f64>()
-            / (p - 1) as f64;
+        let var = mean_distances.iter().map(|d| (d - mu) * (d - mu)).sum::<f64>() / (p - 1) as f64;
         threshold = threshold.min(mu + n * var.sqrt());
     }
-    Ok(mean_distances
-        .iter()
-        .enumerate()
-        .filter(|(_, &d)| d <= threshold)
-        .map(|(i, _)| i)
-        .collect())
+    Ok(mean_distances.iter().enumerate().filter(|(_, &d)| d <= threshold).map(|(i, _)| i).collect())
 }

@@ -38,14 +38,7 @@ fn brute_force(points: &[f64], q: &[f64], k: usize, exclude: Option<usize>) -> V
 #[test]
 fn knn_equals_brute_force_with_duplicates_and_ties() {
     let mut rng = ChaCha8Rng::seed_from_u64(1);
-    for &(n, k) in &[
-        (1usize, 1usize),
-        (5, 3),
-        (5, 9),
-        (200, 1),
-        (500, 8),
-        (2000, 20),
-    ] {
+    for &(n, k) in &[(1usize, 1usize), (5, 3), (5, 9), (200, 1), (500, 8), (2000, 20)] {
         let points = random_cloud(&mut rng, n, n / 5);
         let tree = KdTree::new(&points).unwrap();
         let mut queries = random_cloud(&mut rng, 50, 0);
@@ -55,11 +48,8 @@ fn knn_equals_brute_force_with_duplicates_and_ties() {
         for (qi, q) in queries.chunks_exact(3).enumerate() {
             let want = brute_force(&points, q, k, None);
             let row = qi * got.k..(qi + 1) * got.k;
-            let got_row: Vec<(f64, usize)> = got.sq_distances[row.clone()]
-                .iter()
-                .copied()
-                .zip(got.indices[row].iter().copied())
-                .collect();
+            let got_row: Vec<(f64, usize)> =
+                got.sq_distances[row.clone()].iter().copied().zip(got.indices[row].iter().copied()).collect();
             assert_eq!(got_row, want, "n {n}, k {k}, query {qi}");
         }
     }
@@ -73,20 +63,15 @@ fn knn_of_members_excludes_self_and_equals_brute_force() {
     let got = tree.knn_of_members(10).unwrap();
     for (i, q) in points.chunks_exact(3).enumerate() {
         let want = brute_force(&points, q, 10, Some(i));
-        let got_row: Vec<(f64, usize)> = got.sq_distances[i * 10..i * 10 + 10]
-            .iter()
-            .copied()
-            .zip(got.indices[i * 10..i * 10 + 10].iter().copied())
-            .collect();
+        let got_row: Vec<(f64, usize)> =
+            got.sq_distances[i * 10..i * 10 + 10].iter().copied().zip(got.indices[i * 10..i * 10 + 10].iter().copied()).collect();
         assert_eq!(got_row, want, "point {i}");
     }
 }
 
 #[test]
 fn all_points_identical_is_exact() {
-    let points: Vec<f64> = std::iter::repeat_n([0.5, -0.25, 2.0], 100)
-        .flatten()
-        .collect();
+    let points: Vec<f64> = std::iter::repeat_n([0.5, -0.25, 2.0], 100).flatten().collect();
     let tree = KdTree::new(&points).unwrap();
     let got = tree.knn(&[0.5, -0.25, 2.0], 5).unwrap();
     assert_eq!(got.indices, vec![0, 1, 2, 3, 4]);
@@ -96,52 +81,22 @@ fn all_points_identical_is_exact() {
 #[test]
 fn bad_input_is_an_error_not_a_panic() {
     assert!(matches!(KdTree::new(&[0.0, 1.0]), Err(ArmoError::Shape(_))));
-    assert!(matches!(
-        KdTree::new(&[0.0, f64::NAN, 1.0]),
-        Err(ArmoError::Value(_))
-    ));
+    assert!(matches!(KdTree::new(&[0.0, f64::NAN, 1.0]), Err(ArmoError::Value(_))));
     let tree = KdTree::new(&[0.0; 6]).unwrap();
     assert!(matches!(tree.knn(&[0.0; 3], 0), Err(ArmoError::Value(_))));
     assert!(matches!(tree.knn(&[0.0; 4], 1), Err(ArmoError::Shape(_))));
     let empty = KdTree::new(&[]).unwrap();
     assert!(matches!(empty.knn(&[0.0; 3], 1), Err(ArmoError::Shape(_))));
     assert_eq!(empty.knn(&[], 1).unwrap().indices.len(), 0);
-    assert!(matches!(
-        crop_box(&[0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 1.0]),
-        Err(ArmoError::Value(_))
-    ));
-    assert!(matches!(
-        voxel_downsample(&[0.0; 3], 0.0, None),
-        Err(ArmoError::Value(_))
-    ));
-    assert!(matches!(
-        voxel_downsample(&[0.0; 3], 0.1, Some(0)),
-        Err(ArmoError::Value(_))
-    ));
-    let bad = OutlierOptions {
-        std_ratio: Some(f64::NAN),
-        ..Default::default()
-    };
-    assert!(matches!(
-        statistical_outlier_inliers(&[0.0; 9], &bad),
-        Err(ArmoError::Value(_))
-    ));
-    let bad = OutlierOptions {
-        k: 0,
-        ..Default::default()
-    };
-    assert!(matches!(
-        statistical_outlier_inliers(&[0.0; 9], &bad),
-        Err(ArmoError::Value(_))
-    ));
-    assert_eq!(
-        statistical_outlier_inliers(&[], &OutlierOptions::default()).unwrap(),
-        Vec::<usize>::new()
-    );
-    assert_eq!(
-        statistical_outlier_inliers(&[1.0; 3], &OutlierOptions::default()).unwrap(),
-        vec![0]
-    );
+    assert!(matches!(crop_box(&[0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 1.0]), Err(ArmoError::Value(_))));
+    assert!(matches!(voxel_downsample(&[0.0; 3], 0.0, None), Err(ArmoError::Value(_))));
+    assert!(matches!(voxel_downsample(&[0.0; 3], 0.1, Some(0)), Err(ArmoError::Value(_))));
+    let bad = OutlierOptions { std_ratio: Some(f64::NAN), ..Default::default() };
+    assert!(matches!(statistical_outlier_inliers(&[0.0; 9], &bad), Err(ArmoError::Value(_))));
+    let bad = OutlierOptions { k: 0, ..Default::default() };
+    assert!(matches!(statistical_outlier_inliers(&[0.0; 9], &bad), Err(ArmoError::Value(_))));
+    assert_eq!(statistical_outlier_inliers(&[], &OutlierOptions::default()).unwrap(), Vec::<usize>::new());
+    assert_eq!(statistical_outlier_inliers(&[1.0; 3], &OutlierOptions::default()).unwrap(), vec![0]);
 }
 
 /// A dense cluster (Gaussian, σ = 1 cm) with sparse points planted far outside it.
@@ -157,11 +112,7 @@ fn cluster_with_outliers(rng: &mut ChaCha8Rng) -> (Vec<f64>, usize) {
     }
     let n_inliers = points.len() / 3;
     for _ in 0..30 {
-        points.extend(
-            [0, 1, 2].map(|_| {
-                rng.random_range(0.2..0.5) * if rng.random_bool(0.5) { 1.0 } else { -1.0 }
-            }),
-        );
+        points.extend([0, 1, 2].map(|_| rng.random_range(0.2..0.5) * if rng.random_bool(0.5) { 1.0 } else { -1.0 }));
     }
     (points, n_inliers)
 }
@@ -172,28 +123,16 @@ fn outlier_removal_removes_planted_outliers_and_keeps_the_cluster() {
     let (points, n_inliers) = cluster_with_outliers(&mut rng);
     let kept = statistical_outlier_inliers(&points, &OutlierOptions::default()).unwrap();
     assert!(kept.iter().all(|&i| i < n_inliers), "an outlier survived");
-    assert!(
-        kept.len() as f64 > 0.95 * n_inliers as f64,
-        "kept only {} of {n_inliers}",
-        kept.len()
-    );
+    assert!(kept.len() as f64 > 0.95 * n_inliers as f64, "kept only {} of {n_inliers}", kept.len());
     // the absolute test alone: 2 cm mean distance
-    let absolute = OutlierOptions {
-        std_ratio: None,
-        max_mean_distance_m: Some(0.02),
-        ..Default::default()
-    };
+    let absolute = OutlierOptions { std_ratio: None, max_mean_distance_m: Some(0.02), ..Default::default() };
     let kept = statistical_outlier_inliers(&points, &absolute).unwrap();
     assert!(kept.iter().all(|&i| i < n_inliers));
     assert!(kept.len() as f64 > 0.99 * n_inliers as f64);
     // mean distances match the brute force
     let means = mean_neighbour_distances(&points[..600], 5).unwrap();
     for (i, q) in points[..600].chunks_exact(3).enumerate() {
-        let want = brute_force(&points[..600], q, 5, Some(i))
-            .iter()
-            .map(|(d, _)| d.sqrt())
-            .sum::<f64>()
-            / 5.0;
+        let want = brute_force(&points[..600], q, 5, Some(i)).iter().map(|(d, _)| d.sqrt()).sum::<f64>() / 5.0;
         assert!((means[i] - want).abs() < 1e-15);
     }
 }
@@ -201,9 +140,7 @@ fn outlier_removal_removes_planted_outliers_and_keeps_the_cluster() {
 #[test]
 fn voxel_centroids_are_the_means_of_their_voxels() {
     // two voxels of 1 m at the cloud's origin (0, 0, 0)
-    let points = [
-        0.0, 0.0, 0.0, 0.5, 0.5, 0.5, 0.2, 0.1, 0.9, 1.5, 0.0, 0.0, 1.9, 0.4, 0.2,
-    ];
+    let points = [0.0, 0.0, 0.0, 0.5, 0.5, 0.5, 0.2, 0.1, 0.9, 1.5, 0.0, 0.0, 1.9, 0.4, 0.2];
     let grid = voxel_downsample(&points, 1.0, None).unwrap();
     assert_eq!(grid.counts, vec![3, 2]);
     let want = [0.7 / 3.0, 0.2, 1.4 / 3.0, 1.7, 0.2, 0.1];
@@ -220,34 +157,21 @@ fn voxel_bound_holds_and_grows_the_voxel() {
     let free = voxel_downsample(&points, 0.002, None).unwrap();
     assert!(free.counts.len() > 5000);
     let bounded = voxel_downsample(&points, 0.002, Some(1000)).unwrap();
-    assert!(
-        bounded.counts.len() <= 1000 && bounded.counts.len() > 100,
-        "{}",
-        bounded.counts.len()
-    );
+    assert!(bounded.counts.len() <= 1000 && bounded.counts.len() > 100, "{}", bounded.counts.len());
     assert!(bounded.voxel_m > 0.002);
     assert_eq!(bounded.counts.iter().sum::<usize>(), 20000);
 }
 
 #[test]
 fn crop_keeps_the_closed_box() {
-    let points = [
-        0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.0001, 0.5, 0.5, -0.5, 0.5, 0.5,
-    ];
+    let points = [0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.0001, 0.5, 0.5, -0.5, 0.5, 0.5];
     assert_eq!(crop_box(&points, [0.0; 3], [1.0; 3]).unwrap(), vec![0, 1]);
-    assert_eq!(
-        gather_points(&points, &[1, 0]).unwrap(),
-        vec![1.0, 1.0, 1.0, 0.0, 0.0, 0.0]
-    );
+    assert_eq!(gather_points(&points, &[1, 0]).unwrap(), vec![1.0, 1.0, 1.0, 0.0, 0.0, 0.0]);
     assert!(gather_points(&points, &[4]).is_err());
 }
 
 fn with_threads<T: Send>(n: usize, f: impl FnOnce() -> T + Send) -> T {
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(n)
-        .build()
-        .unwrap()
-        .install(f)
+    rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap().install(f)
 }
 
 #[test]
@@ -269,10 +193,7 @@ fn results_do_not_depend_on_the_thread_count() {
     let two = with_threads(2, run);
     assert_eq!(one.0, two.0);
     assert_eq!(one.1, two.1);
-    assert_eq!(
-        one.2.iter().map(|d| d.to_bits()).collect::<Vec<_>>(),
-        two.2.iter().map(|d| d.to_bits()).collect::<Vec<_>>()
-    );
+    assert_eq!(one.2.iter().map(|d| d.to_bits()).collect::<Vec<_>>(), two.2.iter().map(|d| d.to_bits()).collect::<Vec<_>>());
     assert_eq!(one.3, two.3);
     assert_eq!(one.4, two.4);
 }

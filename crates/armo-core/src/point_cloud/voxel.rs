@@ -32,26 +32,16 @@ pub struct VoxelGrid {
 /// # Errors
 /// [`ArmoError::Shape`] for a bad `points` length; [`ArmoError::Value`] for a non-finite
 /// coordinate, a `voxel_m` that is not positive and finite, or `max_points` = 0 with points.
-pub fn voxel_downsample(
-    points: &[f64],
-    voxel_m: f64,
-    max_points: Option<usize>,
-) -> Result<VoxelGrid> {
+pub fn voxel_downsample(points: &[f64], voxel_m: f64, max_points: Option<usize>) -> Result<VoxelGrid> {
     let n = check_cloud("points", points)?;
     if !(voxel_m.is_finite() && voxel_m > 0.0) {
-        return Err(ArmoError::Value(format!(
-            "voxel_m must be positive and finite, got {voxel_m}"
-        )));
+        return Err(ArmoError::Value(format!("voxel_m must be positive and finite, got {voxel_m}")));
     }
     if max_points == Some(0) && n > 0 {
         return Err(ArmoError::Value("max_points must be at least 1".into()));
     }
     if n == 0 {
-        return Ok(VoxelGrid {
-            centroids: Vec::new(),
-            counts: Vec::new(),
-            voxel_m,
-        });
+        return Ok(VoxelGrid { centroids: Vec::new(), counts: Vec::new(), voxel_m });
     }
     let mut origin = [f64::INFINITY; 3];
     for p in points.chunks_exact(3) {
@@ -70,9 +60,7 @@ pub fn voxel_downsample(
             _ => return Ok(grid),
         }
     }
-    Err(ArmoError::Value(format!(
-        "voxel growth did not reach max_points = {max_points:?} points"
-    )))
+    Err(ArmoError::Value(format!("voxel growth did not reach max_points = {max_points:?} points")))
 }
 
 /// One voxel grid of edge `edge` anchored at `origin`.
@@ -87,13 +75,8 @@ fn grid_at(points: &[f64], origin: [f64; 3], edge: f64) -> Result<VoxelGrid> {
             })
         })
         .collect();
-    if keyed
-        .iter()
-        .any(|(k, _)| k.iter().any(|&v| !(0..i64::MAX / 4).contains(&v)))
-    {
-        return Err(ArmoError::Value(format!(
-            "voxel_m = {edge} is too small for the cloud's extent"
-        )));
+    if keyed.iter().any(|(k, _)| k.iter().any(|&v| !(0..i64::MAX / 4).contains(&v))) {
+        return Err(ArmoError::Value(format!("voxel_m = {edge} is too small for the cloud's extent")));
     }
     // (key, index) pairs are unique: an unstable sort is deterministic
     keyed.par_sort_unstable();
@@ -116,9 +99,5 @@ fn grid_at(points: &[f64], origin: [f64; 3], edge: f64) -> Result<VoxelGrid> {
         counts.push(count);
         start = end;
     }
-    Ok(VoxelGrid {
-        centroids,
-        counts,
-        voxel_m: edge,
-    })
+    Ok(VoxelGrid { centroids, counts, voxel_m: edge })
 }

@@ -64,12 +64,7 @@ impl MeshBvh {
     pub fn new(vertices: &[f64], faces: &[[u32; 3]]) -> Result<Self> {
         let vertices = check_vertices(vertices)?;
         check_faces(faces, vertices.len())?;
-        let mut mesh = Self {
-            faces: faces.to_vec(),
-            vertices,
-            bvh: Bvh::new(),
-            tree_is_current: true,
-        };
+        let mut mesh = Self { faces: faces.to_vec(), vertices, bvh: Bvh::new(), tree_is_current: true };
         mesh.rebuild();
         Ok(mesh)
     }
@@ -82,8 +77,7 @@ impl MeshBvh {
     pub fn update_vertices(&mut self, vertices: &[f64]) -> Result<()> {
         self.vertices = self.checked_same_shape(vertices)?;
         for (i, face) in self.faces.iter().enumerate() {
-            self.bvh
-                .insert_or_update_partially(triangle_aabb(&self.vertices, face), i as u32, 0.0);
+            self.bvh.insert_or_update_partially(triangle_aabb(&self.vertices, face), i as u32, 0.0);
         }
         self.bvh.refit_without_opt();
         self.tree_is_current = true;
@@ -122,11 +116,7 @@ impl MeshBvh {
                 points.len() / 3
             )));
         }
-        if let Some((i, t)) = faces
-            .iter()
-            .enumerate()
-            .find(|(_, &t)| t as usize >= self.faces.len())
-        {
+        if let Some((i, t)) = faces.iter().enumerate().find(|(_, &t)| t as usize >= self.faces.len()) {
             return Err(ArmoError::Shape(format!(
                 "{what} {t} of point {i} is out of range: the mesh has {} faces",
                 self.faces.len()
@@ -151,11 +141,7 @@ impl MeshBvh {
     /// Rebuilds the tree from scratch for the current vertices (restores its quality after
     /// large deformations; [`Self::update_vertices`] is enough for correctness).
     pub fn rebuild(&mut self) {
-        let aabbs: Vec<Aabb> = self
-            .faces
-            .iter()
-            .map(|face| triangle_aabb(&self.vertices, face))
-            .collect();
+        let aabbs: Vec<Aabb> = self.faces.iter().map(|face| triangle_aabb(&self.vertices, face)).collect();
         self.bvh = Bvh::from_leaves(BvhBuildStrategy::Binned, &aabbs);
         self.tree_is_current = true;
     }
@@ -183,11 +169,7 @@ impl MeshBvh {
     /// The corners of triangle `f`.
     fn corners(&self, f: usize) -> [&Vector3<f64>; 3] {
         let [i, j, k] = self.faces[f];
-        [
-            &self.vertices[i as usize],
-            &self.vertices[j as usize],
-            &self.vertices[k as usize],
-        ]
+        [&self.vertices[i as usize], &self.vertices[j as usize], &self.vertices[k as usize]]
     }
 
     /// Exact nearest point of the mesh surface to `point` (`None` for a mesh without faces).
@@ -211,8 +193,7 @@ impl MeshBvh {
     /// answer as [`Self::nearest`] (up to ties), with less of the tree visited.
     pub fn nearest_from_hint(&self, point: &Vector3<f64>, hint: u32) -> Option<NearestPoint> {
         let [a, b, c] = self.corners(hint as usize);
-        let hinted =
-            NearestPoint::from_projection(hint, &closest_point_on_triangle(point, a, b, c));
+        let hinted = NearestPoint::from_projection(hint, &closest_point_on_triangle(point, a, b, c));
         // Strictly below the bound is searched; the hint itself must stay a candidate.
         let bound = hinted.sq_distance * (1.0 + 1e-9) + f64::MIN_POSITIVE;
         let p = Point3::from(*point);
@@ -245,10 +226,7 @@ impl MeshBvh {
             .par_chunks(3 * POINTS_PER_TASK)
             .zip(hints.par_chunks(POINTS_PER_TASK))
             .flat_map_iter(|(chunk, hs)| {
-                chunk.chunks_exact(3).zip(hs).map(|(p, &h)| {
-                    self.nearest_from_hint(&point_at(p), h)
-                        .unwrap_or(NearestPoint::NONE)
-                })
+                chunk.chunks_exact(3).zip(hs).map(|(p, &h)| self.nearest_from_hint(&point_at(p), h).unwrap_or(NearestPoint::NONE))
             })
             .collect())
     }
@@ -277,9 +255,7 @@ impl MeshBvh {
                     // With faces and a finite point the search always finds a face; the brute
                     // force covers squared distances that overflow to infinity.
                     let p = point_at(p);
-                    self.nearest(&p)
-                        .or_else(|| self.nearest_brute_force(&p))
-                        .unwrap_or(NearestPoint::NONE)
+                    self.nearest(&p).or_else(|| self.nearest_brute_force(&p)).unwrap_or(NearestPoint::NONE)
                 })
             })
             .collect())
@@ -306,10 +282,7 @@ impl MeshBvh {
             .flat_map_iter(|(chunk, tris)| {
                 chunk.chunks_exact(3).zip(tris).map(|(p, &t)| {
                     let [a, b, c] = self.corners(t as usize);
-                    NearestPoint::from_projection(
-                        t,
-                        &closest_point_on_triangle(&point_at(p), a, b, c),
-                    )
+                    NearestPoint::from_projection(t, &closest_point_on_triangle(&point_at(p), a, b, c))
                 })
             })
             .collect())
@@ -343,10 +316,7 @@ fn sq_distance_to_box(p: &Point3<f64>, node: &BvhNode) -> f64 {
 
 fn triangle_aabb(vertices: &[Vector3<f64>], face: &[u32; 3]) -> Aabb {
     let [a, b, c] = face.map(|i| vertices[i as usize]);
-    Aabb::new(
-        Point3::from(a.inf(&b).inf(&c)),
-        Point3::from(a.sup(&b).sup(&c)),
-    )
+    Aabb::new(Point3::from(a.inf(&b).inf(&c)), Point3::from(a.sup(&b).sup(&c)))
 }
 
 /// `(N, 3)` flat → points, checking length and finiteness.
@@ -369,11 +339,7 @@ pub(crate) fn check_vertices(vertices: &[f64]) -> Result<Vec<Vector3<f64>>> {
 
 /// Every face index must be below `n_vertices`.
 pub(crate) fn check_faces(faces: &[[u32; 3]], n_vertices: usize) -> Result<()> {
-    if let Some((f, face)) = faces
-        .iter()
-        .enumerate()
-        .find(|(_, face)| face.iter().any(|&i| i as usize >= n_vertices))
-    {
+    if let Some((f, face)) = faces.iter().enumerate().find(|(_, face)| face.iter().any(|&i| i as usize >= n_vertices)) {
         return Err(ArmoError::Shape(format!(
             "face {f} is {face:?}, but there are only {n_vertices} vertices (indices must be below {n_vertices})"
         )));

@@ -139,11 +139,7 @@ pub struct PointCloudLoss {
 /// // ∂L/∂v_m = −2 b_m (x − q): the plane is pulled up, towards the point.
 /// assert!((result.d_vertices[2] + 2.0 * 0.5 * 0.5).abs() < 1e-15);
 /// ```
-pub fn point_cloud_loss_and_vjp(
-    vertices: &[f64],
-    faces: &[[u32; 3]],
-    points: &[f64],
-) -> Result<PointCloudLoss> {
+pub fn point_cloud_loss_and_vjp(vertices: &[f64], faces: &[[u32; 3]], points: &[f64]) -> Result<PointCloudLoss> {
     MeshBvh::new(vertices, faces)?.point_cloud_loss_and_vjp(points, NearestSearch::Exact)
 }
 
@@ -156,11 +152,7 @@ impl MeshBvh {
     ///
     /// # Errors
     /// As [`Self::query`] and [`Self::requery_cached`].
-    pub fn point_cloud_loss_and_vjp(
-        &self,
-        points: &[f64],
-        search: NearestSearch<'_>,
-    ) -> Result<PointCloudLoss> {
+    pub fn point_cloud_loss_and_vjp(&self, points: &[f64], search: NearestSearch<'_>) -> Result<PointCloudLoss> {
         let nearest = match search {
             NearestSearch::Exact => self.query(points)?,
             NearestSearch::ExactFromHints(hints) => self.query_from_hints(points, hints)?,
@@ -171,20 +163,11 @@ impl MeshBvh {
 
     /// Loss and gradient from nearest points already found for these vertices (serial sums in
     /// point order).
-    fn point_cloud_loss_vjp_from_nearest(
-        &self,
-        points: &[f64],
-        nearest: Vec<NearestPoint>,
-    ) -> PointCloudLoss {
+    fn point_cloud_loss_vjp_from_nearest(&self, points: &[f64], nearest: Vec<NearestPoint>) -> PointCloudLoss {
         let mut d_vertices = vec![0.0; self.n_vertices() * 3];
         let sq_distances: Vec<f64> = nearest.iter().map(|n| n.sq_distance).collect();
         if nearest.is_empty() {
-            return PointCloudLoss {
-                loss: 0.0,
-                d_vertices,
-                sq_distances,
-                nearest,
-            };
+            return PointCloudLoss { loss: 0.0, d_vertices, sq_distances, nearest };
         }
         let inv_p = 1.0 / nearest.len() as f64;
         let loss = sq_distances.iter().sum::<f64>() * inv_p;
@@ -198,12 +181,7 @@ impl MeshBvh {
                 }
             }
         }
-        PointCloudLoss {
-            loss,
-            d_vertices,
-            sq_distances,
-            nearest,
-        }
+        PointCloudLoss { loss, d_vertices, sq_distances, nearest }
     }
 }
 
@@ -221,11 +199,7 @@ pub(crate) fn check_points(points: &[f64]) -> Result<()> {
         )));
     }
     if let Some(i) = points.iter().position(|v| !v.is_finite()) {
-        return Err(ArmoError::Value(format!(
-            "point {} has a non-finite coordinate ({})",
-            i / 3,
-            points[i]
-        )));
+        return Err(ArmoError::Value(format!("point {} has a non-finite coordinate ({})", i / 3, points[i])));
     }
     Ok(())
 }

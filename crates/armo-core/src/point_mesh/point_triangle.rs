@@ -45,11 +45,7 @@ pub struct TriangleProjection {
 
 impl TriangleProjection {
     fn new(p: &Vector3<f64>, point: Vector3<f64>, barycentric: [f64; 3]) -> Self {
-        Self {
-            point,
-            barycentric,
-            sq_distance: (p - point).norm_squared(),
-        }
+        Self { point, barycentric, sq_distance: (p - point).norm_squared() }
     }
 }
 
@@ -73,10 +69,7 @@ pub fn closest_point_on_triangle(
 ) -> TriangleProjection {
     let ab = b - a;
     let ac = c - a;
-    let longest_sq = ab
-        .norm_squared()
-        .max(ac.norm_squared())
-        .max((c - b).norm_squared());
+    let longest_sq = ab.norm_squared().max(ac.norm_squared()).max((c - b).norm_squared());
     let normal_sq = ab.cross(&ac).norm_squared();
     let eps = DEGENERATE_RELATIVE_THICKNESS;
     if normal_sq <= eps * eps * longest_sq * longest_sq {
@@ -130,11 +123,7 @@ pub fn closest_point_on_triangle(
 
 /// Parameter `t ∈ [0, 1]` of the closest point `a + t (b − a)` of segment `ab` to `p`
 /// (0 for a zero-length segment).
-pub(crate) fn closest_segment_parameter(
-    p: &Vector3<f64>,
-    a: &Vector3<f64>,
-    b: &Vector3<f64>,
-) -> f64 {
+pub(crate) fn closest_segment_parameter(p: &Vector3<f64>, a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
     let ab = b - a;
     let len_sq = ab.norm_squared();
     if len_sq <= 0.0 {

@@ -14,11 +14,7 @@ pub fn rng(seed: u64) -> ChaCha8Rng {
 }
 
 pub fn random_vector(rng: &mut ChaCha8Rng, scale: f64) -> Vector3<f64> {
-    Vector3::new(
-        rng.random_range(-1.0..1.0),
-        rng.random_range(-1.0..1.0),
-        rng.random_range(-1.0..1.0),
-    ) * scale
+    Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)) * scale
 }
 
 /// parents: 0 root, 1←0, 2←1, 3←1, 4←3, 5←0, 6←5
@@ -30,10 +26,7 @@ pub fn random_model(seed: u64) -> BodyModel {
     let mut skin = Vec::new();
     for _ in 0..n_vertices {
         let count = r.random_range(1..=4usize);
-        let mut inf = VertexInfluences {
-            count: count as u8,
-            ..Default::default()
-        };
+        let mut inf = VertexInfluences { count: count as u8, ..Default::default() };
         let mut total = 0.0;
         for s in 0..count {
             inf.joints[s] = ((s * 2 + r.random_range(0..2)) % n_joints) as u32;
@@ -48,19 +41,9 @@ pub fn random_model(seed: u64) -> BodyModel {
     let parts = BodyModelParts {
         joint_names: (0..n_joints).map(|j| format!("joint_{j}")).collect(),
         rest_rotvecs: (0..n_joints).map(|_| random_vector(&mut r, 1.5)).collect(),
-        rest_offsets: (0..n_joints)
-            .map(|j| {
-                if j == 0 {
-                    Vector3::zeros()
-                } else {
-                    random_vector(&mut r, 0.02)
-                }
-            })
-            .collect(),
+        rest_offsets: (0..n_joints).map(|j| if j == 0 { Vector3::zeros() } else { random_vector(&mut r, 0.02) }).collect(),
         parents,
-        rest_vertices: (0..n_vertices)
-            .map(|_| random_vector(&mut r, 0.05))
-            .collect(),
+        rest_vertices: (0..n_vertices).map(|_| random_vector(&mut r, 0.05)).collect(),
         faces: vec![[0, 1, 2], [2, 3, 4]],
         skin,
         keypoints: vec![
