@@ -48,7 +48,10 @@ def run_demo(output: Path, *, n_frames: int = 240, seed: int = 0, n_threads: Opt
     from armo.cli import main as armo_fit
     from armo.demo_files import write_session_files
 
-    session_path = write_session_files(output, session, fit_table={"seed": seed})
+    # The synthetic detections sit exactly at the model's own keypoint definitions, so there is
+    # nothing to place (placing them anyway costs 1.49 -> 1.76 mm, bench/RESULTS.md); a lab's
+    # session with a keypoint map places its keypoints by default.
+    session_path = write_session_files(output, session, fit_table={"seed": seed, "place_keypoints": False})
     print(f"session files (calibration, DeepLabCut tables, clouds, keypoint map): {session_path}")
     print(f"fitting it as `armo-fit fit {session_path}` does:")
     start = time.perf_counter()
