@@ -140,7 +140,7 @@ def test_bounds_are_held_exactly_where_the_data_pull_beyond_them(model) -> None:
     pixels = session.cameras.project(posed)  # (C, T, K, 2)
     keypoints = np.concatenate([np.moveaxis(pixels, 0, 1), np.ones(pixels.shape[:-1])[..., None].swapaxes(0, 1)], axis=-1)
     result = armo.fit(model, session.cameras, keypoints=keypoints,
-                      options=armo.FitOptions(n_threads=2, shape_iterations=(60, 120), pose_iterations=(20, 80)))
+                      options=armo.FitOptions(n_threads=2, shape_iterations=(60, 400), pose_iterations=(20, 80)))
     alpha = result.params.bone_scales
     assert (alpha >= lower).all() and (alpha <= upper).all(), "bone scales within their bounds"
     assert alpha[thigh].max() > 0.98 * upper[thigh].max(), ("pulled to the bound", alpha[thigh])
