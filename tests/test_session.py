@@ -187,3 +187,28 @@ def test_armo_fit_killed_and_rerun_gives_the_uninterrupted_result(lab, tmp_path)
     with h5py.File(lab / "results.h5", "r") as got, h5py.File(reference, "r") as want:
         for name in ("frames/rotvecs", "frames/joints", "frames/keypoints", "frames/losses/point_cloud", "pose/rotvecs", "shape/bone_scales"):
             assert got[name][()].tobytes() == want[name][()].tobytes(), name
+
+
+def test_a_signal_that_a_reader_turns_into_its_own_error_still_reads_as_interrupted(monkeypatch, capsys) -> None:
+    # pandas' C reader turns a KeyboardInterrupt raised inside its read() into a ParserError;
+    # armo-fit must still exit as interrupted (130), not as bad input (2).
+    import os
+    import signal
+
+    from armo import cli
+    from armo.keypoint_files import KeypointFileError
+
+    def reader_swallowing_the_interrupt(args) -> int:
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+            for _ in range(1000):  # the handler runs between bytecodes
+                pass
+        except KeyboardInterrupt:
+            raise KeypointFileError("lab.csv: not a readable DeepLabCut-style CSV (ParserError: Calling read(nbytes) on source failed)")
+        raise AssertionError("the signal handler did not run")
+
+    monkeypatch.setattr(cli, "_fit", reader_swallowing_the_interrupt)
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    assert cli.main(["fit", "session.toml"]) == cli.EXIT_INTERRUPTED
+    assert "interrupted" in capsys.readouterr().err
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before, "handlers restored"

@@ -274,21 +274,37 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
         limit_malloc_arenas()
     # SIGTERM (a cluster's scheduler, `kill`) stops the fit like Ctrl-C: committed work stays.
-    previous = signal.signal(signal.SIGTERM, signal.default_int_handler) if _on_main_thread() else None
+    # Both are remembered as well as raised: a library that turns the KeyboardInterrupt into an
+    # error of its own (pandas' C reader reports "Calling read(nbytes) on source failed") must
+    # not make an interrupted run read as bad input.
+    signalled: list[int] = []
+
+    def interrupt(signum: int, frame: object) -> None:
+        signalled.append(signum)
+        raise KeyboardInterrupt
+
+    previous = {sig: signal.signal(sig, interrupt) for sig in (signal.SIGINT, signal.SIGTERM)} if _on_main_thread() else {}
+    interrupted_message = "armo-fit: interrupted; finished batches are kept, run the same command to resume"
     try:
         return int(args.run(args))
     except (KeyboardInterrupt, CancelledError):
-        print("armo-fit: interrupted; finished batches are kept, run the same command to resume", file=sys.stderr)
+        print(interrupted_message, file=sys.stderr)
         return EXIT_INTERRUPTED
     except (FitDivergedError, BatchFailedError) as error:
+        if signalled:
+            print(interrupted_message, file=sys.stderr)
+            return EXIT_INTERRUPTED
         print(f"armo-fit: the fit failed: {error}", file=sys.stderr)
         return EXIT_FIT_FAILED
     except (ArmoError, OSError, ValueError) as error:
+        if signalled:
+            print(interrupted_message, file=sys.stderr)
+            return EXIT_INTERRUPTED
         print(f"armo-fit: error: {error}", file=sys.stderr)
         return EXIT_BAD_INPUT
     finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def _on_main_thread() -> bool:
