@@ -95,17 +95,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             Box::new({
                 let mut keypoints = keypoint_buffer();
                 move |t| {
-                    let jt = forward_kinematics(model, &params.bone_scales, &params.rotvecs[t]);
-                    keypoint_positions(
-                        model,
-                        &jt,
-                        params.scale,
-                        &params.translations[t],
-                        &[],
-                        &mut keypoints,
-                    );
-                }
-            }),
+                let jt = forward_kinematics(model, &params.bone_scales, &params.rotvecs[t]);
+                keypoint_positions(model, &jt, params.scale, &params.translations[t], &[], &mut keypoints);
+            }}),
         ),
         (
             "forward+VJP, vertices",
@@ -125,21 +117,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             Box::new({
                 let mut keypoints = keypoint_buffer();
                 move |t| {
-                    let jt = forward_kinematics(model, &params.bone_scales, &params.rotvecs[t]);
-                    keypoint_positions(
-                        model,
-                        &jt,
-                        params.scale,
-                        &params.translations[t],
-                        &[],
-                        &mut keypoints,
-                    );
-                    let mut sums = SkinCotangentSums::zeros(model.n_joints());
-                    sums.add_keypoints(model, d_frame_keypoints, &[]);
-                    let (cot, _, _) = sums.into_joint_cotangents(&jt, params.scale, None);
-                    drop(forward_kinematics_vjp(model, &params.rotvecs[t], &jt, cot));
-                }
-            }),
+                let jt = forward_kinematics(model, &params.bone_scales, &params.rotvecs[t]);
+                keypoint_positions(model, &jt, params.scale, &params.translations[t], &[], &mut keypoints);
+                let mut sums = SkinCotangentSums::zeros(model.n_joints());
+                sums.add_keypoints(model, d_frame_keypoints, &[]);
+                let (cot, _, _) = sums.into_joint_cotangents(&jt, params.scale, None);
+                drop(forward_kinematics_vjp(model, &params.rotvecs[t], &jt, cot));
+            }}),
         ),
     ];
     println!("One frame at a time (frame-level API, one core, buffers reused), median of {REPEATS} passes over {FRAMES} frames:");

@@ -103,6 +103,20 @@ fn weights() -> ObjectiveWeights {
     }
 }
 
+/// Every term off (the Geman–McClure scale must stay > 0), to switch them on one at a time.
+fn zero_weights() -> ObjectiveWeights {
+    ObjectiveWeights {
+        keypoints: 0.0,
+        point_cloud: 0.0,
+        temporal: 0.0,
+        bone_scale_bounds: 0.0,
+        rotvec_bounds: 0.0,
+        rest_pose: 0.0,
+        geman_mcclure_scale_px: 20.0,
+        keypoint_offsets: 0.0,
+    }
+}
+
 fn objective<'a>(p: &'a Problem, w: ObjectiveWeights) -> Objective<'a> {
     let frames = p.keypoints.iter().zip(&p.points).map(|(k, x)| FrameData { keypoints_px: k, points: x }).collect();
     Objective::new(&p.model, &p.cameras, frames, w).expect("valid objective")
@@ -176,16 +190,7 @@ fn with_offsets(mut p: Problem, seed: u64) -> Problem {
 #[test]
 fn keypoint_offset_gradients_match_finite_differences() {
     let p = with_offsets(problem(3, 1), 7);
-    let zero = ObjectiveWeights {
-        keypoints: 0.0,
-        point_cloud: 0.0,
-        temporal: 0.0,
-        bone_scale_bounds: 0.0,
-        rotvec_bounds: 0.0,
-        rest_pose: 0.0,
-        geman_mcclure_scale_px: 20.0,
-        keypoint_offsets: 0.0,
-    };
+    let zero = zero_weights();
     check_gradient(
         &p,
         ObjectiveWeights {
@@ -281,16 +286,7 @@ fn estimated_offsets_pose_like_the_same_offsets_folded_into_the_model() {
 #[test]
 fn objective_gradient_matches_finite_differences_for_each_term_and_all_together() {
     let p = problem(3, 1);
-    let zero = ObjectiveWeights {
-        keypoints: 0.0,
-        point_cloud: 0.0,
-        temporal: 0.0,
-        bone_scale_bounds: 0.0,
-        rotvec_bounds: 0.0,
-        rest_pose: 0.0,
-        geman_mcclure_scale_px: 20.0,
-        keypoint_offsets: 0.0,
-    };
+    let zero = zero_weights();
     check_gradient(&p, ObjectiveWeights { keypoints: 1.0, ..zero.clone() }, "keypoints");
     check_gradient(&p, ObjectiveWeights { point_cloud: 1e4, ..zero.clone() }, "point cloud");
     check_gradient(&p, ObjectiveWeights { temporal: 2.0, ..zero.clone() }, "temporal");
