@@ -117,12 +117,8 @@ pub fn shape_from_segment_lengths(
     initial_scale: f64,
 ) -> Result<Option<(f64, Vec<f64>)>> {
     let k = model.n_keypoints();
-    let rest = model_lengths(
-        model,
-        &rigid_pairs(model),
-        &vec![1.0; model.n_joints()],
-        1.0,
-    )?;
+    let candidates = rigid_pairs(model);
+    let rest = model_lengths(model, &candidates, &vec![1.0; model.n_joints()], 1.0)?;
     let tri = triangulate_frames(cameras, keypoints_px, n_frames, k, triangulation)?;
     let point = |t: usize, i: usize| {
         let p = &tri.points[(t * k + i) * 3..(t * k + i) * 3 + 3];
@@ -131,7 +127,8 @@ pub fn shape_from_segment_lengths(
     // Each usable segment with the median of its triangulated lengths.
     let mut pairs = Vec::new();
     let mut measured = Vec::new();
-    for (&(a, b), &m) in rigid_pairs(model).iter().zip(&rest) {
+    let mut base = Vec::new(); // rest lengths of the kept pairs
+    for (&(a, b), &m) in candidates.iter().zip(&rest) {
         if m < MIN_SEGMENT_M {
             continue;
         }
@@ -144,6 +141,7 @@ pub fn shape_from_segment_lengths(
         }
         lengths.sort_by(f64::total_cmp);
         pairs.push((a, b));
+        base.push(m);
         measured.push(lengths[lengths.len() / 2].ln());
     }
     if pairs.is_empty() {
@@ -159,7 +157,6 @@ pub fn shape_from_segment_lengths(
             .map(|g| g.map_or(1.0, |g| values[1 + g].exp()))
             .collect()
     };
-    let base = model_lengths(model, &pairs, &vec![1.0; model.n_joints()], 1.0)?;
     let mut touched = vec![false; n_groups];
     for (g, flag) in touched.iter_mut().enumerate() {
         let mut u = vec![0.0; 1 + n_groups];
