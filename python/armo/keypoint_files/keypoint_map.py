@@ -159,7 +159,7 @@ class KeypointMap:
                     raise KeypointMapError(
                         f"{self.source}: new keypoint {t.name!r}: vertices {bad} out of range; the model has {n_vertices} vertices (0..{n_vertices - 1})"
                     )
-        definitions = [_existing_definition(d) for d in model.keypoints] + [t.definition() for t in new]
+        definitions = [d.entry() for d in model.keypoints] + [t.definition() for t in new]
         return model.with_keypoints(definitions)
 
     def check(self, names: Sequence[str], *, where: str = "the file") -> None:
@@ -206,10 +206,6 @@ def map_keypoints(table: "KeypointTable", model: "BodyModel", keypoint_map: Opti
         )
     identity = KeypointMap({n: KeypointTarget(n) for n in table.names}, source="identity map (no keypoint map given)")
     return identity.apply(table, model)
-
-
-def _existing_definition(d) -> dict:
-    return d.entry()
 
 
 def _target(source: str, part: str, value: object) -> KeypointTarget:
