@@ -118,3 +118,9 @@ def test_the_fit_on_real_labels_predicts_a_left_out_camera_as_measured(dannce) -
         measured[place] = (error_mm, error_px)
         assert error_mm < limit_mm and error_px < limit_px, (place, error_mm, error_px)
     assert measured[None][0] < 0.7 * measured[False][0], measured
+    # The Levenberg–Marquardt pose stage with the same caps converges where Adam stops at them:
+    # measured 1.8 mm and 3.1 px against Adam's 2.5 mm and 4.9 px.
+    fitted = armo.fit(on_model, group, keypoints=keypoints, options=options.replace(solver="lm")).keypoints[:, index]
+    error_mm = np.nanmean(np.linalg.norm(fitted - labels.points_3d_m, axis=-1)[:, body] * 1000)
+    error_px = np.nanmedian(bench.errors_px(armo.CameraGroup([cameras[0]]), fitted, labels.points_2d[:, 0])[:, body])
+    assert error_mm < 0.85 * measured[None][0] and error_px < 0.85 * measured[None][1], ((error_mm, error_px), measured)

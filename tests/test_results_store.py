@@ -79,6 +79,9 @@ def test_store_holds_exactly_what_armo_fit_returns(model, session, reference_sto
     assert [(h.stage, h.batch, h.phase) for h in results.history] == [(h.stage, h.batch, h.phase) for h in expected.history]
     for got, want in zip(results.history, expected.history):
         assert np.array_equal(got.total, want.total)
+        assert np.array_equal(got.gradient_norm, want.gradient_norm)
+        assert all(np.array_equal(got.terms[name], values) for name, values in want.terms.items())
+    assert results.options["solver"] == expected.options.solver == "adam"
     assert results.shape_frames == expected.shape_frames
     assert np.array_equal(results.keypoints_2d(), session.keypoints.astype(np.float32).astype(np.float64), equal_nan=True)
     # Vertices come from the stored model (glTF keeps float32 rotations and weights): within 1e-7 m.

@@ -67,12 +67,29 @@ def test_frames_option_fits_a_part_by_recording_frame_number(lab) -> None:
     assert list(part.frame_indices) == list(range(4, 16)) and part.complete
 
 
+def test_solver_flag_overrides_the_sessions_fit_solver(lab, monkeypatch) -> None:
+    from types import SimpleNamespace
+
+    seen = []
+
+    def fit(self, **kwargs):
+        seen.append(self.options.solver)
+        return SimpleNamespace(n_frames=0)
+
+    monkeypatch.setattr(armo.Session, "fit", fit)
+    path = _edit(lab, 'batch_size = 10', 'batch_size = 10\nsolver = "lm"')
+    assert cli.main(["fit", str(path), "--no-progress"]) == 0
+    assert cli.main(["fit", str(path), "--no-progress", "--solver", "adam"]) == 0
+    assert seen == ["lm", "adam"]
+
+
 @pytest.mark.parametrize(
     "old, new, message",
     [
         ('output = "results.h5"', 'output = "results.h5"\ncolour = "blue"', r"\(top level\): unknown key\(s\) \['colour'\]"),
         ('batch_size = 10', 'batch_size = "ten"', r"fit.batch_size: expected int"),
         ('batch_size = 10', 'batch_sise = 10', r"fit: unknown key\(s\) \['batch_sise'\]"),
+        ('batch_size = 10', 'batch_size = 10\nsolver = "newton"', r'fit: FitOptions.solver = .newton.; it must be "adam" or "lm"'),
         ('file = "clouds.h5"', 'file = "nowhere.h5"', r"point_clouds.file: 'nowhere.h5' does not exist"),
         ('fps = 60.0', 'fps = -1.0', r"fps: must be a positive number"),
         ('[keypoints.files]', '[keypoints]\nalign = "sideways"\n[keypoints.files]', r"keypoints.align: must be exact"),

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import signal
 import sys
 from pathlib import Path
@@ -66,6 +67,8 @@ def _fit(args: argparse.Namespace) -> int:
     if args.threads is not None and args.threads < 1:
         raise ValueError(f"--threads must be at least 1, got {args.threads}")
     session = armo.Session.load(args.session)
+    if args.solver is not None:
+        session = dataclasses.replace(session, options=session.options.replace(solver=args.solver))
     output = Path(args.output) if args.output else session.output
     frames = parse_frame_range(args.frames)
     from armo.cluster import connect
@@ -182,6 +185,9 @@ def _parser() -> argparse.ArgumentParser:
     fit.add_argument("--output", help="the results store (default: the session's `output`)")
     fit.add_argument("--overwrite", action="store_true", help="start afresh, replacing an existing results store")
     fit.add_argument("--threads", type=int, default=None, help="worker threads (default: the session's, else one per core)")
+    fit.add_argument("--solver", choices=["adam", "lm"], default=None,
+                     help="pose-stage optimiser: adam, or lm (Levenberg–Marquardt); the shape stage runs Adam either way "
+                          "(default: the session's fit.solver, else adam)")
     fit.add_argument("--no-progress", action="store_true", help="no progress bars")
     dask = fit.add_argument_group("on a Dask cluster (pip install \"armo[cluster]\"; docs/cluster.md)")
     dask.add_argument("--scheduler", metavar="ADDRESS", help="send pose batches to a running Dask scheduler (tcp://host:8786)")

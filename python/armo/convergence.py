@@ -3,8 +3,10 @@
 A phase stops early when its loss fell by less than ``relative_tolerance`` (relative) over the
 last ``early_stop_window`` iterations, checked on the iterations that refresh the cloud's
 nearest triangles (every ``nearest_refresh_every``), as the core's ``fit::phase`` checks it;
-otherwise it runs to its cap (``shape_iterations`` / ``pose_iterations``). A phase at its cap
-has not settled: its frames may be under-fitted, and :func:`armo.fit` and
+otherwise it runs to its cap (``shape_iterations`` / ``pose_iterations``). With
+``solver = "lm"`` the pose stage's phases stop by the Levenberg–Marquardt solver's own tests, so
+one has converged exactly when it stopped before its cap (the shape stage runs Adam either way).
+A phase at its cap has not settled: its frames may be under-fitted, and :func:`armo.fit` and
 :meth:`armo.Session.fit` say so with a :class:`~armo.errors.FitConvergenceWarning`, as they do
 for bone scales at their bounds and rotations at their bounds in many frames (the checks of
 :mod:`armo.report.fit_warnings`).
@@ -35,6 +37,8 @@ class PhaseConvergence:
         converged: it stopped because the loss settled (False: it ran to the cap).
         relative_change: the loss's fall over the last ``early_stop_window`` iterations,
             relative to the loss then (NaN when the phase ran fewer iterations than that).
+        gradient_norm: the projected gradient norm of the loss at the last iteration (NaN when
+            unknown: results stores written before it was recorded).
     """
 
     stage: str
@@ -44,11 +48,14 @@ class PhaseConvergence:
     cap: int
     converged: bool
     relative_change: float
+    gradient_norm: float = float("nan")
 
 
 def convergence_of(history: Sequence["LossHistory"], options: Mapping[str, Any]) -> tuple[PhaseConvergence, ...]:
     """:class:`PhaseConvergence` of every phase in ``history`` (``options``: the fit options as a
-    mapping, e.g. ``dataclasses.asdict(FitOptions(...))`` or ``Results.options``)."""
+    mapping, e.g. ``dataclasses.asdict(FitOptions(...))`` or ``Results.options``; without a
+    ``solver`` it is "adam")."""
+    lm_pose = options.get("solver", "adam") == "lm"
     window = int(options["early_stop_window"])
     tolerance = float(options["relative_tolerance"])
     refresh_every = max(1, int(options["nearest_refresh_every"]))
@@ -64,7 +71,11 @@ def convergence_of(history: Sequence["LossHistory"], options: Mapping[str, Any])
             then, now = total[n - 1 - window], total[n - 1]
             change = float((then - now) / abs(then)) if then != 0 else float("nan")
             settled = (n - 1) % refresh_every == 0 and then - now <= tolerance * abs(then)
-        out.append(PhaseConvergence(h.stage, int(h.batch), int(h.phase), n, cap, n < cap or settled, change))
+        if lm_pose and h.stage == "pose":
+            settled = False  # LM's stopping tests are its own: only stopping before the cap says it converged
+        norms = getattr(h, "gradient_norm", None)
+        gradient_norm = float(norms[-1]) if norms is not None and len(norms) else float("nan")
+        out.append(PhaseConvergence(h.stage, int(h.batch), int(h.phase), n, cap, n < cap or settled, change, gradient_norm))
     return tuple(out)
 
 

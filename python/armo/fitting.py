@@ -38,6 +38,9 @@ __all__ = ["FitOptions", "FitResult", "LossHistory", "Objective", "ObjectiveValu
 #: Names of the per-frame terms, in the order of ``frame_losses`` columns.
 FRAME_TERMS = ("keypoints", "point_cloud", "rotvec_bounds", "rest_pose")
 
+#: The optimisers of :attr:`FitOptions.solver`.
+SOLVERS = ("adam", "lm")
+
 _WEIGHT_FIELDS = (
     "keypoint_weight",
     "point_cloud_weight",
@@ -72,7 +75,10 @@ class FitOptions:
             1e4 makes a 1 cm offset cost 1, against about 1,600 px² per frame for a 1 cm
             misplacement seen by one camera at 4 px/mm: it decides only what the data leave open.
 
-    Optimiser (Adam; learning rates are step sizes per iteration):
+    Optimiser (learning rates are Adam's step sizes per iteration):
+        solver: "adam": the paper's Adam with early stopping; "lm": Levenberg–Marquardt on the
+            Gauss–Newton normal equations for the pose stage (block tridiagonal over a batch's
+            frames, bounds held exactly). The shape stage runs Adam either way.
         lr_scale, lr_bone_scales: dimensionless.
         lr_translations_m: metres.
         lr_root_rotation_rad, lr_joint_rotations_rad: radians.
@@ -122,6 +128,7 @@ class FitOptions:
     rest_pose_weight: float = 0.5
     geman_mcclure_scale_px: float = 20.0
     keypoint_offset_weight: float = 1e4
+    solver: str = "adam"
     lr_scale: float = 0.005
     lr_bone_scales: float = 0.005
     lr_translations_m: float = 5e-4
@@ -179,6 +186,8 @@ class FitOptions:
             integer(name, getattr(self, name), minimum)
         if self.n_threads is not None:
             integer("n_threads", self.n_threads, 1)
+        if not isinstance(self.solver, str) or self.solver not in SOLVERS:
+            refuse("solver", self.solver, " or ".join(f'"{name}"' for name in SOLVERS))
         if not isinstance(self.shape_from_segment_lengths, bool):
             refuse("shape_from_segment_lengths", self.shape_from_segment_lengths, "True or False")
         if self.place_keypoints not in (None, True, False):
@@ -211,6 +220,7 @@ class FitOptions:
         d["shape_iterations"] = tuple(int(x) for x in self.shape_iterations)
         d["pose_iterations"] = tuple(int(x) for x in self.pose_iterations)
         d["shape_robust_scales_px"] = [float(x) for x in self.shape_robust_scales_px]
+        d["solver"] = str(self.solver)
         return d
 
     def _weights(self) -> dict[str, float]:
@@ -369,6 +379,13 @@ class Objective:
         return e.value, e.gradient
 
 
+_HISTORY_TERMS = ("keypoints", "point_cloud", "rotvec_bounds", "rest_pose", "temporal", "bone_scale_bounds")
+
+#: Columns of a native history's ``values`` (and of a results store's histories): L, the
+#: unweighted term means, the projected gradient norm.
+HISTORY_COLUMNS = ("total",) + _HISTORY_TERMS + ("gradient_norm",)
+
+
 @dataclass(frozen=True)
 class LossHistory:
     """The loss of one phase of one stage, per iteration.
@@ -380,6 +397,8 @@ class LossHistory:
         total: (I,) the loss L.
         terms: name → (I,) unweighted means over the frames: keypoints, point_cloud,
             rotvec_bounds, rest_pose, temporal, bone_scale_bounds.
+        gradient_norm: (I,) Euclidean norm of the projected gradient of L over the phase's
+            variables (NaN where not recorded: results stores written before it was).
     """
 
     stage: str
@@ -387,6 +406,23 @@ class LossHistory:
     phase: int
     total: np.ndarray
     terms: dict[str, np.ndarray]
+    gradient_norm: np.ndarray = None  # type: ignore[assignment]  # None: NaN per iteration
+
+    def __post_init__(self) -> None:
+        if self.gradient_norm is None:
+            object.__setattr__(self, "gradient_norm", np.full(len(self.total), np.nan))
+
+    @classmethod
+    def from_columns(cls, stage: str, batch: int, phase: int, values: np.ndarray, columns: Sequence[str]) -> "LossHistory":
+        """The history of (I, len(columns)) ``values`` whose columns are named ``columns`` (e.g.
+        :data:`HISTORY_COLUMNS`); a term or ``gradient_norm`` that is not among them is NaN."""
+        index = {name: c for c, name in enumerate(columns)}
+
+        def column(name: str) -> np.ndarray:
+            return values[:, index[name]].copy() if name in index else np.full(len(values), np.nan)
+
+        return cls(stage, int(batch), int(phase), column("total"), {name: column(name) for name in _HISTORY_TERMS},
+                   column("gradient_norm"))
 
 
 @dataclass(frozen=True)
@@ -429,7 +465,8 @@ class FitResult:
     @property
     def convergence(self) -> tuple["PhaseConvergence", ...]:
         """How every phase of every stage and batch ended (:class:`armo.convergence.PhaseConvergence`:
-        iterations, cap, converged or stopped at the cap, the loss's last relative change)."""
+        iterations, cap, converged or stopped at the cap, the loss's last relative change, the
+        final projected gradient norm)."""
         from armo.convergence import convergence_of
 
         if self.options is None:
@@ -444,9 +481,6 @@ class FitResult:
         out = self.model.pose(sub, joints=False, keypoints=False).vertices
         assert out is not None
         return out
-
-
-_HISTORY_TERMS = ("keypoints", "point_cloud", "rotvec_bounds", "rest_pose", "temporal", "bone_scale_bounds")
 
 
 def fit(
@@ -488,16 +522,7 @@ def fit(
         offsets = np.zeros((model.n_keypoints, 3))
     posed = model.pose(params, vertices=False, n_threads=options.n_threads)
     assert posed.joints is not None and posed.keypoints is not None
-    history = tuple(
-        LossHistory(
-            stage=h["stage"],
-            batch=int(h["batch"]),
-            phase=int(h["phase"]),
-            total=h["values"][:, 0].copy(),
-            terms={name: h["values"][:, i + 1].copy() for i, name in enumerate(_HISTORY_TERMS)},
-        )
-        for h in raw["history"]
-    )
+    history = tuple(LossHistory.from_columns(h["stage"], h["batch"], h["phase"], h["values"], HISTORY_COLUMNS) for h in raw["history"])
     result = FitResult(
         params=params,
         joints=posed.joints,

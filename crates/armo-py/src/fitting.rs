@@ -12,7 +12,7 @@ use crate::threads::run_with_threads;
 use armo_core::camera::Camera;
 use armo_core::fit::layout::LearningRates;
 use armo_core::fit::phase::PhaseLimits;
-use armo_core::fit::{fit_cancellable as core_fit, FitOptions, Progress, Session};
+use armo_core::fit::{fit_cancellable as core_fit, FitOptions, Progress, Session, Solver};
 use armo_core::objective::point_cloud_term::NearestTriangles;
 use armo_core::objective::{FrameData, FrameTerms, Objective as CoreObjective, ObjectiveWeights};
 use armo_core::triangulation::TriangulationOptions;
@@ -95,7 +95,14 @@ pub(crate) fn fit_options_from(dict: &Bound<'_, PyDict>) -> PyResult<(FitOptions
     };
     let shape: (usize, usize) = f.get("shape_iterations")?;
     let pose: (usize, usize) = f.get("pose_iterations")?;
+    let solver: String = f.get("solver")?;
+    let solver = match solver.as_str() {
+        "adam" => Solver::Adam,
+        "lm" => Solver::LevenbergMarquardt,
+        other => return Err(PyValueError::new_err(format!("solver is {other:?}; it must be \"adam\" or \"lm\""))),
+    };
     let options = FitOptions {
+        solver,
         weights,
         learning_rates,
         shape_phases: [phase(&mut f, shape.0)?, phase(&mut f, shape.1)?],
@@ -150,8 +157,9 @@ pub(crate) fn clouds_from(points: &Bound<'_, PyList>) -> PyResult<Vec<Vec<Vector
     Ok(clouds)
 }
 
-/// Loss histories as a list of dicts: `stage`, `batch`, `phase`, `values` (I, 7): L then the
-/// unweighted term means (keypoints, point cloud, rotvec bounds, rest pose, temporal, bone-scale bounds).
+/// Loss histories as a list of dicts: `stage`, `batch`, `phase`, `values` (I, 8): L then the
+/// unweighted term means (keypoints, point cloud, rotvec bounds, rest pose, temporal, bone-scale bounds),
+/// then the projected gradient norm.
 pub(crate) fn history_list<'py>(py: Python<'py>, histories: &[armo_core::fit::StageHistory]) -> PyResult<Bound<'py, PyList>> {
     let history = PyList::empty(py);
     for h in histories {
@@ -162,9 +170,9 @@ pub(crate) fn history_list<'py>(py: Python<'py>, histories: &[armo_core::fit::St
         let n = h.iterations.len();
         let mut terms = Vec::with_capacity(n * 7);
         for r in &h.iterations {
-            terms.extend_from_slice(&[r.value, r.frame_term_means[0], r.frame_term_means[1], r.frame_term_means[2], r.frame_term_means[3], r.temporal, r.bone_scale_bounds]);
+            terms.extend_from_slice(&[r.value, r.frame_term_means[0], r.frame_term_means[1], r.frame_term_means[2], r.frame_term_means[3], r.temporal, r.bone_scale_bounds, r.gradient_norm]);
         }
-        entry.set_item("values", to_numpy(py, terms, &[n, 7])?)?;
+        entry.set_item("values", to_numpy(py, terms, &[n, 8])?)?;
         history.append(entry)?;
     }
     Ok(history)

@@ -40,24 +40,25 @@ def _reader(path: Path, group: str) -> Any:
 
 
 def _history(f: Any) -> tuple[Any, ...]:
+    """The stored loss histories, columns read by the names in ``history_columns`` (a store
+    written before ``gradient_norm`` has 7 columns: its gradient norms read as NaN)."""
     from armo.fitting import LossHistory
 
+    columns = tuple(json.loads(f.attrs["history_columns"])) if "history_columns" in f.attrs else HISTORY_COLUMNS
     out = []
-    names = HISTORY_COLUMNS[1:]
     for stage, data, lengths in (("shape", "shape/history", "shape/history_lengths"), ("pose", "pose/history", "pose/history_lengths")):
         values, counts = f[data][...], f[lengths][...]
+        named = columns[: values.shape[-1]]
         if stage == "shape":
             for i, n in enumerate(counts):
                 if n:
-                    h = values[i, :n]
-                    out.append(LossHistory("shape", i // 2, i % 2 + 1, h[:, 0], {k: h[:, c + 1] for c, k in enumerate(names)}))
+                    out.append(LossHistory.from_columns("shape", i // 2, i % 2 + 1, values[i, :n], named))
         else:
             for b in range(counts.shape[0]):
                 for p in range(2):
                     n = counts[b, p]
                     if n:
-                        h = values[b, p, :n]
-                        out.append(LossHistory("pose", b, p + 1, h[:, 0], {k: h[:, c + 1] for c, k in enumerate(names)}))
+                        out.append(LossHistory.from_columns("pose", b, p + 1, values[b, p, :n], named))
     return tuple(out)
 
 
@@ -108,6 +109,7 @@ def load_results(path: Union[str, "os.PathLike[str]"]) -> Results:
                 model = model.with_keypoint_offsets(offsets)  # the keypoints as the shape stage placed them
             cameras = CameraGroup.from_dict(json.loads(bytes(f["calibration/json"][()]).decode()))
             options = json.loads(bytes(f["options/json"][()]).decode())
+            options.setdefault("solver", "adam")  # stores written before FitOptions.solver ran Adam
             fps = float(f.attrs["fps"])
             metadata = dict(json.loads(f.attrs.get("metadata", "{}")))
             metadata.update(

@@ -31,16 +31,20 @@ from typing import TYPE_CHECKING, Any, Mapping, Optional, Protocol, Sequence
 import numpy as np
 
 from armo.errors import ArmoError
+# Stored loss histories have the columns of the native ones: L, the unweighted term means, the
+# projected gradient norm, named in the file's ``history_columns`` attribute, which readers go by
+# (stores written before ``gradient_norm`` have 7 columns).
+from armo.fitting import HISTORY_COLUMNS
 
 if TYPE_CHECKING:
     import h5py
 
 __all__ = ["ResultsStore", "ResultsStoreError", "StoreLayout", "FORMAT_VERSION"]
 
-#: Version of the layout written here; readers refuse newer ones.
+#: Version of the layout written here; readers refuse newer ones. A column added to a named list
+#: (``history_columns``: ``gradient_norm``) keeps it: readers go by the names, older ones by position.
 FORMAT_VERSION = 1
 
-#: Columns of a stored loss history: L, then the unweighted term means.
 #: Frames of the input keypoints copied into a new store at a time.
 _COPY_CHUNK_FRAMES = 4096
 
@@ -52,9 +56,6 @@ class KeypointRanges(Protocol):
     n_cameras: int
 
     def keypoints(self, start: int, stop: int) -> np.ndarray: ...
-
-
-HISTORY_COLUMNS = ("total", "keypoints", "point_cloud", "rotvec_bounds", "rest_pose", "temporal", "bone_scale_bounds")
 
 
 class ResultsStoreError(ArmoError):

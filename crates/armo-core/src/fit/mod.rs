@@ -29,6 +29,7 @@ pub mod batches;
 pub mod init;
 pub mod initial;
 pub mod layout;
+pub mod levenberg_marquardt;
 pub mod phase;
 pub mod pose_stage;
 pub mod segment_lengths;
@@ -52,9 +53,21 @@ use phase::{IterationRecord, PhaseLimits};
 use rayon::prelude::*;
 use std::sync::atomic::{AtomicBool, Ordering};
 
+/// The optimiser of the pose stage.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Solver {
+    /// Adam with early stopping, the paper's method ([`phase`]).
+    Adam,
+    /// Levenberg–Marquardt on the Gauss–Newton normal equations, block tridiagonal over a
+    /// batch's frames, bounds held by projection ([`levenberg_marquardt`]).
+    LevenbergMarquardt,
+}
+
 /// Every setting of [`fit`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct FitOptions {
+    /// The optimiser of the pose stage (the shape stage always runs Adam).
+    pub solver: Solver,
     /// The weights λ and the Geman–McClure scale (λ_time is ignored in the shape stage).
     pub weights: ObjectiveWeights,
     /// Adam learning rates per kind of variable.
@@ -97,6 +110,7 @@ impl Default for FitOptions {
     fn default() -> Self {
         let phase = |max_iterations| PhaseLimits { max_iterations, relative_tolerance: 1e-3, window: 20, nearest_refresh_every: 20 };
         Self {
+            solver: Solver::Adam,
             weights: ObjectiveWeights::default(),
             learning_rates: LearningRates::default(),
             shape_phases: [phase(150), phase(300)],

@@ -35,10 +35,16 @@ pub struct IterationRecord {
     pub temporal: f64,
     /// Unweighted L_α.
     pub bone_scale_bounds: f64,
+    /// Euclidean norm of the projected gradient of L over the phase's packed variables at this
+    /// iteration (components that push a variable at its bound further out read 0): 0 at a
+    /// constrained optimum.
+    pub gradient_norm: f64,
 }
 
 impl IterationRecord {
-    fn new(iteration: usize, e: &Evaluation) -> Self {
+    /// The record of iteration `iteration` from its evaluation, with the projected gradient
+    /// norm of the packed variables (see [`projected_gradient_norm`]).
+    pub fn new(iteration: usize, e: &Evaluation, gradient_norm: f64) -> Self {
         let t = e.frame_terms.len().max(1) as f64;
         let mut means = [0.0; 4];
         for f in &e.frame_terms {
@@ -48,7 +54,7 @@ impl IterationRecord {
             means[3] += f.rest_pose / t;
         }
         let temporal = if e.temporal.is_empty() { 0.0 } else { e.temporal.iter().sum::<f64>() / e.temporal.len() as f64 };
-        Self { iteration, value: e.value, frame_term_means: means, temporal, bone_scale_bounds: e.bone_scale_bounds }
+        Self { iteration, value: e.value, frame_term_means: means, temporal, bone_scale_bounds: e.bone_scale_bounds, gradient_norm }
     }
 }
 
@@ -97,14 +103,14 @@ pub fn run_phase(
             )),
             other => other,
         })?;
-        history.push(IterationRecord::new(iteration, &evaluation));
+        let g = layout.pack(&evaluation.gradient);
+        history.push(IterationRecord::new(iteration, &evaluation, projected_gradient_norm(&x, &g, &bounds)));
         if refresh && history.len() > limits.window {
             let then = history[history.len() - 1 - limits.window].value;
             if then - evaluation.value <= limits.relative_tolerance * then.abs() {
                 break;
             }
         }
-        let g = layout.pack(&evaluation.gradient);
         adam.step(&mut x, &g);
         project(&mut x, &bounds);
         layout.unpack(&x, params);
@@ -112,8 +118,19 @@ pub fn run_phase(
     Ok(history)
 }
 
+/// The Euclidean norm of the gradient `g` at `x` with the components that would push a
+/// variable at its bound further out set to 0 (the first-order optimality measure of a box).
+pub fn projected_gradient_norm(x: &[f64], g: &[f64], bounds: &[(f64, f64)]) -> f64 {
+    x.iter()
+        .zip(g)
+        .zip(bounds)
+        .map(|((&v, &d), &(lo, hi))| if (v <= lo && d > 0.0) || (v >= hi && d < 0.0) { 0.0 } else { d * d })
+        .sum::<f64>()
+        .sqrt()
+}
+
 /// Clamps each packed variable into its `(lower, upper)` bounds.
-fn project(x: &mut [f64], bounds: &[(f64, f64)]) {
+pub fn project(x: &mut [f64], bounds: &[(f64, f64)]) {
     for (v, &(lo, hi)) in x.iter_mut().zip(bounds) {
         *v = v.clamp(lo, hi);
     }

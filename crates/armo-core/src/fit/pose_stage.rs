@@ -4,8 +4,9 @@
 //! the unit that runs in parallel, that a results store commits, and that a cluster can ship.
 
 use super::layout::VariableKind;
+use super::levenberg_marquardt::run_lm_phase;
 use super::phase::run_phase;
-use super::{subsample_cloud, FitOptions, StageHistory};
+use super::{subsample_cloud, FitOptions, Solver, StageHistory};
 use crate::body_model::BodyModel;
 use crate::camera::Camera;
 use crate::error::{ArmoError, Result};
@@ -89,10 +90,13 @@ pub fn fit_pose_batch(
     let end = first_frame + t_frames;
     for (phase, kinds) in pose_kinds.iter().enumerate() {
         let label = format!("pose batch {batch} (frames {first_frame}..{end}), phase {}", phase + 1);
-        let iterations = run_phase(
-            model, &objective, &mut params, kinds, &options.learning_rates, &options.pose_phases[phase], &label,
-            &mut cache, cancelled,
-        )?;
+        let limits = &options.pose_phases[phase];
+        let iterations = match options.solver {
+            Solver::Adam => run_phase(
+                model, &objective, &mut params, kinds, &options.learning_rates, limits, &label, &mut cache, cancelled,
+            )?,
+            Solver::LevenbergMarquardt => run_lm_phase(model, &objective, &mut params, kinds, limits, &label, &mut cache, cancelled)?,
+        };
         history.push(StageHistory { stage: "pose", batch, phase: phase + 1, iterations });
     }
     Ok((params, history))

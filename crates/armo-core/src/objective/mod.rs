@@ -202,6 +202,16 @@ impl<'a> Objective<'a> {
         &self.weights
     }
 
+    /// The cameras.
+    pub fn cameras(&self) -> &[Camera] {
+        self.cameras
+    }
+
+    /// The observations of frame `t`.
+    pub fn frame_data(&self, t: usize) -> &FrameData<'a> {
+        &self.frames[t]
+    }
+
     /// A fresh nearest-triangle cache for these frames (see [`Objective::evaluate_cached`]).
     pub fn new_cache(&self) -> Vec<NearestTriangles> {
         self.frames.iter().map(|_| NearestTriangles::default()).collect()

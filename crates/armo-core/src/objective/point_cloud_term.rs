@@ -18,6 +18,14 @@ pub struct NearestTriangles {
     triangles: Vec<u32>,
 }
 
+impl NearestTriangles {
+    /// The nearest triangle of each of `n_points` points as of the last exact refresh, if the
+    /// cache holds that many.
+    pub fn triangles_for(&self, n_points: usize) -> Option<&[u32]> {
+        (self.triangles.len() == n_points).then_some(&self.triangles[..])
+    }
+}
+
 /// The term, for one model's topology.
 #[derive(Clone, Debug)]
 pub struct PointCloudTerm {

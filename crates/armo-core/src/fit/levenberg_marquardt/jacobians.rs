@@ -1,0 +1,193 @@
+//! Jacobians of skinned points with respect to one frame's pose variables, hand-derived.
+//!
+//! A skinned point (a keypoint, or a point of the posed surface at fixed barycentric
+//! coordinates) is a blend of the joints' skinning transforms `A_j = (RA_j, tA_j)`:
+//!
+//! ```text
+//! P = σ Σ_terms (RA_j c + w tA_j) + γ            (terms (j, c, w), see [`KeypointBlend`])
+//! ```
+//!
+//! Perturbing the free component `e` of joint i's rotation vector turns joint i and all its
+//! descendants rigidly about joint i's position `tG_i`, about the model-frame axis
+//!
+//! ```text
+//! a_ie = RG_p J_l(θ̃_i) e            (RG_p = I for the root; J_l the left Jacobian of SO(3))
+//! ```
+//!
+//! because `∂exp(θ)/∂θ_e = [J_l(θ) e]× exp(θ)`. So `∂RA_j = [a]× RA_j` and
+//! `∂tA_j = [a]× (tA_j − tG_i)` for every descendant j (bone scales only lengthen offsets, so the
+//! transforms stay rigid), and
+//!
+//! ```text
+//! ∂P/∂θ_ie = σ a_ie × (D_i − W_i tG_i),   D_i = Σ_{terms of j ⪰ i} (RA_j c + w tA_j),   W_i = Σ_{terms of j ⪰ i} w
+//! ∂P/∂γ = I
+//! ```
+//!
+//! (`j ⪰ i`: j is i or a descendant of i). `J_l(θ) = I + b K + ((1 − a)/t²) K²` with the
+//! coefficients a, b of [`crate::rotation`], `K = [θ]×`.
+
+use crate::body_model::{BodyModel, KeypointBlend};
+use crate::fit::layout::VariableKind;
+use crate::kinematics::{masked_rotvec, JointTransforms};
+use crate::rotation::skew;
+use nalgebra::{Matrix3, Vector3};
+
+/// The variables of one frame that a phase moves, in the order [`super::super::layout::Layout`]
+/// packs them within a frame: γ (3) if moved, then the free rotation components, joint by joint.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FrameColumns {
+    /// Whether γ is moved (columns 0..3).
+    pub translations: bool,
+    /// `(joint, axis)` of each moved rotation component, after γ's columns.
+    pub rotations: Vec<(usize, usize)>,
+}
+
+impl FrameColumns {
+    /// The per-frame variables of `kinds` (pose kinds only; shared kinds are ignored).
+    pub fn new(model: &BodyModel, kinds: &[VariableKind]) -> Self {
+        let mut rotations = Vec::new();
+        for joint in 0..model.n_joints() {
+            let kind = if joint == 0 { VariableKind::RootRotation } else { VariableKind::JointRotations };
+            if !kinds.contains(&kind) {
+                continue;
+            }
+            for axis in 0..3 {
+                if model.dof_masks()[joint][axis] {
+                    rotations.push((joint, axis));
+                }
+            }
+        }
+        Self { translations: kinds.contains(&VariableKind::Translations), rotations }
+    }
+
+    /// Columns of γ.
+    pub fn n_translations(&self) -> usize {
+        if self.translations {
+            3
+        } else {
+            0
+        }
+    }
+
+    /// Number of variables per frame.
+    pub fn len(&self) -> usize {
+        self.n_translations() + self.rotations.len()
+    }
+
+    /// Whether the frame moves nothing.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// `J_l(θ)`, the left Jacobian of SO(3) at `θ` (radians).
+pub fn left_jacobian(rotvec: &Vector3<f64>) -> Matrix3<f64> {
+    let t2 = rotvec.norm_squared();
+    let (b, c) = if t2 < 1e-4 {
+        // (1 − cos t)/t² and (t − sin t)/t³ by their series (to t⁶, exact to 1e-16 below t = 0.01).
+        (0.5 - t2 / 24.0 + t2 * t2 / 720.0 - t2 * t2 * t2 / 40320.0, 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0)
+    } else {
+        let t = t2.sqrt();
+        let (s, co) = t.sin_cos();
+        ((1.0 - co) / t2, (t - s) / (t2 * t))
+    };
+    let k = skew(rotvec);
+    Matrix3::identity() + k * b + k * k * c
+}
+
+/// Per-frame kinematic quantities shared by every point's Jacobian: the axes `a_ie`.
+pub struct PoseJacobian<'a> {
+    model: &'a BodyModel,
+    transforms: &'a JointTransforms,
+    columns: &'a FrameColumns,
+    scale: f64,
+    /// `a_ie`, one per rotation column, model frame.
+    axes: Vec<Vector3<f64>>,
+    /// Scratch `D_i`, `W_i` per joint and the joints touched, reset after each point.
+    sums: Vec<(Vector3<f64>, f64)>,
+    touched: Vec<usize>,
+}
+
+impl<'a> PoseJacobian<'a> {
+    /// For one frame posed with `rotvecs` (`(J,)`, radians) into `transforms`, overall scale σ.
+    pub fn new(
+        model: &'a BodyModel,
+        transforms: &'a JointTransforms,
+        rotvecs: &[Vector3<f64>],
+        scale: f64,
+        columns: &'a FrameColumns,
+    ) -> Self {
+        let mut jacobians: Vec<Option<Matrix3<f64>>> = vec![None; model.n_joints()];
+        let axes = columns
+            .rotations
+            .iter()
+            .map(|&(joint, axis)| {
+                let jl = *jacobians[joint].get_or_insert_with(|| left_jacobian(&masked_rotvec(model, joint, &rotvecs[joint])));
+                let local = jl.column(axis).into_owned();
+                match model.parents()[joint] {
+                    None => local,
+                    Some(p) => transforms.world_rotations[p] * local,
+                }
+            })
+            .collect();
+        Self { model, transforms, columns, scale, axes, sums: vec![(Vector3::zeros(), 0.0); model.n_joints()], touched: Vec::new() }
+    }
+
+    /// Number of columns.
+    pub fn n_columns(&self) -> usize {
+        self.columns.len()
+    }
+
+    /// `∂P/∂(frame variables)` of the point blending `terms` `(joint, c, w)`, written as one
+    /// 3-vector per column into `out` (`(n,)`).
+    pub fn point(&mut self, terms: impl IntoIterator<Item = (usize, Vector3<f64>, f64)>, out: &mut [Vector3<f64>]) {
+        debug_assert_eq!(out.len(), self.n_columns());
+        let parents = self.model.parents();
+        for (j, c, w) in terms {
+            let v = self.transforms.skin_rotations[j] * c + self.transforms.skin_translations[j] * w;
+            let mut joint = Some(j);
+            while let Some(i) = joint {
+                let s = &mut self.sums[i];
+                if s.0 == Vector3::zeros() && s.1 == 0.0 {
+                    self.touched.push(i);
+                }
+                s.0 += v;
+                s.1 += w;
+                joint = parents[i];
+            }
+        }
+        let n_t = self.columns.n_translations();
+        for (axis, o) in out.iter_mut().take(n_t).enumerate() {
+            *o = Vector3::ith(axis, 1.0);
+        }
+        for ((&(joint, _), a), o) in self.columns.rotations.iter().zip(&self.axes).zip(out[n_t..].iter_mut()) {
+            let (d, w) = self.sums[joint];
+            *o = if w == 0.0 && d == Vector3::zeros() {
+                Vector3::zeros()
+            } else {
+                a.cross(&(d - self.transforms.world_translations[joint] * w)) * self.scale
+            };
+        }
+        for i in self.touched.drain(..) {
+            self.sums[i] = (Vector3::zeros(), 0.0);
+        }
+    }
+
+    /// [`PoseJacobian::point`] of keypoint k of the model, with an extra offset δ_k (carried by its
+    /// bone) when `offset` is given.
+    pub fn keypoint(&mut self, blend: &KeypointBlend, offset: Option<&Vector3<f64>>, out: &mut [Vector3<f64>]) {
+        let extra = offset.map(|d| (blend.carrier, *d, 0.0));
+        self.point(blend.terms.iter().copied().chain(extra), out);
+    }
+
+    /// [`PoseJacobian::point`] of the surface point with barycentric coordinates `barycentric`
+    /// on the face `face` (vertex indices) of the model's mesh.
+    pub fn surface_point(&mut self, face: [u32; 3], barycentric: [f64; 3], out: &mut [Vector3<f64>]) {
+        let model = self.model;
+        let terms = face.into_iter().zip(barycentric).flat_map(|(v, b)| {
+            let rest = model.rest_vertices()[v as usize];
+            model.skin()[v as usize].iter().map(move |(j, w)| (j, rest * (b * w), b * w))
+        });
+        self.point(terms, out);
+    }
+}

@@ -1,0 +1,291 @@
+//! The Levenberg–Marquardt pose solver: its Jacobians against finite differences, its data
+//! gradient against the objective's, convergence to the optimum a long Adam run approaches,
+//! and bounds held exactly.
+
+mod common;
+
+use armo_core::camera::Camera;
+use armo_core::fit::layout::{LearningRates, Layout, VariableKind};
+use armo_core::fit::levenberg_marquardt::jacobians::{FrameColumns, PoseJacobian};
+use armo_core::fit::levenberg_marquardt::normal_equations::frame_system;
+use armo_core::fit::levenberg_marquardt::run_lm_phase;
+use armo_core::fit::phase::{run_phase, PhaseLimits};
+use armo_core::kinematics::forward_kinematics;
+use armo_core::objective::{FrameData, Objective, ObjectiveWeights};
+use armo_core::pose::{pose, PoseRequest};
+use armo_core::skinning::{keypoint_positions, skin_vertices};
+use armo_core::{BodyModel, Params};
+use common::{look_at, random_model, random_vector, rng};
+use nalgebra::Vector3;
+use rand::Rng;
+use std::sync::atomic::AtomicBool;
+
+const POSE: [VariableKind; 3] = [VariableKind::Translations, VariableKind::RootRotation, VariableKind::JointRotations];
+
+fn random_params(model: &BodyModel, frames: usize, seed: u64) -> Params {
+    let mut r = rng(seed);
+    let mut params = Params::rest(model.n_joints(), frames);
+    for t in 0..frames {
+        for j in 0..model.n_joints() {
+            params.rotvecs[t][j] = random_vector(&mut r, 0.6);
+        }
+        params.translations[t] = random_vector(&mut r, 0.02);
+    }
+    for j in 0..model.n_joints() {
+        if model.bone_groups()[j].is_some() {
+            params.bone_scales[j] = 1.1;
+        }
+    }
+    params.scale = 1.05;
+    params
+}
+
+/// World positions of the keypoints (K,) and of a point on each face at `barycentric`.
+fn points_of(model: &BodyModel, p: &Params, offsets: &[Vector3<f64>], barycentric: [f64; 3]) -> Vec<Vector3<f64>> {
+    let tr = forward_kinematics(model, &p.bone_scales, &p.rotvecs[0]);
+    let mut kp = vec![0.0; model.n_keypoints() * 3];
+    keypoint_positions(model, &tr, p.scale, &p.translations[0], offsets, &mut kp);
+    let mut v = vec![0.0; model.n_vertices() * 3];
+    skin_vertices(model, &tr, p.scale, &p.translations[0], &mut v);
+    let vertex = |i: u32| Vector3::new(v[3 * i as usize], v[3 * i as usize + 1], v[3 * i as usize + 2]);
+    let mut out: Vec<Vector3<f64>> = kp.chunks_exact(3).map(|c| Vector3::new(c[0], c[1], c[2])).collect();
+    for f in model.faces() {
+        out.push(vertex(f[0]) * barycentric[0] + vertex(f[1]) * barycentric[1] + vertex(f[2]) * barycentric[2]);
+    }
+    out
+}
+
+#[test]
+fn point_jacobians_match_central_finite_differences() {
+    for seed in [3, 11] {
+        let model = random_model(seed);
+        let params = random_params(&model, 1, seed + 1);
+        let mut r = rng(seed + 2);
+        let offsets: Vec<Vector3<f64>> = (0..model.n_keypoints()).map(|_| random_vector(&mut r, 0.01)).collect();
+        let barycentric = [0.2, 0.3, 0.5];
+        for kinds in [&POSE[..], &POSE[..2]] {
+            let columns = FrameColumns::new(&model, kinds);
+            let layout = Layout::new(&model, 1, kinds);
+            assert_eq!(layout.len(), columns.len());
+            let tr = forward_kinematics(&model, &params.bone_scales, &params.rotvecs[0]);
+            let mut jac = PoseJacobian::new(&model, &tr, &params.rotvecs[0], params.scale, &columns);
+            let n = columns.len();
+            let mut analytic: Vec<Vec<Vector3<f64>>> = Vec::new();
+            for (k, blend) in model.keypoint_blends().iter().enumerate() {
+                let mut col = vec![Vector3::zeros(); n];
+                jac.keypoint(blend, Some(&offsets[k]), &mut col);
+                analytic.push(col);
+            }
+            for face in model.faces() {
+                let mut col = vec![Vector3::zeros(); n];
+                jac.surface_point(*face, barycentric, &mut col);
+                analytic.push(col);
+            }
+            let x = layout.pack(&params);
+            let h = 1e-6;
+            for c in 0..n {
+                let shifted = |d: f64| {
+                    let mut xs = x.clone();
+                    xs[c] += d;
+                    let mut p = params.clone();
+                    layout.unpack(&xs, &mut p);
+                    points_of(&model, &p, &offsets, barycentric)
+                };
+                let (plus, minus) = (shifted(h), shifted(-h));
+                for (i, col) in analytic.iter().enumerate() {
+                    let fd = (plus[i] - minus[i]) / (2.0 * h);
+                    assert!(
+                        (fd - col[c]).norm() < 1e-7 * (1.0 + fd.norm()),
+                        "seed {seed}, point {i}, column {c}: fd {fd:?} vs analytic {:?}",
+                        col[c]
+                    );
+                }
+            }
+        }
+    }
+}
+
+struct Scene {
+    model: BodyModel,
+    cameras: Vec<Camera>,
+    keypoints: Vec<Vec<f64>>,
+    clouds: Vec<Vec<Vector3<f64>>>,
+    truth: Params,
+}
+
+/// T frames of `model` seen by four cameras, keypoints with `noise_px` of noise, clouds of
+/// noisy surface samples; the true pose moves smoothly.
+fn scene(model: BodyModel, frames: usize, noise_px: f64, seed: u64, amplitude: f64) -> Scene {
+    let mut r = rng(seed);
+    let cameras: Vec<Camera> = [
+        Vector3::new(0.35, 0.0, 0.12),
+        Vector3::new(-0.35, 0.05, 0.12),
+        Vector3::new(0.0, 0.35, 0.15),
+        Vector3::new(0.05, -0.35, 0.1),
+    ]
+    .iter()
+    .enumerate()
+    .map(|(i, p)| look_at(&format!("cam{i}"), *p, [0.0; 8]))
+    .collect();
+    let mut truth = Params::rest(model.n_joints(), frames);
+    let phase: Vec<Vector3<f64>> = (0..model.n_joints()).map(|_| random_vector(&mut r, 3.0)).collect();
+    for t in 0..frames {
+        for j in 0..model.n_joints() {
+            let (lo, hi) = model.parts().rotvec_bounds[j];
+            let s = t as f64 * 0.3;
+            truth.rotvecs[t][j] = Vector3::from_fn(|c, _| {
+                let mid = 0.5 * (lo[c] + hi[c]);
+                let half = 0.5 * (hi[c] - lo[c]).min(6.0);
+                mid + amplitude * half * (s + phase[j][c]).sin()
+            });
+        }
+        truth.translations[t] = Vector3::new(0.002 * t as f64, 0.0, 0.0);
+    }
+    let posed = pose(&model, &truth, PoseRequest::ALL).expect("valid");
+    let k = model.n_keypoints();
+    let n = model.n_vertices();
+    let mut keypoints = Vec::new();
+    let mut clouds = Vec::new();
+    for t in 0..frames {
+        let mut frame = Vec::new();
+        for cam in &cameras {
+            for i in 0..k {
+                let p = &posed.keypoints[(t * k + i) * 3..(t * k + i) * 3 + 3];
+                let px = cam.project(&Vector3::new(p[0], p[1], p[2])).expect("in front");
+                frame.extend_from_slice(&[px.x + noise_px * r.random_range(-1.0..1.0), px.y + noise_px * r.random_range(-1.0..1.0), 1.0]);
+            }
+        }
+        keypoints.push(frame);
+        clouds.push(
+            (0..60)
+                .map(|_| {
+                    let i = r.random_range(0..n);
+                    Vector3::new(posed.vertices[(t * n + i) * 3], posed.vertices[(t * n + i) * 3 + 1], posed.vertices[(t * n + i) * 3 + 2])
+                        + random_vector(&mut r, 5e-4)
+                })
+                .collect(),
+        );
+    }
+    Scene { model, cameras, keypoints, clouds, truth }
+}
+
+fn objective<'a>(s: &'a Scene, w: ObjectiveWeights) -> Objective<'a> {
+    let frames = s.keypoints.iter().zip(&s.clouds).map(|(k, x)| FrameData { keypoints_px: k, points: x }).collect();
+    Objective::new(&s.model, &s.cameras, frames, w).expect("valid objective")
+}
+
+#[test]
+fn data_gradient_of_the_normal_equations_is_the_objectives() {
+    let mut s = scene(random_model(5), 3, 3.0, 8, 0.3);
+    // Start away from the truth, so that residuals and the robust weights are not trivial.
+    let mut r = rng(9);
+    let mut params = s.truth.clone();
+    for t in 0..3 {
+        for j in 0..s.model.n_joints() {
+            params.rotvecs[t][j] += random_vector(&mut r, 0.1);
+        }
+    }
+    s.keypoints[0][3] += 200.0; // an outlier, in the saturated part of Geman–McClure
+    let w = ObjectiveWeights {
+        keypoints: 1.0,
+        point_cloud: 3e4,
+        temporal: 0.0,
+        bone_scale_bounds: 0.0,
+        rotvec_bounds: 0.0,
+        rest_pose: 0.0,
+        geman_mcclure_scale_px: 15.0,
+        keypoint_offsets: 0.0,
+    };
+    let obj = objective(&s, w.clone());
+    let mut cache = obj.new_cache();
+    let e = obj.evaluate_cached(&params, &mut cache, true).expect("evaluates");
+    let layout = Layout::new(&s.model, 3, &POSE);
+    let columns = FrameColumns::new(&s.model, &POSE);
+    let n = columns.len();
+    let g = layout.pack(&e.gradient);
+    for t in 0..3 {
+        let system = frame_system(&s.model, &s.cameras, obj.frame_data(t), &w, &params, t, 1.0 / 3.0, &columns, &cache[t])
+            .expect("builds");
+        for c in 0..n {
+            let (mine, want) = (system.gradient[c], g[t * n + c]);
+            assert!((mine - want).abs() < 1e-9 * (1.0 + want.abs()), "frame {t} column {c}: {mine} vs {want}");
+        }
+        // H is symmetric positive semi-definite with a positive diagonal where data reach.
+        for i in 0..n {
+            for j in 0..n {
+                assert!((system.hessian[(i, j)] - system.hessian[(j, i)]).abs() < 1e-9 * (1.0 + system.hessian[(i, i)].abs()));
+            }
+            assert!(system.hessian[(i, i)] >= 0.0);
+        }
+    }
+}
+
+fn limits(max_iterations: usize, relative_tolerance: f64) -> PhaseLimits {
+    PhaseLimits { max_iterations, relative_tolerance, window: 20, nearest_refresh_every: 1 }
+}
+
+#[test]
+fn converges_to_the_optimum_that_a_long_adam_run_approaches() {
+    let model = BodyModel::default_mouse().expect("the built-in model loads");
+    let s = scene(model, 2, 1.5, 21, 0.15);
+    let w = ObjectiveWeights::default();
+    let obj = objective(&s, w).skipping_zero_weight_terms();
+    let mut start = s.truth.clone();
+    let mut r = rng(4);
+    for t in 0..2 {
+        for j in 1..s.model.n_joints() {
+            start.rotvecs[t][j] = start.rotvecs[t][j] * 0.5 + random_vector(&mut r, 0.02);
+        }
+        start.translations[t] += random_vector(&mut r, 0.003);
+    }
+    let no = AtomicBool::new(false);
+    let mut lm = start.clone();
+    let mut cache = obj.new_cache();
+    let lm_history = run_lm_phase(&s.model, &obj, &mut lm, &POSE, &limits(100, 1e-8), "lm", &mut cache, &no).expect("runs");
+    let mut adam = start.clone();
+    let mut cache = obj.new_cache();
+    let rates = LearningRates { translations_m: 1e-4, root_rotation_rad: 2e-3, joint_rotations_rad: 4e-3, ..Default::default() };
+    run_phase(&s.model, &obj, &mut adam, &POSE, &rates, &limits(1500, 0.0), "adam", &mut cache, &no).expect("runs");
+    let value = |p: &Params| obj.evaluate(p).expect("evaluates").value;
+    let (v_start, v_lm, v_adam) = (value(&start), value(&lm), value(&adam));
+    let last = lm_history.last().expect("iterations");
+    eprintln!("start {v_start}, LM {v_lm} in {} iterations (gradient {:.3e} from {:.3e}), Adam(1500) {v_adam}",
+        lm_history.len(), last.gradient_norm, lm_history[0].gradient_norm);
+    assert!(lm_history.len() < 100, "LM stopped at its cap");
+    assert!(v_lm <= v_adam * (1.0 + 1e-4), "LM {v_lm} above the long Adam run's {v_adam}");
+    assert!(v_adam - v_lm < 0.01 * (v_start - v_lm), "the two runs do not reach the same optimum: LM {v_lm}, Adam {v_adam}");
+    // The same optimum: keypoints within 0.2 mm (Adam's fixed steps leave it that close).
+    let posed = |p: &Params| pose(&s.model, p, PoseRequest::ALL).expect("valid").keypoints;
+    let worst = posed(&lm).iter().zip(posed(&adam)).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+    assert!(worst < 2e-4, "keypoints of the LM and Adam optima differ by {worst} m");
+}
+
+#[test]
+fn bounds_are_held_exactly_when_the_data_pull_beyond_them() {
+    let model = BodyModel::default_mouse().expect("the built-in model loads");
+    // The truth beyond the bounds (amplitude 1.4 of the half range): the fit presses on them.
+    let s = scene(model, 3, 0.5, 5, 1.4);
+    let obj = objective(&s, ObjectiveWeights::default()).skipping_zero_weight_terms();
+    let mut params = Params::rest(s.model.n_joints(), 3);
+    params.translations = s.truth.translations.clone();
+    for t in 0..3 {
+        params.rotvecs[t][0] = s.truth.rotvecs[t][0];
+    }
+    let mut cache = obj.new_cache();
+    run_lm_phase(&s.model, &obj, &mut params, &POSE, &limits(40, 1e-3), "lm", &mut cache, &AtomicBool::new(false)).expect("runs");
+    let mut at_bound = 0;
+    for t in 0..3 {
+        for j in 0..s.model.n_joints() {
+            let (lo, hi) = s.model.parts().rotvec_bounds[j];
+            for c in 0..3 {
+                if !s.model.dof_masks()[j][c] {
+                    continue;
+                }
+                let v = params.rotvecs[t][j][c];
+                assert!(v >= lo[c] && v <= hi[c], "frame {t} joint {j}[{c}] = {v} outside [{}, {}]", lo[c], hi[c]);
+                at_bound += usize::from(v == lo[c] || v == hi[c]);
+            }
+        }
+    }
+    assert!(at_bound > 0, "no component reached its bound: the test does not press on them");
+}

@@ -1,0 +1,150 @@
+"""FitOptions.solver, the projected gradient norm of the loss histories (native, stored, in
+:class:`armo.convergence.PhaseConvergence`) and convergence under each solver."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import warnings
+from dataclasses import asdict
+
+import h5py
+import numpy as np
+import pytest
+
+import armo
+import armo.synth
+from armo import _native
+from armo.convergence import convergence_of
+from armo.errors import FitConvergenceWarning
+from armo.fitting import HISTORY_COLUMNS, LossHistory
+
+#: A tiny fit: 12 frames, one pose batch, a few iterations per phase (well under a second).
+TINY = armo.FitOptions(shape_frames=6, shape_iterations=(4, 5), pose_iterations=(3, 4), batch_size=12, n_threads=2)
+TERMS = ("keypoints", "point_cloud", "rotvec_bounds", "rest_pose", "temporal", "bone_scale_bounds")
+
+
+@pytest.fixture(scope="module")
+def session(model):
+    return armo.synth.make_session(n_frames=12, seed=2, model=model)
+
+
+@pytest.fixture(scope="module")
+def tiny_store(model, session, tmp_path_factory):
+    from armo.results import ArrayObservations, fit_to_store
+
+    path = tmp_path_factory.mktemp("store") / "results.h5"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FitConvergenceWarning)
+        fit_to_store(model, session.cameras, ArrayObservations(session.keypoints, session.points), path, options=TINY)
+    return path
+
+
+# ------------------------------------------------------------------------------------------ options
+@pytest.mark.parametrize("value", ["bogus", "Adam", None, 1])
+def test_an_unknown_solver_is_refused_naming_the_field_and_the_choices(value) -> None:
+    with pytest.raises(armo.InvalidValueError, match=r'FitOptions.solver = .*; it must be "adam" or "lm"'):
+        armo.FitOptions(solver=value)
+
+
+def test_the_solver_defaults_to_adam_and_reaches_the_native_options() -> None:
+    assert armo.FitOptions().solver == "adam"
+    assert armo.FitOptions(solver="lm")._native()["solver"] == "lm"
+    assert TINY.replace(solver="lm").solver == "lm"
+
+
+def test_the_native_options_refuse_an_unknown_solver(model, session) -> None:
+    native = TINY.for_model(model)._native()
+    native["solver"] = "bogus"
+    with pytest.raises(ValueError, match="solver"):
+        _native.initial_frame_roots(model._native, session.cameras._arrays(), np.ascontiguousarray(session.keypoints), native)
+
+
+# ---------------------------------------------------------------------------------- gradient norms
+def test_native_histories_have_eight_columns_and_one_gradient_norm_per_iteration(model, session, monkeypatch) -> None:
+    raw_histories = []
+    native_fit = _native.fit
+
+    def spy(*args):
+        raw = native_fit(*args)
+        raw_histories.extend(raw["history"])
+        return raw
+
+    monkeypatch.setattr(_native, "fit", spy)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FitConvergenceWarning)
+        result = armo.fit(model, session.cameras, keypoints=session.keypoints, points=session.points, options=TINY)
+    assert len(raw_histories) == len(result.history) > 0
+    assert len(HISTORY_COLUMNS) == 8 and HISTORY_COLUMNS[-1] == "gradient_norm"
+    for raw, h in zip(raw_histories, result.history):
+        assert raw["values"].shape == (len(h.total), 8)
+        assert set(h.terms) == set(TERMS), "terms are the six term means only"
+        assert h.gradient_norm.shape == h.total.shape
+        assert np.all(np.isfinite(h.gradient_norm)) and np.all(h.gradient_norm >= 0)
+        np.testing.assert_array_equal(h.gradient_norm, raw["values"][:, 7])
+    for c, h in zip(result.convergence, result.history):
+        assert c.gradient_norm == h.gradient_norm[-1]
+
+
+def test_a_history_built_without_gradient_norms_holds_nan() -> None:
+    h = LossHistory("pose", 0, 1, np.array([3.0, 2.0, 1.0]), {})
+    assert h.gradient_norm.shape == (3,) and np.all(np.isnan(h.gradient_norm))
+
+
+def test_a_fresh_store_names_and_holds_the_gradient_norm(tiny_store) -> None:
+    with h5py.File(tiny_store, "r") as f:
+        assert tuple(json.loads(f.attrs["history_columns"])) == HISTORY_COLUMNS
+        assert f["pose/history"].shape[-1] == 8
+    results = armo.load_results(tiny_store)
+    assert results.options["solver"] == "adam"
+    for h in results.history:
+        assert np.all(np.isfinite(h.gradient_norm)) and np.all(h.gradient_norm >= 0)
+
+
+def test_a_store_written_with_seven_history_columns_still_reads(tiny_store, tmp_path) -> None:
+    """A store from before ``gradient_norm`` and ``FitOptions.solver``: 7 history columns and
+    options without a solver."""
+    old = tmp_path / "old.h5"
+    shutil.copy(tiny_store, old)
+    with h5py.File(old, "r+") as f:
+        for name in ("shape/history", "pose/history"):
+            values = f[name][...]
+            del f[name]
+            f.create_dataset(name, data=values[..., :7])
+        f.attrs["history_columns"] = json.dumps(list(HISTORY_COLUMNS[:7]))
+        options = json.loads(bytes(f["options/json"][()]).decode())
+        del options["solver"]
+        del f["options/json"]
+        f.create_dataset("options/json", data=np.frombuffer(json.dumps(options).encode(), np.uint8))
+    new, results = armo.load_results(tiny_store), armo.load_results(old)
+    assert results.options["solver"] == "adam"
+    assert [(h.stage, h.batch, h.phase) for h in results.history] == [(h.stage, h.batch, h.phase) for h in new.history]
+    for got, want in zip(results.history, new.history):
+        np.testing.assert_array_equal(got.total, want.total)
+        for name in TERMS:
+            np.testing.assert_array_equal(got.terms[name], want.terms[name])
+        assert got.gradient_norm.shape == got.total.shape and np.all(np.isnan(got.gradient_norm))
+    convergence = convergence_of(results.history, results.options)
+    assert len(convergence) == len(results.history) and all(np.isnan(c.gradient_norm) for c in convergence)
+
+
+# -------------------------------------------------------------------------------------- convergence
+def _flat_history(stage: str, phase: int, n: int) -> LossHistory:
+    """``n`` iterations whose loss no longer falls (Adam's rule calls that settled at any n)."""
+    total = np.full(n, 5.0)
+    return LossHistory(stage, 0, phase, total, {}, np.linspace(1.0, 0.25, n))
+
+
+def test_with_lm_a_pose_phase_converged_iff_it_stopped_before_its_cap() -> None:
+    options = asdict(armo.FitOptions(solver="lm", shape_iterations=(6, 6), pose_iterations=(5, 8),
+                                     early_stop_window=2, nearest_refresh_every=1))
+    history = [_flat_history("pose", 1, 4), _flat_history("pose", 2, 8), _flat_history("shape", 1, 6)]
+    below, at_cap, shape = convergence_of(history, options)
+    assert below.converged and below.iterations == 4 and below.cap == 5
+    assert not at_cap.converged and at_cap.iterations == at_cap.cap == 8
+    assert shape.converged, "the shape stage runs Adam: a settled loss at the cap has converged"
+    assert at_cap.gradient_norm == 0.25
+    # The same histories under Adam (and options from before the solver): settled at the cap is converged.
+    options.pop("solver")
+    assert all(c.converged for c in convergence_of(history, options))
+    assert all(c.converged for c in convergence_of(history, {**options, "solver": "adam"}))

@@ -1,0 +1,56 @@
+"""The pose stage's Levenberg–Marquardt solver (``FitOptions(solver="lm")``) against Adam on a
+small synthetic session: a lower objective, no worse joints, converged phases, bounds held."""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+
+import numpy as np
+import pytest
+
+import armo
+import armo.synth
+from armo.convergence import convergence_of
+
+
+@pytest.fixture(scope="module")
+def session():
+    return armo.synth.make_session(n_frames=40, seed=5)
+
+
+@pytest.fixture(scope="module")
+def fits(session):
+    base = armo.FitOptions(n_threads=2, shape_frames=20, batch_size=20, batch_overlap=4)
+    return {solver: (base.replace(solver=solver), armo.fit(session.model, session.cameras, keypoints=session.keypoints,
+                                                            points=session.points, options=base.replace(solver=solver)))
+            for solver in ("adam", "lm")}
+
+
+def test_lm_reaches_a_lower_objective_and_no_worse_joints_than_adam(session, fits) -> None:
+    objective = armo.Objective(session.model, session.cameras, keypoints=session.keypoints, points=session.points,
+                               options=fits["adam"][0])
+    value = {s: objective.evaluate(r.params).value for s, (_, r) in fits.items()}
+    error_mm = {s: float(np.linalg.norm(r.joints - session.truth_joints, axis=-1).mean() * 1e3) for s, (_, r) in fits.items()}
+    # The shape stage is Adam in both, with the same seed: the shapes are identical.
+    np.testing.assert_array_equal(fits["adam"][1].params.bone_scales, fits["lm"][1].params.bone_scales)
+    assert value["lm"] <= value["adam"] * (1 + 1e-3), value
+    assert error_mm["lm"] <= 1.1 * error_mm["adam"], error_mm
+
+
+def test_lm_pose_phases_converge_before_their_caps_with_gradient_norms(fits) -> None:
+    options, result = fits["lm"]
+    pose = [c for c in convergence_of(result.history, asdict(options)) if c.stage == "pose"]
+    assert pose and all(c.converged for c in pose), pose
+    assert all(c.iterations < c.cap for c in pose)
+    assert all(np.isfinite(c.gradient_norm) and c.gradient_norm >= 0 for c in pose)
+    # Far fewer iterations than Adam's for the same batches.
+    adam = [c for c in convergence_of(fits["adam"][1].history, asdict(fits["adam"][0])) if c.stage == "pose"]
+    assert sum(c.iterations for c in pose) < 0.5 * sum(c.iterations for c in adam)
+
+
+def test_lm_holds_rotations_within_their_bounds(session, fits) -> None:
+    _, result = fits["lm"]
+    lower, upper = (np.asarray(b) for b in session.model.rotvec_bounds)  # (J, 3) each, radians
+    free = np.asarray(session.model.dof_masks, dtype=bool)
+    rotvecs = result.params.rotvecs
+    assert np.all(rotvecs[:, free] >= lower[free]) and np.all(rotvecs[:, free] <= upper[free])
