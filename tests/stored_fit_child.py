@@ -11,10 +11,16 @@ import json
 import signal
 import sys
 
-import numpy as np
+if __name__ == "__main__":
+    # A signal while the imports below run kills the child outright (-SIGINT), as for any
+    # program still starting: a KeyboardInterrupt inside numpy's C import would surface as an
+    # ImportError and exit 1 (a CI flake). main() installs the handlers the tests are about.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
-import armo
-from armo.results import ArrayObservations, fit_to_store
+import numpy as np  # noqa: E402
+
+import armo  # noqa: E402
+from armo.results import ArrayObservations, fit_to_store  # noqa: E402
 
 #: Small but with several batches, so that kills land between and inside commits.
 OPTIONS = armo.FitOptions(
@@ -31,12 +37,13 @@ def _print_progress(stage: str, done: int, total: int, **info: int) -> None:
 
 
 def main(session_path: str, cameras_path: str, store_path: str, speed: str = "") -> int:
-    signal.signal(signal.SIGTERM, signal.default_int_handler)
-    data = np.load(session_path)
-    cameras = armo.CameraGroup.from_dict(json.loads(open(cameras_path).read()))
-    n = int(data["n_frames"])
-    observations = ArrayObservations(data["keypoints"], [data[f"points_{t}"] for t in range(n)])
     try:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGTERM, signal.default_int_handler)
+        data = np.load(session_path)
+        cameras = armo.CameraGroup.from_dict(json.loads(open(cameras_path).read()))
+        n = int(data["n_frames"])
+        observations = ArrayObservations(data["keypoints"], [data[f"points_{t}"] for t in range(n)])
         fit_to_store(armo.BodyModel.load(), cameras, observations, store_path,
                      options=SLOW_OPTIONS if speed == "slow" else OPTIONS, progress=_print_progress)
     except KeyboardInterrupt:

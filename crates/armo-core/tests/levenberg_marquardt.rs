@@ -76,9 +76,16 @@ fn point_jacobians_match_central_finite_differences() {
                 jac.keypoint(blend, Some(&offsets[k]), &mut col);
                 analytic.push(col);
             }
+            let direction = Vector3::new(0.3, -0.5, 0.8);
             for face in model.faces() {
                 let mut col = vec![Vector3::zeros(); n];
                 jac.surface_point(*face, barycentric, &mut col);
+                // The projected form agrees with the full one.
+                let mut along = vec![0.0; n];
+                jac.surface_point_along(*face, barycentric, &direction, &mut along);
+                for (a, c) in along.iter().zip(&col) {
+                    assert!((a - direction.dot(c)).abs() < 1e-12 * (1.0 + c.norm()), "{a} vs {}", direction.dot(c));
+                }
                 analytic.push(col);
             }
             let x = layout.pack(&params);

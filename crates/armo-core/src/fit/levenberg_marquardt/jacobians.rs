@@ -103,9 +103,8 @@ pub struct PoseJacobian<'a> {
     scale: f64,
     /// `a_ie`, one per rotation column, model frame.
     axes: Vec<Vector3<f64>>,
-    /// Scratch `D_i`, `W_i` per joint and the joints touched, reset after each point.
+    /// Scratch `D_i`, `W_i` per joint, reset after each point.
     sums: Vec<(Vector3<f64>, f64)>,
-    touched: Vec<usize>,
 }
 
 impl<'a> PoseJacobian<'a> {
@@ -130,7 +129,7 @@ impl<'a> PoseJacobian<'a> {
                 }
             })
             .collect();
-        Self { model, transforms, columns, scale, axes, sums: vec![(Vector3::zeros(), 0.0); model.n_joints()], touched: Vec::new() }
+        Self { model, transforms, columns, scale, axes, sums: vec![(Vector3::zeros(), 0.0); model.n_joints()] }
     }
 
     /// Number of columns.
@@ -138,39 +137,62 @@ impl<'a> PoseJacobian<'a> {
         self.columns.len()
     }
 
+    /// Accumulates `D_i − W_i tG_i` (model frame) of the point blending `terms` into the
+    /// scratch sums: each term into its own joint, then children into parents (joints are
+    /// ordered parents first), so every joint holds the sum over itself and its descendants.
+    fn accumulate(&mut self, terms: impl IntoIterator<Item = (usize, Vector3<f64>, f64)>) {
+        for (j, c, w) in terms {
+            let s = &mut self.sums[j];
+            s.0 += self.transforms.skin_rotations[j] * c + self.transforms.skin_translations[j] * w;
+            s.1 += w;
+        }
+        let parents = self.model.parents();
+        for j in (1..self.sums.len()).rev() {
+            if let Some(p) = parents[j] {
+                let child = self.sums[j];
+                let s = &mut self.sums[p];
+                s.0 += child.0;
+                s.1 += child.1;
+            }
+        }
+        for (s, tg) in self.sums.iter_mut().zip(&self.transforms.world_translations) {
+            s.0 -= tg * s.1;
+        }
+    }
+
+    fn reset(&mut self) {
+        self.sums.iter_mut().for_each(|s| *s = (Vector3::zeros(), 0.0));
+    }
+
     /// `∂P/∂(frame variables)` of the point blending `terms` `(joint, c, w)`, written as one
     /// 3-vector per column into `out` (`(n,)`).
     pub fn point(&mut self, terms: impl IntoIterator<Item = (usize, Vector3<f64>, f64)>, out: &mut [Vector3<f64>]) {
         debug_assert_eq!(out.len(), self.n_columns());
-        let parents = self.model.parents();
-        for (j, c, w) in terms {
-            let v = self.transforms.skin_rotations[j] * c + self.transforms.skin_translations[j] * w;
-            let mut joint = Some(j);
-            while let Some(i) = joint {
-                let s = &mut self.sums[i];
-                if s.0 == Vector3::zeros() && s.1 == 0.0 {
-                    self.touched.push(i);
-                }
-                s.0 += v;
-                s.1 += w;
-                joint = parents[i];
-            }
-        }
+        self.accumulate(terms);
         let n_t = self.columns.n_translations();
         for (axis, o) in out.iter_mut().take(n_t).enumerate() {
             *o = Vector3::ith(axis, 1.0);
         }
         for ((&(joint, _), a), o) in self.columns.rotations.iter().zip(&self.axes).zip(out[n_t..].iter_mut()) {
-            let (d, w) = self.sums[joint];
-            *o = if w == 0.0 && d == Vector3::zeros() {
-                Vector3::zeros()
-            } else {
-                a.cross(&(d - self.transforms.world_translations[joint] * w)) * self.scale
-            };
+            *o = a.cross(&self.sums[joint].0) * self.scale;
         }
-        for i in self.touched.drain(..) {
-            self.sums[i] = (Vector3::zeros(), 0.0);
+        self.reset();
+    }
+
+    /// `n · ∂P/∂(frame variables)` (`(n,)` into `out`) of the point blending `terms`: with
+    /// `n·(a × v) = a·(v × n)`, one cross product per joint instead of one per column.
+    pub fn point_along(&mut self, terms: impl IntoIterator<Item = (usize, Vector3<f64>, f64)>, direction: &Vector3<f64>, out: &mut [f64]) {
+        debug_assert_eq!(out.len(), self.n_columns());
+        self.accumulate(terms);
+        for s in self.sums.iter_mut() {
+            s.0 = s.0.cross(direction) * self.scale;
         }
+        let n_t = self.columns.n_translations();
+        out[..n_t].copy_from_slice(&direction.as_slice()[..n_t]);
+        for ((&(joint, _), a), o) in self.columns.rotations.iter().zip(&self.axes).zip(out[n_t..].iter_mut()) {
+            *o = a.dot(&self.sums[joint].0);
+        }
+        self.reset();
     }
 
     /// [`PoseJacobian::point`] of keypoint k of the model, with an extra offset δ_k (carried by its
@@ -180,14 +202,23 @@ impl<'a> PoseJacobian<'a> {
         self.point(blend.terms.iter().copied().chain(extra), out);
     }
 
-    /// [`PoseJacobian::point`] of the surface point with barycentric coordinates `barycentric`
-    /// on the face `face` (vertex indices) of the model's mesh.
-    pub fn surface_point(&mut self, face: [u32; 3], barycentric: [f64; 3], out: &mut [Vector3<f64>]) {
-        let model = self.model;
-        let terms = face.into_iter().zip(barycentric).flat_map(|(v, b)| {
+    /// The blend terms of the surface point with barycentric coordinates `barycentric` on the
+    /// face `face` (vertex indices) of the model's mesh.
+    fn surface_terms(model: &BodyModel, face: [u32; 3], barycentric: [f64; 3]) -> impl Iterator<Item = (usize, Vector3<f64>, f64)> + '_ {
+        face.into_iter().zip(barycentric).flat_map(move |(v, b)| {
             let rest = model.rest_vertices()[v as usize];
             model.skin()[v as usize].iter().map(move |(j, w)| (j, rest * (b * w), b * w))
-        });
-        self.point(terms, out);
+        })
+    }
+
+    /// [`PoseJacobian::point`] of a surface point (see [`PoseJacobian::surface_point_along`]).
+    pub fn surface_point(&mut self, face: [u32; 3], barycentric: [f64; 3], out: &mut [Vector3<f64>]) {
+        self.point(Self::surface_terms(self.model, face, barycentric), out);
+    }
+
+    /// [`PoseJacobian::point_along`] of the surface point with barycentric coordinates
+    /// `barycentric` on the face `face` (vertex indices) of the model's mesh.
+    pub fn surface_point_along(&mut self, face: [u32; 3], barycentric: [f64; 3], direction: &Vector3<f64>, out: &mut [f64]) {
+        self.point_along(Self::surface_terms(self.model, face, barycentric), direction, out);
     }
 }

@@ -37,8 +37,9 @@
 //! 2, 4, 8, … Trial steps are evaluated on the cloud's last nearest triangles (an upper bound of
 //! L, as between Adam's refreshes), which are searched again exactly every few iterations.
 //!
-//! A phase stops when an accepted step lowers L by less than `relative_tolerance / window`
-//! of L (the mean rate at which [`super::phase`] stops Adam over its window) right after an
+//! A phase stops when two accepted steps in a row lower L by less than
+//! `relative_tolerance / window` of L each (the mean rate at which [`super::phase`] stops Adam
+//! over its window; one short step may only be a heavily damped one), the second right after an
 //! exact search, when no damped step lowers L any more (L is then stationary to working
 //! precision), or at `max_iterations`. Each iteration is one Gauss–Newton system and one or a
 //! few evaluations; records are written before each step, as Adam's are.
@@ -118,6 +119,7 @@ pub fn run_lm_phase(
     // A small decrease with cached nearest triangles: refresh them, and stop if the next step
     // is small too.
     let mut settling = false;
+    let mut small_steps = 0; // accepted steps in a row that lowered L by less than the tolerance
     for iteration in 0..limits.max_iterations {
         if cancelled.load(Ordering::Relaxed) {
             return Err(ArmoError::Cancelled(format!("the fit was stopped in {label} at iteration {iteration}")));
@@ -160,7 +162,10 @@ pub fn run_lm_phase(
                     let gain = if predicted > 0.0 { decrease / predicted } else { 0.0 };
                     damping = (damping * (1.0 / 3.0_f64).max(1.0 - (2.0 * gain - 1.0).powi(3))).max(1e-12);
                     growth = 2.0;
-                    stop = small && (settling || exact);
+                    // One short step may only be a damped one: stop after two in a row, the
+                    // last from exact nearest triangles.
+                    small_steps = if small { small_steps + 1 } else { 0 };
+                    stop = small_steps >= 2 && exact;
                     settling = small && !stop;
                     x = trial_x;
                     *params = trial;

@@ -13,7 +13,8 @@ use crate::objective::{FrameData, ObjectiveWeights};
 use crate::params::Params;
 use crate::point_mesh::closest_point_on_triangle;
 use crate::skinning::{keypoint_positions, skin_vertices};
-use faer::Mat;
+use faer::linalg::matmul::triangular::{self, BlockStructure};
+use faer::{Accum, Mat, Par};
 use nalgebra::Vector3;
 
 /// One frame's `H_t = Σ ω Jᵀ J` (n×n) of the keypoint and point-cloud residuals, and the
@@ -47,6 +48,7 @@ pub fn frame_system(
     let transforms = forward_kinematics(model, &params.bone_scales, rotvecs);
     let mut jacobian = PoseJacobian::new(model, &transforms, rotvecs, params.scale, columns);
     let mut column = vec![Vector3::zeros(); n];
+    let mut along = vec![0.0; n];
     // Rows of √(2ω) J and the matching √(2ω) r, one per scalar residual.
     let mut rows: Vec<f64> = Vec::new();
     let mut residuals: Vec<f64> = Vec::new();
@@ -104,8 +106,8 @@ pub fn frame_system(
                         None => continue,
                     }
                 };
-                jacobian.surface_point(face, projection.barycentric, &mut column);
                 if projection.barycentric.iter().any(|&b| b <= 0.0) {
+                    jacobian.surface_point(face, projection.barycentric, &mut column);
                     // On an edge or a corner the distance curves in more than one direction
                     // (to a line, to a point): point to point, r = x − p, ∂r = −∂p.
                     for axis in 0..3 {
@@ -114,7 +116,8 @@ pub fn frame_system(
                     }
                 } else {
                     // r = n·(x − p): ∂r = −n·∂p.
-                    rows.extend(column.iter().map(|col| -root * normal.dot(col)));
+                    jacobian.surface_point_along(face, projection.barycentric, &(normal * -root), &mut along);
+                    rows.extend_from_slice(&along);
                     residuals.push(root * distance);
                 }
             }
@@ -123,7 +126,24 @@ pub fn frame_system(
     let m = residuals.len();
     // rows is (m, n) row-major; as a faer matrix (n, m) column-major it is Jᵀ.
     let jt = faer::MatRef::from_column_major_slice(&rows, n, m);
-    let hessian = jt * jt.transpose();
+    // JᵀJ is symmetric: its lower half by a triangular product, mirrored.
+    let mut hessian = Mat::<f64>::zeros(n, n);
+    triangular::matmul(
+        hessian.as_mut(),
+        BlockStructure::TriangularLower,
+        Accum::Replace,
+        jt,
+        BlockStructure::Rectangular,
+        jt.transpose(),
+        BlockStructure::Rectangular,
+        1.0,
+        Par::Seq,
+    );
+    for j in 0..n {
+        for i in j + 1..n {
+            hessian[(j, i)] = hessian[(i, j)];
+        }
+    }
     let mut gradient = vec![0.0; n];
     for (i, &r) in residuals.iter().enumerate() {
         for (g, &jv) in gradient.iter_mut().zip(&rows[i * n..(i + 1) * n]) {
