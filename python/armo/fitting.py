@@ -78,7 +78,9 @@ class FitOptions:
     Optimiser (learning rates are Adam's step sizes per iteration):
         solver: "adam": the paper's Adam with early stopping; "lm": Levenberg–Marquardt on the
             Gauss–Newton normal equations for the pose stage (block tridiagonal over a batch's
-            frames, bounds held exactly). The shape stage runs Adam either way.
+            frames, bounds held exactly). The shape stage runs Adam either way. Measured
+            (bench/RESULTS.md): "lm" reaches a lower objective and lower joint errors, as fast
+            as Adam on sessions with point clouds, 3-4x slower on keypoints alone.
         lr_scale, lr_bone_scales: dimensionless.
         lr_translations_m: metres.
         lr_root_rotation_rad, lr_joint_rotations_rad: radians.
