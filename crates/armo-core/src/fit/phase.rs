@@ -118,13 +118,19 @@ pub fn run_phase(
     Ok(history)
 }
 
-/// The Euclidean norm of the gradient `g` at `x` with the components that would push a
-/// variable at its bound further out set to 0 (the first-order optimality measure of a box).
+/// Whether a variable at `value` with gradient `gradient` sits at a bound that a descent step
+/// would push it past (so a projected method holds it there).
+pub fn held_at_bound(value: f64, gradient: f64, (lo, hi): (f64, f64)) -> bool {
+    (value <= lo && gradient > 0.0) || (value >= hi && gradient < 0.0)
+}
+
+/// The Euclidean norm of the gradient `g` at `x` with the components [`held_at_bound`] set to 0
+/// (the first-order optimality measure of a box).
 pub fn projected_gradient_norm(x: &[f64], g: &[f64], bounds: &[(f64, f64)]) -> f64 {
     x.iter()
         .zip(g)
         .zip(bounds)
-        .map(|((&v, &d), &(lo, hi))| if (v <= lo && d > 0.0) || (v >= hi && d < 0.0) { 0.0 } else { d * d })
+        .map(|((&v, &d), &b)| if held_at_bound(v, d, b) { 0.0 } else { d * d })
         .sum::<f64>()
         .sqrt()
 }

@@ -49,7 +49,7 @@ pub mod jacobians;
 pub mod normal_equations;
 
 use super::layout::{Layout, VariableKind};
-use super::phase::{project, projected_gradient_norm, IterationRecord, PhaseLimits};
+use super::phase::{held_at_bound, project, projected_gradient_norm, IterationRecord, PhaseLimits};
 use crate::body_model::BodyModel;
 use crate::error::{ArmoError, Result};
 use crate::kinematics::masked_rotvec;
@@ -139,7 +139,7 @@ pub fn run_lm_phase(
             .iter()
             .zip(&gradient)
             .zip(&bounds)
-            .map(|((&v, &g), &(lo, hi))| (v <= lo && g > 0.0) || (v >= hi && g < 0.0))
+            .map(|((&v, &g), &b)| held_at_bound(v, g, b))
             .collect();
         let mut accepted = false;
         for _ in 0..MAX_TRIES {
