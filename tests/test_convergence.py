@@ -41,22 +41,26 @@ def tiny_store(model, session, tmp_path_factory):
 
 
 # ------------------------------------------------------------------------------------------ options
+@pytest.mark.parametrize("field", ["solver", "shape_solver"])
 @pytest.mark.parametrize("value", ["bogus", "Adam", None, 1])
-def test_an_unknown_solver_is_refused_naming_the_field_and_the_choices(value) -> None:
-    with pytest.raises(armo.InvalidValueError, match=r'FitOptions.solver = .*; it must be "adam" or "lm"'):
-        armo.FitOptions(solver=value)
+def test_an_unknown_solver_is_refused_naming_the_field_and_the_choices(field, value) -> None:
+    with pytest.raises(armo.InvalidValueError, match=rf'FitOptions.{field} = .*; it must be "adam" or "lm"'):
+        armo.FitOptions(**{field: value})
 
 
 def test_the_solver_defaults_to_adam_and_reaches_the_native_options() -> None:
     assert armo.FitOptions().solver == "adam"
     assert armo.FitOptions(solver="lm")._native()["solver"] == "lm"
+    assert armo.FitOptions().shape_solver == "adam"
+    assert armo.FitOptions(shape_solver="lm")._native()["shape_solver"] == "lm"
     assert TINY.replace(solver="lm").solver == "lm"
 
 
-def test_the_native_options_refuse_an_unknown_solver(model, session) -> None:
+@pytest.mark.parametrize("field", ["solver", "shape_solver"])
+def test_the_native_options_refuse_an_unknown_solver(model, session, field) -> None:
     native = TINY.for_model(model)._native()
-    native["solver"] = "bogus"
-    with pytest.raises(ValueError, match="solver"):
+    native[field] = "bogus"
+    with pytest.raises(ValueError, match=f"^{field} is"):
         _native.initial_frame_roots(model._native, session.cameras._arrays(), np.ascontiguousarray(session.keypoints), native)
 
 
@@ -135,14 +139,18 @@ def _flat_history(stage: str, phase: int, n: int) -> LossHistory:
     return LossHistory(stage, 0, phase, total, {}, np.linspace(1.0, 0.25, n))
 
 
-def test_with_lm_a_pose_phase_converged_iff_it_stopped_before_its_cap() -> None:
+def test_with_lm_a_phase_converged_iff_it_stopped_before_its_cap() -> None:
     options = asdict(armo.FitOptions(solver="lm", shape_iterations=(6, 6), pose_iterations=(5, 8),
                                      early_stop_window=2, nearest_refresh_every=1))
-    history = [_flat_history("pose", 1, 4), _flat_history("pose", 2, 8), _flat_history("shape", 1, 6)]
-    below, at_cap, shape = convergence_of(history, options)
+    history = [_flat_history("pose", 1, 4), _flat_history("pose", 2, 8), _flat_history("shape", 1, 6),
+               _flat_history("shape", 2, 5)]
+    below, at_cap, shape_at_cap, shape_below = convergence_of(history, options)
     assert below.converged and below.iterations == 4 and below.cap == 5
     assert not at_cap.converged and at_cap.iterations == at_cap.cap == 8
-    assert shape.converged, "the shape stage runs Adam: a settled loss at the cap has converged"
+    assert shape_at_cap.converged, "the shape stage runs Adam: a settled loss at the cap has converged"
+    # With LM in the shape stage too, only stopping before the cap says a shape phase converged.
+    _, _, shape_at_cap, shape_below = convergence_of(history, {**options, "shape_solver": "lm"})
+    assert not shape_at_cap.converged and shape_below.converged
     assert at_cap.gradient_norm == 0.25
     # The same histories under Adam (and options from before the solver): settled at the cap is converged.
     options.pop("solver")

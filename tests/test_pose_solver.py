@@ -1,5 +1,6 @@
-"""The pose stage's Levenberg–Marquardt solver (``FitOptions(solver="lm")``) against Adam on a
-small synthetic session: a lower objective, no worse joints, converged phases, bounds held."""
+"""The Levenberg–Marquardt solver of the shape and pose stages (``FitOptions(solver="lm")``)
+against Adam on a small synthetic session: lower objectives, no worse joints, converged phases,
+bounds held."""
 
 from __future__ import annotations
 
@@ -21,9 +22,9 @@ def session():
 @pytest.fixture(scope="module")
 def fits(session):
     base = armo.FitOptions(n_threads=2, shape_frames=20, batch_size=20, batch_overlap=4)
-    return {solver: (base.replace(solver=solver), armo.fit(session.model, session.cameras, keypoints=session.keypoints,
-                                                            points=session.points, options=base.replace(solver=solver)))
-            for solver in ("adam", "lm")}
+    options = {"adam": base, "lm": base.replace(solver="lm"), "lm shape": base.replace(shape_solver="lm")}
+    return {name: (o, armo.fit(session.model, session.cameras, keypoints=session.keypoints, points=session.points, options=o))
+            for name, o in options.items()}
 
 
 def test_lm_reaches_a_lower_objective_and_no_worse_joints_than_adam(session, fits) -> None:
@@ -35,6 +36,17 @@ def test_lm_reaches_a_lower_objective_and_no_worse_joints_than_adam(session, fit
     np.testing.assert_array_equal(fits["adam"][1].params.bone_scales, fits["lm"][1].params.bone_scales)
     assert value["lm"] <= value["adam"] * (1 + 1e-3), value
     assert error_mm["lm"] <= 1.1 * error_mm["adam"], error_mm
+
+
+def test_lm_shape_stage_reaches_a_lower_objective_on_the_same_frames(session, fits) -> None:
+    # Same seed, same shape frames, same weights: the shape stage's last losses compare directly.
+    last = {s: [h for h in r.history if h.stage == "shape"][-1].total[-1] for s, (_, r) in fits.items()}
+    assert last["lm shape"] < last["adam"], last
+    options, result = fits["lm shape"]
+    shape = [c for c in convergence_of(result.history, asdict(options)) if c.stage == "shape"]
+    assert shape and all(c.converged and c.iterations < c.cap for c in shape), shape
+    lower, upper = (np.asarray(b) for b in session.model.bone_scale_bounds)  # (J,) each
+    assert np.all(result.params.bone_scales >= lower) and np.all(result.params.bone_scales <= upper)
 
 
 def test_lm_pose_phases_converge_before_their_caps_with_gradient_norms(fits) -> None:

@@ -69,6 +69,8 @@ def _fit(args: argparse.Namespace) -> int:
     session = armo.Session.load(args.session)
     if args.solver is not None:
         session = dataclasses.replace(session, options=session.options.replace(solver=args.solver))
+    if args.shape_solver is not None:
+        session = dataclasses.replace(session, options=session.options.replace(shape_solver=args.shape_solver))
     output = Path(args.output) if args.output else session.output
     frames = parse_frame_range(args.frames)
     from armo.cluster import connect
@@ -186,8 +188,10 @@ def _parser() -> argparse.ArgumentParser:
     fit.add_argument("--overwrite", action="store_true", help="start afresh, replacing an existing results store")
     fit.add_argument("--threads", type=int, default=None, help="worker threads (default: the session's, else one per core)")
     fit.add_argument("--solver", choices=["adam", "lm"], default=None,
-                     help="pose-stage optimiser: adam, or lm (Levenberg–Marquardt); the shape stage runs Adam either way "
+                     help="pose-stage optimiser: adam, or lm (Levenberg–Marquardt) "
                           "(default: the session's fit.solver, else adam)")
+    fit.add_argument("--shape-solver", choices=["adam", "lm"], default=None,
+                     help="shape-stage optimiser: adam, or lm (default: the session's fit.shape_solver, else adam)")
     fit.add_argument("--no-progress", action="store_true", help="no progress bars")
     dask = fit.add_argument_group("on a Dask cluster (pip install \"armo[cluster]\"; docs/cluster.md)")
     dask.add_argument("--scheduler", metavar="ADDRESS", help="send pose batches to a running Dask scheduler (tcp://host:8786)")

@@ -4,8 +4,9 @@ A phase stops early when its loss fell by less than ``relative_tolerance`` (rela
 last ``early_stop_window`` iterations, checked on the iterations that refresh the cloud's
 nearest triangles (every ``nearest_refresh_every``), as the core's ``fit::phase`` checks it;
 otherwise it runs to its cap (``shape_iterations`` / ``pose_iterations``). With
-``solver = "lm"`` the pose stage's phases stop by the Levenberg–Marquardt solver's own tests, so
-one has converged exactly when it stopped before its cap (the shape stage runs Adam either way).
+``solver = "lm"`` (the pose stage) or ``shape_solver = "lm"`` (the shape stage) a stage's phases
+stop by the Levenberg–Marquardt solver's own tests, so one has converged exactly when it stopped
+before its cap.
 A phase at its cap has not settled: its frames may be under-fitted, and :func:`armo.fit` and
 :meth:`armo.Session.fit` say so with a :class:`~armo.errors.FitConvergenceWarning`, as they do
 for bone scales at their bounds and rotations at their bounds in many frames (the checks of
@@ -54,8 +55,8 @@ class PhaseConvergence:
 def convergence_of(history: Sequence["LossHistory"], options: Mapping[str, Any]) -> tuple[PhaseConvergence, ...]:
     """:class:`PhaseConvergence` of every phase in ``history`` (``options``: the fit options as a
     mapping, e.g. ``dataclasses.asdict(FitOptions(...))`` or ``Results.options``; without a
-    ``solver`` it is "adam")."""
-    lm_pose = options.get("solver", "adam") == "lm"
+    ``solver`` or ``shape_solver`` they are "adam")."""
+    lm = {"pose": options.get("solver", "adam") == "lm", "shape": options.get("shape_solver", "adam") == "lm"}
     window = int(options["early_stop_window"])
     tolerance = float(options["relative_tolerance"])
     refresh_every = max(1, int(options["nearest_refresh_every"]))
@@ -71,7 +72,7 @@ def convergence_of(history: Sequence["LossHistory"], options: Mapping[str, Any])
             then, now = total[n - 1 - window], total[n - 1]
             change = float((then - now) / abs(then)) if then != 0 else float("nan")
             settled = (n - 1) % refresh_every == 0 and then - now <= tolerance * abs(then)
-        if lm_pose and h.stage == "pose":
+        if lm[h.stage]:
             settled = False  # LM's stopping tests are its own: only stopping before the cap says it converged
         norms = getattr(h, "gradient_norm", None)
         gradient_norm = float(norms[-1]) if norms is not None and len(norms) else float("nan")

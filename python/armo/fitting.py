@@ -76,11 +76,18 @@ class FitOptions:
             misplacement seen by one camera at 4 px/mm: it decides only what the data leave open.
 
     Optimiser (learning rates are Adam's step sizes per iteration):
-        solver: "adam": the paper's Adam with early stopping; "lm": Levenberg–Marquardt on the
-            Gauss–Newton normal equations for the pose stage (block tridiagonal over a batch's
-            frames, bounds held exactly). The shape stage runs Adam either way. Measured
-            (bench/RESULTS.md): "lm" reaches a lower objective and lower joint errors, as fast
-            as Adam on sessions with point clouds, 3-4x slower on keypoints alone.
+        solver: the pose stage's optimiser. "adam": the paper's Adam with early stopping; "lm":
+            Levenberg–Marquardt on the Gauss–Newton normal equations (block tridiagonal over a
+            batch's frames, bounds held exactly), which stops when converged rather than at the
+            iteration caps. Measured (bench/RESULTS.md): "lm" reaches a lower objective and lower
+            errors, as fast as Adam on sessions with point clouds, several times slower on
+            keypoints alone.
+        shape_solver: the shape stage's optimiser, "adam" or "lm" (its normal equations are an
+            arrowhead: the frames share σ, the bone scales and the keypoint offsets). "lm" goes
+            to the optimum of the shape objective; where the data hardly determine some bone
+            scales (the synthetic session) it leaves them at their bounds, and joints come out
+            worse, while on real labels it fits better (bench/RESULTS.md). Adam's small steps,
+            stopped early, keep the shape near the rest shape.
         lr_scale, lr_bone_scales: dimensionless.
         lr_translations_m: metres.
         lr_root_rotation_rad, lr_joint_rotations_rad: radians.
@@ -131,6 +138,7 @@ class FitOptions:
     geman_mcclure_scale_px: float = 20.0
     keypoint_offset_weight: float = 1e4
     solver: str = "adam"
+    shape_solver: str = "adam"
     lr_scale: float = 0.005
     lr_bone_scales: float = 0.005
     lr_translations_m: float = 5e-4
@@ -188,8 +196,10 @@ class FitOptions:
             integer(name, getattr(self, name), minimum)
         if self.n_threads is not None:
             integer("n_threads", self.n_threads, 1)
-        if not isinstance(self.solver, str) or self.solver not in SOLVERS:
-            refuse("solver", self.solver, " or ".join(f'"{name}"' for name in SOLVERS))
+        for name in ("solver", "shape_solver"):
+            value = getattr(self, name)
+            if not isinstance(value, str) or value not in SOLVERS:
+                refuse(name, value, " or ".join(f'"{s}"' for s in SOLVERS))
         if not isinstance(self.shape_from_segment_lengths, bool):
             refuse("shape_from_segment_lengths", self.shape_from_segment_lengths, "True or False")
         if self.place_keypoints not in (None, True, False):
@@ -223,6 +233,7 @@ class FitOptions:
         d["pose_iterations"] = tuple(int(x) for x in self.pose_iterations)
         d["shape_robust_scales_px"] = [float(x) for x in self.shape_robust_scales_px]
         d["solver"] = str(self.solver)
+        d["shape_solver"] = str(self.shape_solver)
         return d
 
     def _weights(self) -> dict[str, float]:

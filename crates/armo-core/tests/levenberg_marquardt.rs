@@ -1,6 +1,6 @@
-//! The Levenberg–Marquardt pose solver: its Jacobians against finite differences, its data
-//! gradient against the objective's, convergence to the optimum a long Adam run approaches,
-//! and bounds held exactly.
+//! The Levenberg–Marquardt solver of the pose and shape stages: its Jacobians against finite
+//! differences, its data gradient against the objective's, convergence to the optimum a long
+//! Adam run approaches, and bounds held exactly.
 
 mod common;
 
@@ -21,6 +21,26 @@ use rand::Rng;
 use std::sync::atomic::AtomicBool;
 
 const POSE: [VariableKind; 3] = [VariableKind::Translations, VariableKind::RootRotation, VariableKind::JointRotations];
+/// The shape stage's phase 1, and its phase 2 with keypoints placed.
+const SHAPE_1: [VariableKind; 3] = [VariableKind::Scale, VariableKind::Translations, VariableKind::RootRotation];
+const SHAPE_2: [VariableKind; 5] = [
+    VariableKind::BoneScales,
+    VariableKind::Translations,
+    VariableKind::RootRotation,
+    VariableKind::JointRotations,
+    VariableKind::KeypointOffsets,
+];
+
+/// Where the Jacobian's column `c` (frame's own first, then shared) sits in the layout's packing
+/// of one frame (shared first).
+fn packed_index(columns: &FrameColumns, c: usize) -> usize {
+    let (n, s) = (columns.len(), columns.shared.len());
+    if c < n {
+        s + c
+    } else {
+        c - n
+    }
+}
 
 fn random_params(model: &BodyModel, frames: usize, seed: u64) -> Params {
     let mut r = rng(seed);
@@ -40,11 +60,12 @@ fn random_params(model: &BodyModel, frames: usize, seed: u64) -> Params {
     params
 }
 
-/// World positions of the keypoints (K,) and of a point on each face at `barycentric`.
-fn points_of(model: &BodyModel, p: &Params, offsets: &[Vector3<f64>], barycentric: [f64; 3]) -> Vec<Vector3<f64>> {
+/// World positions of the keypoints (K,) (with the offsets of `p`) and of a point on each face
+/// at `barycentric`.
+fn points_of(model: &BodyModel, p: &Params, barycentric: [f64; 3]) -> Vec<Vector3<f64>> {
     let tr = forward_kinematics(model, &p.bone_scales, &p.rotvecs[0]);
     let mut kp = vec![0.0; model.n_keypoints() * 3];
-    keypoint_positions(model, &tr, p.scale, &p.translations[0], offsets, &mut kp);
+    keypoint_positions(model, &tr, p.scale, &p.translations[0], &p.keypoint_offsets, &mut kp);
     let mut v = vec![0.0; model.n_vertices() * 3];
     skin_vertices(model, &tr, p.scale, &p.translations[0], &mut v);
     let vertex = |i: u32| Vector3::new(v[3 * i as usize], v[3 * i as usize + 1], v[3 * i as usize + 2]);
@@ -59,21 +80,21 @@ fn points_of(model: &BodyModel, p: &Params, offsets: &[Vector3<f64>], barycentri
 fn point_jacobians_match_central_finite_differences() {
     for seed in [3, 11] {
         let model = random_model(seed);
-        let params = random_params(&model, 1, seed + 1);
+        let mut params = random_params(&model, 1, seed + 1);
         let mut r = rng(seed + 2);
-        let offsets: Vec<Vector3<f64>> = (0..model.n_keypoints()).map(|_| random_vector(&mut r, 0.01)).collect();
+        params.keypoint_offsets = (0..model.n_keypoints()).map(|_| random_vector(&mut r, 0.01)).collect();
         let barycentric = [0.2, 0.3, 0.5];
-        for kinds in [&POSE[..], &POSE[..2]] {
+        for kinds in [&POSE[..], &POSE[..2], &SHAPE_1[..], &SHAPE_2[..]] {
             let columns = FrameColumns::new(&model, kinds);
             let layout = Layout::new(&model, 1, kinds);
-            assert_eq!(layout.len(), columns.len());
+            assert_eq!(layout.len(), columns.width());
             let tr = forward_kinematics(&model, &params.bone_scales, &params.rotvecs[0]);
             let mut jac = PoseJacobian::new(&model, &tr, &params.rotvecs[0], params.scale, &columns);
-            let n = columns.len();
+            let n = columns.width();
             let mut analytic: Vec<Vec<Vector3<f64>>> = Vec::new();
             for (k, blend) in model.keypoint_blends().iter().enumerate() {
                 let mut col = vec![Vector3::zeros(); n];
-                jac.keypoint(blend, Some(&offsets[k]), &mut col);
+                jac.keypoint(k, blend, Some(&params.keypoint_offsets[k]), &mut col);
                 analytic.push(col);
             }
             let direction = Vector3::new(0.3, -0.5, 0.8);
@@ -93,17 +114,17 @@ fn point_jacobians_match_central_finite_differences() {
             for c in 0..n {
                 let shifted = |d: f64| {
                     let mut xs = x.clone();
-                    xs[c] += d;
+                    xs[packed_index(&columns, c)] += d;
                     let mut p = params.clone();
                     layout.unpack(&xs, &mut p);
-                    points_of(&model, &p, &offsets, barycentric)
+                    points_of(&model, &p, barycentric)
                 };
                 let (plus, minus) = (shifted(h), shifted(-h));
                 for (i, col) in analytic.iter().enumerate() {
                     let fd = (plus[i] - minus[i]) / (2.0 * h);
                     assert!(
                         (fd - col[c]).norm() < 1e-7 * (1.0 + fd.norm()),
-                        "seed {seed}, point {i}, column {c}: fd {fd:?} vs analytic {:?}",
+                        "seed {seed}, {kinds:?}, point {i}, column {c}: fd {fd:?} vs analytic {:?}",
                         col[c]
                     );
                 }
@@ -205,24 +226,36 @@ fn data_gradient_of_the_normal_equations_is_the_objectives() {
     };
     let obj = objective(&s, w.clone());
     let mut cache = obj.new_cache();
+    params.keypoint_offsets = (0..s.model.n_keypoints()).map(|_| random_vector(&mut r, 0.005)).collect();
     let e = obj.evaluate_cached(&params, &mut cache, true).expect("evaluates");
-    let layout = Layout::new(&s.model, 3, &POSE);
-    let columns = FrameColumns::new(&s.model, &POSE);
-    let n = columns.len();
-    let g = layout.pack(&e.gradient);
-    for t in 0..3 {
-        let system = frame_system(&s.model, &s.cameras, obj.frame_data(t), &w, &params, t, 1.0 / 3.0, &columns, &cache[t])
-            .expect("builds");
-        for c in 0..n {
-            let (mine, want) = (system.gradient[c], g[t * n + c]);
-            assert!((mine - want).abs() < 1e-9 * (1.0 + want.abs()), "frame {t} column {c}: {mine} vs {want}");
-        }
-        // H is symmetric positive semi-definite with a positive diagonal where data reach.
-        for i in 0..n {
-            for j in 0..n {
-                assert!((system.hessian[(i, j)] - system.hessian[(j, i)]).abs() < 1e-9 * (1.0 + system.hessian[(i, i)].abs()));
+    for kinds in [&POSE[..], &SHAPE_1[..], &SHAPE_2[..]] {
+        let layout = Layout::new(&s.model, 3, kinds);
+        let columns = FrameColumns::new(&s.model, kinds);
+        let (n, n_shared) = (columns.len(), columns.shared.len());
+        let g = layout.pack(&e.gradient);
+        let mut shared = vec![0.0; n_shared];
+        for t in 0..3 {
+            let system = frame_system(&s.model, &s.cameras, obj.frame_data(t), &w, &params, t, 1.0 / 3.0, &columns, &cache[t])
+                .expect("builds");
+            for c in 0..n {
+                let (mine, want) = (system.gradient[c], g[n_shared + t * n + c]);
+                assert!((mine - want).abs() < 1e-9 * (1.0 + want.abs()), "{kinds:?} frame {t} column {c}: {mine} vs {want}");
             }
-            assert!(system.hessian[(i, i)] >= 0.0);
+            for (acc, v) in shared.iter_mut().zip(&system.gradient[n..]) {
+                *acc += v;
+            }
+            // H is symmetric positive semi-definite with a positive diagonal where data reach.
+            let width = columns.width();
+            for i in 0..width {
+                for j in 0..width {
+                    assert!((system.hessian[(i, j)] - system.hessian[(j, i)]).abs() < 1e-9 * (1.0 + system.hessian[(i, i)].abs()));
+                }
+                assert!(system.hessian[(i, i)] >= 0.0);
+            }
+        }
+        // The shared variables' gradient is the sum over frames.
+        for (c, (mine, want)) in shared.iter().zip(&g[..n_shared]).enumerate() {
+            assert!((mine - want).abs() < 1e-9 * (1.0 + want.abs()), "{kinds:?} shared column {c}: {mine} vs {want}");
         }
     }
 }
@@ -265,6 +298,53 @@ fn converges_to_the_optimum_that_a_long_adam_run_approaches() {
     let posed = |p: &Params| pose(&s.model, p, PoseRequest::ALL).expect("valid").keypoints;
     let worst = posed(&lm).iter().zip(posed(&adam)).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
     assert!(worst < 2e-4, "keypoints of the LM and Adam optima differ by {worst} m");
+}
+
+#[test]
+fn shape_phases_converge_to_the_optimum_that_long_adam_runs_approach() {
+    let model = BodyModel::default_mouse().expect("the built-in model loads");
+    let s = scene(model, 2, 1.5, 23, 0.15);
+    let w = ObjectiveWeights { temporal: 0.0, ..ObjectiveWeights::default() };
+    let obj = objective(&s, w).skipping_zero_weight_terms();
+    // The truth's pose, a shape 8 % too small and 5 % too short overall, offsets at 0.
+    let mut start = s.truth.clone();
+    start.scale = 0.95;
+    for (j, a) in start.bone_scales.iter_mut().enumerate() {
+        if s.model.bone_groups()[j].is_some() {
+            *a = 0.92;
+        }
+    }
+    start.keypoint_offsets = vec![Vector3::zeros(); s.model.n_keypoints()];
+    let no = AtomicBool::new(false);
+    let value = |p: &Params| obj.evaluate(p).expect("evaluates").value;
+    let rates = LearningRates { scale: 1e-3, bone_scales: 1e-3, translations_m: 1e-4, root_rotation_rad: 2e-3, joint_rotations_rad: 4e-3, keypoint_offsets_m: 1e-4 };
+    let mut phase_start = start;
+    for (kinds, adam_iterations) in [(&SHAPE_1[..], 800), (&SHAPE_2[..], 1500)] {
+        let mut lm = phase_start.clone();
+        let mut cache = obj.new_cache();
+        let history = run_lm_phase(&s.model, &obj, &mut lm, kinds, &limits(100, 1e-8), "lm", &mut cache, &no).expect("runs");
+        let mut adam = phase_start.clone();
+        let mut cache = obj.new_cache();
+        run_phase(&s.model, &obj, &mut adam, kinds, &rates, &limits(adam_iterations, 0.0), "adam", &mut cache, &no).expect("runs");
+        let (v_start, v_lm, v_adam) = (value(&phase_start), value(&lm), value(&adam));
+        eprintln!("{kinds:?}: start {v_start}, LM {v_lm} in {} iterations, Adam({adam_iterations}) {v_adam}", history.len());
+        assert!(history.len() < 100, "LM stopped at its cap in {kinds:?}");
+        assert!(v_lm <= v_adam * (1.0 + 1e-4), "{kinds:?}: LM {v_lm} above the long Adam run's {v_adam}");
+        // An optimum: Adam started from it, with small steps, finds nothing lower.
+        let mut polished = lm.clone();
+        let mut cache = obj.new_cache();
+        let small = LearningRates { scale: 1e-4, bone_scales: 1e-4, translations_m: 1e-5, root_rotation_rad: 2e-4, joint_rotations_rad: 4e-4, keypoint_offsets_m: 1e-5 };
+        let polish = run_phase(&s.model, &obj, &mut polished, kinds, &small, &limits(300, 0.0), "polish", &mut cache, &no).expect("runs");
+        let lowest = polish.iter().map(|h| h.value).fold(f64::INFINITY, f64::min);
+        eprintln!("  Adam from the LM optimum: lowest {lowest} in {} iterations", polish.len());
+        assert!(lowest > v_lm - 1e-3 * (v_start - v_lm), "{kinds:?}: Adam lowers LM's end point {v_lm} to {lowest}: not an optimum");
+        // Bone scales within their bounds.
+        for (j, a) in lm.bone_scales.iter().enumerate() {
+            let (lo, hi) = s.model.parts().bone_scale_bounds[j];
+            assert!(*a >= lo && *a <= hi, "bone scale {j} = {a} outside [{lo}, {hi}]");
+        }
+        phase_start = lm;
+    }
 }
 
 #[test]

@@ -95,14 +95,16 @@ pub(crate) fn fit_options_from(dict: &Bound<'_, PyDict>) -> PyResult<(FitOptions
     };
     let shape: (usize, usize) = f.get("shape_iterations")?;
     let pose: (usize, usize) = f.get("pose_iterations")?;
-    let solver: String = f.get("solver")?;
-    let solver = match solver.as_str() {
-        "adam" => Solver::Adam,
-        "lm" => Solver::LevenbergMarquardt,
-        other => return Err(PyValueError::new_err(format!("solver is {other:?}; it must be \"adam\" or \"lm\""))),
+    let solver_of = |name: &str, value: String| match value.as_str() {
+        "adam" => Ok(Solver::Adam),
+        "lm" => Ok(Solver::LevenbergMarquardt),
+        other => Err(PyValueError::new_err(format!("{name} is {other:?}; it must be \"adam\" or \"lm\""))),
     };
+    let solver = solver_of("solver", f.get("solver")?)?;
+    let shape_solver = solver_of("shape_solver", f.get("shape_solver")?)?;
     let options = FitOptions {
         solver,
+        shape_solver,
         weights,
         learning_rates,
         shape_phases: [phase(&mut f, shape.0)?, phase(&mut f, shape.1)?],

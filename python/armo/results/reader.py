@@ -110,6 +110,7 @@ def load_results(path: Union[str, "os.PathLike[str]"]) -> Results:
             cameras = CameraGroup.from_dict(json.loads(bytes(f["calibration/json"][()]).decode()))
             options = json.loads(bytes(f["options/json"][()]).decode())
             options.setdefault("solver", "adam")  # stores written before FitOptions.solver ran Adam
+            options.setdefault("shape_solver", "adam")  # and before shape_solver, in the shape stage
             fps = float(f.attrs["fps"])
             metadata = dict(json.loads(f.attrs.get("metadata", "{}")))
             metadata.update(

@@ -53,21 +53,27 @@ use phase::{IterationRecord, PhaseLimits};
 use rayon::prelude::*;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-/// The optimiser of the pose stage.
+/// The optimiser of the shape and pose stages.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Solver {
     /// Adam with early stopping, the paper's method ([`phase`]).
     Adam,
-    /// Levenberg–Marquardt on the Gauss–Newton normal equations, block tridiagonal over a
-    /// batch's frames, bounds held by projection ([`levenberg_marquardt`]).
+    /// Levenberg–Marquardt on the Gauss–Newton normal equations (block tridiagonal over a
+    /// pose batch's frames, an arrowhead over the shape stage's), bounds held by projection
+    /// ([`levenberg_marquardt`]).
     LevenbergMarquardt,
 }
 
 /// Every setting of [`fit`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct FitOptions {
-    /// The optimiser of the pose stage (the shape stage always runs Adam).
+    /// The optimiser of the pose stage.
     pub solver: Solver,
+    /// The optimiser of the shape stage. Levenberg–Marquardt goes to the optimum of the shape
+    /// objective, which bone scales that the data hardly determine then leave at their bounds
+    /// (measured on the synthetic session, `bench/RESULTS.md`); Adam's small steps from the rest
+    /// shape, stopped early, keep them near it. Adam by default.
+    pub shape_solver: Solver,
     /// The weights λ and the Geman–McClure scale (λ_time is ignored in the shape stage).
     pub weights: ObjectiveWeights,
     /// Adam learning rates per kind of variable.
@@ -111,6 +117,7 @@ impl Default for FitOptions {
         let phase = |max_iterations| PhaseLimits { max_iterations, relative_tolerance: 1e-3, window: 20, nearest_refresh_every: 20 };
         Self {
             solver: Solver::Adam,
+            shape_solver: Solver::Adam,
             weights: ObjectiveWeights::default(),
             learning_rates: LearningRates::default(),
             shape_phases: [phase(150), phase(300)],

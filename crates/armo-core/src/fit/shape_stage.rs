@@ -4,8 +4,9 @@
 //! observations: the shape, the initialisation's roots and the mean pose that warm-starts them.
 
 use super::layout::VariableKind;
+use super::levenberg_marquardt::run_lm_phase;
 use super::phase::run_phase;
-use super::{initialise, subsample_cloud, FitOptions, InitialRoots, StageHistory};
+use super::{initialise, subsample_cloud, FitOptions, InitialRoots, Solver, StageHistory};
 use crate::body_model::BodyModel;
 use crate::camera::Camera;
 use crate::error::{ArmoError, Result};
@@ -190,10 +191,15 @@ pub fn fit_shape_from(
         }
         for (phase, kinds) in phase_kinds.iter().enumerate() {
             let label = format!("the shape stage, round {}, phase {}", round + 1, phase + 1);
-            let iterations = run_phase(
-                model, &objective, &mut shape, kinds, &options.learning_rates, &options.shape_phases[phase], &label,
-                &mut cache, cancelled,
-            )?;
+            let limits = &options.shape_phases[phase];
+            let iterations = match options.shape_solver {
+                Solver::Adam => run_phase(
+                    model, &objective, &mut shape, kinds, &options.learning_rates, limits, &label, &mut cache, cancelled,
+                )?,
+                Solver::LevenbergMarquardt => {
+                    run_lm_phase(model, &objective, &mut shape, kinds, limits, &label, &mut cache, cancelled)?
+                }
+            };
             history.push(StageHistory { stage: "shape", batch: round, phase: phase + 1, iterations });
         }
     }

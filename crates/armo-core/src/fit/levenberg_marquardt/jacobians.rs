@@ -25,6 +25,15 @@
 //!
 //! (`j ⪰ i`: j is i or a descendant of i). `J_l(θ) = I + b K + ((1 − a)/t²) K²` with the
 //! coefficients a, b of [`crate::rotation`], `K = [θ]×`.
+//!
+//! The variables shared by every frame (the shape stage's) enter as
+//!
+//! ```text
+//! ∂P/∂σ   = Σ_terms (RA_j c + w tA_j) = (P − γ)/σ
+//! ∂P/∂α_g = σ Σ_{i ∈ g} W_i RG_p J*_i      (α_i lengthens t_i = α_i J*_i: joint i and its
+//!                                           subtree translate by RG_p J*_i, rotations unchanged)
+//! ∂P_k/∂δ_k = σ RA_carrier                 (the offset is carried by keypoint k's bone)
+//! ```
 
 use crate::body_model::{BodyModel, KeypointBlend};
 use crate::fit::layout::VariableKind;
@@ -32,18 +41,67 @@ use crate::kinematics::{masked_rotvec, JointTransforms};
 use crate::rotation::skew;
 use nalgebra::{Matrix3, Vector3};
 
-/// The variables of one frame that a phase moves, in the order [`super::super::layout::Layout`]
-/// packs them within a frame: γ (3) if moved, then the free rotation components, joint by joint.
+/// The variables shared by every frame that a phase moves, in the order
+/// [`super::super::layout::Layout`] packs them (before every frame's): σ if moved, one column
+/// per bone-scale group, then three per keypoint offset.
+#[derive(Clone, Debug, PartialEq, Default)]
+pub struct SharedColumns {
+    /// Whether σ is moved.
+    pub scale: bool,
+    /// The member joints of each moved bone-scale group, groups in index order.
+    pub groups: Vec<Vec<usize>>,
+    /// Number of keypoints whose offsets δ are moved (all K, or 0).
+    pub n_offsets: usize,
+}
+
+impl SharedColumns {
+    /// The shared variables of `kinds`.
+    pub fn new(model: &BodyModel, kinds: &[VariableKind]) -> Self {
+        let mut groups = Vec::new();
+        if kinds.contains(&VariableKind::BoneScales) {
+            let n_groups = model.parts().bone_group_names.len();
+            for g in 0..n_groups {
+                let members: Vec<usize> = (0..model.n_joints()).filter(|&j| model.bone_groups()[j] == Some(g)).collect();
+                if !members.is_empty() {
+                    groups.push(members);
+                }
+            }
+        }
+        let n_offsets = if kinds.contains(&VariableKind::KeypointOffsets) { model.n_keypoints() } else { 0 };
+        Self { scale: kinds.contains(&VariableKind::Scale), groups, n_offsets }
+    }
+
+    /// Number of shared variables.
+    pub fn len(&self) -> usize {
+        usize::from(self.scale) + self.groups.len() + 3 * self.n_offsets
+    }
+
+    /// Whether no shared variable is moved.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Index of keypoint k's first offset column among the shared ones.
+    fn offset_column(&self, k: usize) -> usize {
+        usize::from(self.scale) + self.groups.len() + 3 * k
+    }
+}
+
+/// The variables of one frame's Jacobian: the frame's own, in the order
+/// [`super::super::layout::Layout`] packs them within a frame (γ (3) if moved, then the free
+/// rotation components, joint by joint), followed by the shared ones.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FrameColumns {
     /// Whether γ is moved (columns 0..3).
     pub translations: bool,
     /// `(joint, axis)` of each moved rotation component, after γ's columns.
     pub rotations: Vec<(usize, usize)>,
+    /// The shared variables, after the frame's own columns.
+    pub shared: SharedColumns,
 }
 
 impl FrameColumns {
-    /// The per-frame variables of `kinds` (pose kinds only; shared kinds are ignored).
+    /// The per-frame and the shared variables of `kinds`.
     pub fn new(model: &BodyModel, kinds: &[VariableKind]) -> Self {
         let mut rotations = Vec::new();
         for joint in 0..model.n_joints() {
@@ -57,7 +115,7 @@ impl FrameColumns {
                 }
             }
         }
-        Self { translations: kinds.contains(&VariableKind::Translations), rotations }
+        Self { translations: kinds.contains(&VariableKind::Translations), rotations, shared: SharedColumns::new(model, kinds) }
     }
 
     /// Columns of γ.
@@ -69,14 +127,19 @@ impl FrameColumns {
         }
     }
 
-    /// Number of variables per frame.
+    /// Number of the frame's own variables.
     pub fn len(&self) -> usize {
         self.n_translations() + self.rotations.len()
     }
 
-    /// Whether the frame moves nothing.
+    /// Whether the frame moves none of its own variables.
     pub fn is_empty(&self) -> bool {
         self.len() == 0
+    }
+
+    /// Number of columns of the frame's Jacobian: its own variables and the shared ones.
+    pub fn width(&self) -> usize {
+        self.len() + self.shared.len()
     }
 }
 
@@ -103,8 +166,12 @@ pub struct PoseJacobian<'a> {
     scale: f64,
     /// `a_ie`, one per rotation column, model frame.
     axes: Vec<Vector3<f64>>,
+    /// `RG_p J*_i` per joint (model frame; zero unless the joint is in a moved group).
+    bone_axes: Vec<Vector3<f64>>,
     /// Scratch `D_i`, `W_i` per joint, reset after each point.
     sums: Vec<(Vector3<f64>, f64)>,
+    /// Scratch `∂P/∂(shared variables)` of the current point, offsets' columns 0.
+    shared: Vec<Vector3<f64>>,
 }
 
 impl<'a> PoseJacobian<'a> {
@@ -129,12 +196,29 @@ impl<'a> PoseJacobian<'a> {
                 }
             })
             .collect();
-        Self { model, transforms, columns, scale, axes, sums: vec![(Vector3::zeros(), 0.0); model.n_joints()] }
+        let mut bone_axes = vec![Vector3::zeros(); model.n_joints()];
+        for &joint in columns.shared.groups.iter().flatten() {
+            let offset = model.rest_offsets()[joint];
+            bone_axes[joint] = match model.parents()[joint] {
+                None => offset,
+                Some(p) => transforms.world_rotations[p] * offset,
+            };
+        }
+        Self {
+            model,
+            transforms,
+            columns,
+            scale,
+            axes,
+            bone_axes,
+            sums: vec![(Vector3::zeros(), 0.0); model.n_joints()],
+            shared: vec![Vector3::zeros(); columns.shared.len()],
+        }
     }
 
-    /// Number of columns.
+    /// Number of columns: the frame's own variables, then the shared ones.
     pub fn n_columns(&self) -> usize {
-        self.columns.len()
+        self.columns.width()
     }
 
     /// Accumulates `D_i − W_i tG_i` (model frame) of the point blending `terms` into the
@@ -155,6 +239,19 @@ impl<'a> PoseJacobian<'a> {
                 s.1 += child.1;
             }
         }
+        let shared = &self.columns.shared;
+        if !shared.is_empty() {
+            let mut column = 0;
+            if shared.scale {
+                // The roots' sums hold every term: Σ (RA c + w tA) = (P − γ)/σ.
+                self.shared[0] = (0..self.sums.len()).filter(|&j| parents[j].is_none()).map(|j| self.sums[j].0).sum();
+                column = 1;
+            }
+            for members in &shared.groups {
+                self.shared[column] = members.iter().map(|&j| self.bone_axes[j] * self.sums[j].1).sum::<Vector3<f64>>() * self.scale;
+                column += 1;
+            }
+        }
         for (s, tg) in self.sums.iter_mut().zip(&self.transforms.world_translations) {
             s.0 -= tg * s.1;
         }
@@ -162,6 +259,7 @@ impl<'a> PoseJacobian<'a> {
 
     fn reset(&mut self) {
         self.sums.iter_mut().for_each(|s| *s = (Vector3::zeros(), 0.0));
+        self.shared.iter_mut().for_each(|s| *s = Vector3::zeros());
     }
 
     /// `∂P/∂(frame variables)` of the point blending `terms` `(joint, c, w)`, written as one
@@ -173,9 +271,11 @@ impl<'a> PoseJacobian<'a> {
         for (axis, o) in out.iter_mut().take(n_t).enumerate() {
             *o = Vector3::ith(axis, 1.0);
         }
-        for ((&(joint, _), a), o) in self.columns.rotations.iter().zip(&self.axes).zip(out[n_t..].iter_mut()) {
+        let n = self.columns.len();
+        for ((&(joint, _), a), o) in self.columns.rotations.iter().zip(&self.axes).zip(out[n_t..n].iter_mut()) {
             *o = a.cross(&self.sums[joint].0) * self.scale;
         }
+        out[n..].copy_from_slice(&self.shared);
         self.reset();
     }
 
@@ -189,17 +289,29 @@ impl<'a> PoseJacobian<'a> {
         }
         let n_t = self.columns.n_translations();
         out[..n_t].copy_from_slice(&direction.as_slice()[..n_t]);
-        for ((&(joint, _), a), o) in self.columns.rotations.iter().zip(&self.axes).zip(out[n_t..].iter_mut()) {
+        let n = self.columns.len();
+        for ((&(joint, _), a), o) in self.columns.rotations.iter().zip(&self.axes).zip(out[n_t..n].iter_mut()) {
             *o = a.dot(&self.sums[joint].0);
+        }
+        for (o, s) in out[n..].iter_mut().zip(&self.shared) {
+            *o = s.dot(direction);
         }
         self.reset();
     }
 
-    /// [`PoseJacobian::point`] of keypoint k of the model, with an extra offset δ_k (carried by its
-    /// bone) when `offset` is given.
-    pub fn keypoint(&mut self, blend: &KeypointBlend, offset: Option<&Vector3<f64>>, out: &mut [Vector3<f64>]) {
+    /// [`PoseJacobian::point`] of keypoint `k` of the model (blending `blend`), with an extra
+    /// offset δ_k (carried by its bone) when `offset` is given.
+    pub fn keypoint(&mut self, k: usize, blend: &KeypointBlend, offset: Option<&Vector3<f64>>, out: &mut [Vector3<f64>]) {
         let extra = offset.map(|d| (blend.carrier, *d, 0.0));
         self.point(blend.terms.iter().copied().chain(extra), out);
+        let shared = &self.columns.shared;
+        if k < shared.n_offsets {
+            let first = self.columns.len() + shared.offset_column(k);
+            let rotation = self.transforms.skin_rotations[blend.carrier] * self.scale;
+            for axis in 0..3 {
+                out[first + axis] = rotation.column(axis).into_owned();
+            }
+        }
     }
 
     /// The blend terms of the surface point with barycentric coordinates `barycentric` on the

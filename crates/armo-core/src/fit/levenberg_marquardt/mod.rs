@@ -1,5 +1,6 @@
-//! Levenberg–Marquardt for the pose stage: a second-order solver of the same objective that
-//! Adam minimises ([`crate::objective`]), over one batch of contiguous frames.
+//! Levenberg–Marquardt for the pose and shape stages: a second-order solver of the same
+//! objective that Adam minimises ([`crate::objective`]), over one batch of frames (a pose
+//! batch's contiguous ones, or the shape stage's subset).
 //!
 //! Each iteration linearises the residuals about the current pose and solves
 //!
@@ -23,7 +24,13 @@
 //!   `‖d‖²/(2‖d₀‖)` (a majoriser), Hessian `λ_time/((T−1)‖d₀‖)` on both frames and its
 //!   negative between them; this is the only coupling of frames, so `H` is block tridiagonal
 //!   with diagonal off-diagonal blocks and [`block_tridiagonal`] solves it in time linear in T;
-//! - rest-pose pull `|θ|` as `θ²/(2|θ₀|)`, Hessian `λ_θ2/(T |θ₀|)` (|θ₀| at least 1e-3 rad).
+//! - rest-pose pull `|θ|` as `θ²/(2|θ₀|)`, Hessian `λ_θ2/(T |θ₀|)` (|θ₀| at least 0.05 rad);
+//! - the keypoint-offset prior `λ_δ ‖δ‖²`, exactly quadratic, Hessian `2λ_δ`.
+//!
+//! The shape stage also moves variables shared by every frame (σ, the bone-scale groups, the
+//! keypoint offsets; their Jacobian columns are in [`jacobians`]). Its temporal weight is 0, so
+//! the frames couple only through them: `H` is an arrowhead, and [`arrowhead`] eliminates the
+//! frames in parallel and solves the small Schur complement of the shared variables.
 //!
 //! The Jacobians ([`jacobians`]) are hand-derived and checked against finite differences; the
 //! gradient `Σ 2ω Jᵀr` of the data terms is checked against the objective's.
@@ -33,7 +40,8 @@
 //! the box. The rotation-bound penalty is then always 0.
 //!
 //! μ follows Nielsen's rule: after a step that lowered L by a fraction ρ of the decrease the
-//! quadratic model predicted, `μ ← μ max(1/3, 1 − (2ρ − 1)³)`; after a rejected one μ grows by
+//! quadratic model predicted for it (the step as clamped to the box: clamps are not a poor
+//! model), `μ ← μ max(1/3, 1 − (2ρ − 1)³)`; after a rejected one μ grows by
 //! 2, 4, 8, … Trial steps are evaluated on the cloud's last nearest triangles (an upper bound of
 //! L, as between Adam's refreshes), which are searched again exactly every few iterations.
 //!
@@ -44,6 +52,7 @@
 //! precision), or at `max_iterations`. Each iteration is one Gauss–Newton system and one or a
 //! few evaluations; records are written before each step, as Adam's are.
 
+pub mod arrowhead;
 pub mod block_tridiagonal;
 pub mod jacobians;
 pub mod normal_equations;
@@ -56,26 +65,32 @@ use crate::kinematics::masked_rotvec;
 use crate::objective::point_cloud_term::NearestTriangles;
 use crate::objective::Objective;
 use crate::params::Params;
+use arrowhead::solve_arrowhead;
 use block_tridiagonal::solve_block_tridiagonal;
 use jacobians::FrameColumns;
 use normal_equations::frame_system;
 use rayon::prelude::*;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-/// Smallest |θ| (radians) in the rest-pose pull's IRLS weight.
-const REST_POSE_FLOOR_RAD: f64 = 1e-3;
+/// Smallest |θ| (radians) in the rest-pose pull's IRLS weight: below it the majoriser's
+/// curvature would pin components near 0, which then leave it only geometrically slowly
+/// (measured: 1e-3 rad took half as many more iterations in the shape stage and stopped higher).
+const REST_POSE_FLOOR_RAD: f64 = 5e-2;
 /// Smallest frame-to-frame change (radians or metres) in the temporal term's IRLS weight.
 const TEMPORAL_FLOOR: f64 = 1e-6;
 /// Initial damping μ, relative to the diagonal of H.
 const INITIAL_DAMPING: f64 = 1e-4;
 /// Tries per iteration before the phase is declared stationary.
 const MAX_TRIES: usize = 12;
+/// Rounds of a damped step that fix the variables it carries across their bounds.
+const BOUND_ROUNDS: usize = 4;
 /// Iterations between exact nearest-triangle searches (trial steps reuse the last ones).
 const REFRESH_EVERY: usize = 4;
 
-/// Runs Levenberg–Marquardt on the per-frame variables of `kinds` (γ and rotations), starting
-/// from `params`; returns the history. Arguments as [`super::phase::run_phase`], without
-/// learning rates.
+/// Runs Levenberg–Marquardt on the variables of `kinds`, starting from `params`; returns the
+/// history. Arguments as [`super::phase::run_phase`], without learning rates. Shared variables
+/// (σ, bone scales, keypoint offsets) need `λ_time = 0`, as in the shape stage: they couple
+/// every frame, and the frames are then eliminated independently ([`arrowhead`]).
 #[allow(clippy::too_many_arguments)] // the phase's inputs, each used once
 pub fn run_lm_phase(
     model: &BodyModel,
@@ -91,9 +106,19 @@ pub fn run_lm_phase(
     let layout = Layout::new(model, t_frames, kinds);
     let columns = FrameColumns::new(model, kinds);
     let n = columns.len();
-    if layout.len() != t_frames * n {
+    let n_shared = columns.shared.len();
+    if columns.shared.n_offsets > 0 && params.keypoint_offsets.len() != model.n_keypoints() {
+        params.keypoint_offsets = vec![nalgebra::Vector3::zeros(); model.n_keypoints()]; // as Adam starts them
+    }
+    if layout.len() != n_shared + t_frames * n {
         return Err(ArmoError::Value(format!(
-            "{label}: the Levenberg–Marquardt solver moves per-frame variables only (translations and rotations), not {kinds:?}"
+            "{label}: the Levenberg–Marquardt solver's columns ({n_shared} shared, {n} per frame) do not match the {} variables of {kinds:?}",
+            layout.len()
+        )));
+    }
+    if n_shared > 0 && t_frames > 1 && objective.weights().temporal > 0.0 {
+        return Err(ArmoError::Value(format!(
+            "{label}: the Levenberg–Marquardt solver moves shared variables ({kinds:?}) only without the temporal term (λ_time = 0, as in the shape stage)"
         )));
     }
     let mut history = Vec::new();
@@ -133,7 +158,7 @@ pub fn run_lm_phase(
         if stop || iteration + 1 == limits.max_iterations {
             break;
         }
-        let (diagonal, coupling) = gauss_newton_blocks(model, objective, params, &columns, cache)?;
+        let system = gauss_newton_system(model, objective, params, &columns, cache)?;
         // Held: at a bound with the gradient pushing out (the rest of the box is free).
         let held: Vec<bool> = x
             .iter()
@@ -143,7 +168,7 @@ pub fn run_lm_phase(
             .collect();
         let mut accepted = false;
         for _ in 0..MAX_TRIES {
-            let Some((step, predicted)) = damped_step(&diagonal, &coupling, &gradient, &held, damping, n) else {
+            let Some(step) = damped_step(&system, &x, &gradient, &held, &bounds, damping) else {
                 damping *= 10.0;
                 continue;
             };
@@ -152,6 +177,11 @@ pub fn run_lm_phase(
             if trial_x == x {
                 break; // the step is below the resolution of x: stationary
             }
+            // The decrease the quadratic model predicts for the step actually taken (clamped to
+            // the box): with the unclamped step's, every clamp would read as a poor model and
+            // keep μ high.
+            let taken: Vec<f64> = trial_x.iter().zip(&x).map(|(a, b)| a - b).collect();
+            let predicted = -(taken.iter().zip(&gradient).map(|(d, g)| d * g).sum::<f64>() + 0.5 * system.quadratic_form(&taken));
             let mut trial = params.clone();
             layout.unpack(&trial_x, &mut trial);
             match evaluate(&trial, cache, iteration + 1, false) {
@@ -193,28 +223,63 @@ pub fn run_lm_phase(
     Ok(history)
 }
 
-/// Per frame `H_t` `(n, n)` and the couplings `c_t` `(T−1,)` of `(n,)`.
-type Blocks = (Vec<faer::Mat<f64>>, Vec<Vec<f64>>);
+/// The Gauss–Newton matrix of a batch, in blocks (n variables per frame, s shared):
+///
+/// ```text
+/// [ H_0  C_0            B_0 ]      C_t = −diag(c_t), the temporal term's coupling of t and t+1
+/// [ C_0  H_1  ...       B_1 ]      B_t = ∂²/∂(frame t)∂(shared), H_s = ∂²/∂(shared)²
+/// [      ...  ...       ... ]
+/// [ B_0ᵀ B_1ᵀ ...       H_s ]      (the couplings are all 0 whenever s > 0)
+/// ```
+struct System {
+    /// `H_t`, `(T,)` of `(n, n)`.
+    diagonal: Vec<faer::Mat<f64>>,
+    /// `c_t`, `(T−1,)` of `(n,)`.
+    coupling: Vec<Vec<f64>>,
+    /// `B_t`, `(T,)` of `(n, s)`.
+    cross: Vec<faer::Mat<f64>>,
+    /// `H_s`, `(s, s)`.
+    shared: faer::Mat<f64>,
+}
 
-/// The Gauss–Newton blocks at `params`: per frame `H_t` (data terms, rest-pose pull and the
-/// temporal term's diagonal) and the temporal couplings `c_t` between frames t and t+1.
-fn gauss_newton_blocks(
+/// The Gauss–Newton [`System`] at `params`: data terms, rest-pose pull, keypoint-offset prior
+/// and the temporal term.
+fn gauss_newton_system(
     model: &BodyModel,
     objective: &Objective<'_>,
     params: &Params,
     columns: &FrameColumns,
     cache: &[NearestTriangles],
-) -> Result<Blocks> {
+) -> Result<System> {
     let t_frames = params.n_frames();
     let inv_t = 1.0 / t_frames as f64;
     let w = objective.weights();
-    let mut diagonal: Vec<faer::Mat<f64>> = (0..t_frames)
+    let (n, s) = (columns.len(), columns.shared.len());
+    let full: Vec<faer::Mat<f64>> = (0..t_frames)
         .into_par_iter()
         .map(|t| {
             frame_system(model, objective.cameras(), objective.frame_data(t), w, params, t, inv_t, columns, &cache[t])
                 .map(|s| s.hessian)
         })
         .collect::<Result<_>>()?;
+    let mut shared = faer::Mat::<f64>::zeros(s, s);
+    let mut cross = Vec::with_capacity(t_frames);
+    let mut diagonal = Vec::with_capacity(t_frames);
+    for h in full {
+        if s == 0 {
+            diagonal.push(h);
+            cross.push(faer::Mat::zeros(n, 0));
+            continue;
+        }
+        shared += h.submatrix(n, n, s, s);
+        cross.push(h.submatrix(0, n, n, s).to_owned());
+        diagonal.push(h.submatrix(0, 0, n, n).to_owned());
+    }
+    // The keypoint-offset prior λ_δ Σ‖δ‖² (not divided by T).
+    let first_offset = s - 3 * columns.shared.n_offsets;
+    for i in first_offset..s {
+        shared[(i, i)] += 2.0 * w.keypoint_offsets;
+    }
     let n_t = columns.n_translations();
     for (t, h) in diagonal.iter_mut().enumerate() {
         for (c, &(joint, axis)) in columns.rotations.iter().enumerate() {
@@ -235,7 +300,7 @@ fn gauss_newton_blocks(
             let trans_norm = (params.translations[t + 1] - params.translations[t]).norm();
             let c_rot = scale / rot_norm.max(TEMPORAL_FLOOR);
             let c_trans = scale / trans_norm.max(TEMPORAL_FLOOR);
-            let c: Vec<f64> = (0..columns.len()).map(|i| if i < n_t { c_trans } else { c_rot }).collect();
+            let c: Vec<f64> = (0..n).map(|i| if i < n_t { c_trans } else { c_rot }).collect();
             for (i, &ci) in c.iter().enumerate() {
                 diagonal[t][(i, i)] += ci;
                 diagonal[t + 1][(i, i)] += ci;
@@ -243,61 +308,198 @@ fn gauss_newton_blocks(
             coupling.push(c);
         }
     } else {
-        coupling = vec![vec![0.0; columns.len()]; t_frames.saturating_sub(1)];
+        coupling = vec![vec![0.0; n]; t_frames.saturating_sub(1)];
     }
-    Ok((diagonal, coupling))
+    Ok(System { diagonal, coupling, cross, shared })
 }
 
-/// Solves `(H + μ D) Δ = −g` (D = diag(H), floored) with the `held` variables fixed at Δ = 0,
-/// returning Δ and the decrease the quadratic model predicts, `½(μ ΔᵀDΔ − gᵀΔ)`; `None` when
-/// the damped system is not positive definite.
+impl System {
+    /// `H v`, v packed as [`Layout`] packs it (the s shared variables, then frame by frame).
+    fn apply(&self, v: &[f64]) -> Vec<f64> {
+        let s = self.shared.nrows();
+        let n = self.diagonal.first().map_or(0, |h| h.nrows());
+        let (shared, frames) = v.split_at(s);
+        let times = |h: &faer::Mat<f64>, a: &[f64], out: &mut [f64]| {
+            for j in 0..h.ncols() {
+                for (i, o) in out.iter_mut().enumerate() {
+                    *o += h[(i, j)] * a[j];
+                }
+            }
+        };
+        let mut out = vec![0.0; v.len()];
+        let (out_shared, out_frames) = out.split_at_mut(s);
+        times(&self.shared, shared, out_shared);
+        for (t, (h, b)) in self.diagonal.iter().zip(&self.cross).enumerate() {
+            let frame = &frames[t * n..(t + 1) * n];
+            let o = &mut out_frames[t * n..(t + 1) * n];
+            times(h, frame, o);
+            times(b, shared, o);
+            for (j, os) in out_shared.iter_mut().enumerate() {
+                *os += (0..n).map(|i| b[(i, j)] * frame[i]).sum::<f64>();
+            }
+        }
+        for (t, c) in self.coupling.iter().enumerate() {
+            for (i, ci) in c.iter().enumerate() {
+                out_frames[t * n + i] -= ci * frames[(t + 1) * n + i];
+                out_frames[(t + 1) * n + i] -= ci * frames[t * n + i];
+            }
+        }
+        out
+    }
+
+    /// `ΔᵀHΔ`.
+    fn quadratic_form(&self, step: &[f64]) -> f64 {
+        step.iter().zip(self.apply(step)).map(|(a, b)| a * b).sum()
+    }
+
+    /// The damping's scaling D: diag(H), floored at 1e-9 of its largest entry; packed.
+    fn damping_diagonal(&self) -> Vec<f64> {
+        let diagonal = || std::iter::once(&self.shared).chain(&self.diagonal).flat_map(|h| (0..h.nrows()).map(move |i| h[(i, i)]));
+        let floor = 1e-9 * diagonal().fold(0.0_f64, f64::max).max(1e-300);
+        diagonal().map(|d| d + floor).collect()
+    }
+}
+
+/// The damped step: `(H + μ D) Δ = −g` (D = diag(H), floored) with the `held` variables fixed
+/// at Δ = 0, then, as long as the step carries free variables across their bounds (at most a
+/// few rounds), those are moved onto the bound and fixed there and the others solved for again
+/// (a projected Newton step whose free part is a Newton step: merely clamping it is often no
+/// descent direction where variables interact). `None` when the damped system is not positive
+/// definite. `x`, `gradient`, `held`, `bounds` and Δ are packed as [`Layout`] packs them: the
+/// s shared variables, then frame by frame.
 fn damped_step(
-    diagonal: &[faer::Mat<f64>],
-    coupling: &[Vec<f64>],
+    system: &System,
+    x: &[f64],
     gradient: &[f64],
     held: &[bool],
+    bounds: &[(f64, f64)],
     damping: f64,
-    n: usize,
-) -> Option<(Vec<f64>, f64)> {
-    let largest = diagonal.iter().flat_map(|h| (0..n).map(move |i| h[(i, i)])).fold(0.0_f64, f64::max).max(1e-300);
-    let mut damping_diagonal = Vec::with_capacity(gradient.len());
-    let mut blocks = Vec::with_capacity(diagonal.len());
-    let mut rhs = Vec::with_capacity(diagonal.len());
-    for (t, h) in diagonal.iter().enumerate() {
-        let mut d = h.clone();
-        for i in 0..n {
-            let dii = h[(i, i)] + 1e-9 * largest;
-            d[(i, i)] += damping * dii;
-            damping_diagonal.push(dii);
+) -> Option<Vec<f64>> {
+    let scaling = system.damping_diagonal();
+    let mut held = held.to_vec();
+    let mut fixed = vec![0.0; x.len()]; // the steps of variables fixed on a bound
+    let mut step = Vec::new();
+    for _ in 0..BOUND_ROUNDS {
+        // rhs = −g − (H + μD) Δ_fixed, the free variables' share once the fixed ones have moved.
+        let moved = system.apply(&fixed);
+        let rhs: Vec<f64> = (0..x.len()).map(|i| -gradient[i] - moved[i] - damping * scaling[i] * fixed[i]).collect();
+        let free = solve_damped(system, &rhs, &held, &scaling, damping)?;
+        step = free.iter().zip(&fixed).map(|(a, b)| a + b).collect();
+        let mut crossed = false;
+        for i in 0..x.len() {
+            let (lo, hi) = bounds[i];
+            let to = x[i] + step[i];
+            if !held[i] && (to < lo || to > hi) {
+                held[i] = true;
+                fixed[i] = to.clamp(lo, hi) - x[i];
+                crossed = true;
+            }
         }
-        let mut r: Vec<f64> = gradient[t * n..(t + 1) * n].iter().map(|g| -g).collect();
-        for i in (0..n).filter(|&i| held[t * n + i]) {
-            for j in 0..n {
+        if !crossed {
+            break;
+        }
+    }
+    Some(step)
+}
+
+/// Solves `(H + μ diag(scaling)) Δ = rhs` with the `held` variables at Δ = 0 (packed as
+/// [`damped_step`]'s); `None` when not positive definite.
+fn solve_damped(system: &System, rhs: &[f64], held: &[bool], scaling: &[f64], damping: f64) -> Option<Vec<f64>> {
+    let s = system.shared.nrows();
+    let n = system.diagonal.first().map_or(0, |h| h.nrows());
+    // Damps block `h` whose variables start at `first` in the packing; holds the held ones.
+    let damp = |h: &faer::Mat<f64>, first: usize| -> (faer::Mat<f64>, Vec<f64>) {
+        let size = h.nrows();
+        let mut d = h.clone();
+        for i in 0..size {
+            d[(i, i)] += damping * scaling[first + i];
+        }
+        let mut r = rhs[first..first + size].to_vec();
+        for i in (0..size).filter(|&i| held[first + i]) {
+            for j in 0..size {
                 d[(i, j)] = 0.0;
                 d[(j, i)] = 0.0;
             }
             d[(i, i)] = 1.0;
             r[i] = 0.0;
         }
-        blocks.push(d);
-        rhs.push(r);
-    }
-    let coupling: Vec<Vec<f64>> = coupling
-        .iter()
-        .enumerate()
-        .map(|(t, c)| c.iter().enumerate().map(|(i, &ci)| if held[t * n + i] || held[(t + 1) * n + i] { 0.0 } else { ci }).collect())
-        .collect();
-    let x = solve_block_tridiagonal(&blocks, &coupling, &rhs).ok()?;
-    let step: Vec<f64> = x.into_iter().flatten().collect();
+        (d, r)
+    };
+    let (shared, rhs_shared) = damp(&system.shared, 0);
+    let (blocks, rhs): (Vec<_>, Vec<_>) = system.diagonal.iter().enumerate().map(|(t, h)| damp(h, s + t * n)).unzip();
+    let step: Vec<f64> = if s == 0 {
+        let coupling: Vec<Vec<f64>> = system
+            .coupling
+            .iter()
+            .enumerate()
+            .map(|(t, c)| c.iter().enumerate().map(|(i, &ci)| if held[t * n + i] || held[(t + 1) * n + i] { 0.0 } else { ci }).collect())
+            .collect();
+        solve_block_tridiagonal(&blocks, &coupling, &rhs).ok()?.into_iter().flatten().collect()
+    } else {
+        let cross: Vec<faer::Mat<f64>> = system
+            .cross
+            .iter()
+            .enumerate()
+            .map(|(t, b)| {
+                faer::Mat::from_fn(n, s, |i, j| if held[s + t * n + i] || held[j] { 0.0 } else { b[(i, j)] })
+            })
+            .collect();
+        let (frames, y) = solve_arrowhead(&blocks, &cross, &shared, &rhs, &rhs_shared).ok()?;
+        y.into_iter().chain(frames.into_iter().flatten()).collect()
+    };
     if !step.iter().all(|v| v.is_finite()) {
         return None;
     }
-    let predicted = 0.5
-        * step
-            .iter()
-            .zip(gradient)
-            .zip(&damping_diagonal)
-            .map(|((&d, &g), &dii)| damping * dii * d * d - g * d)
-            .sum::<f64>();
-    Some((step, predicted))
+    Some(step)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn system_products_match_the_dense_matrix() {
+        let (t_frames, n, s) = (4, 3, 2);
+        let mut state = 5_u64;
+        let mut next = move || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((state >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+        };
+        let shared = faer::Mat::from_fn(s, s, |_, _| next());
+        let shared = &shared + shared.transpose();
+        let diagonal: Vec<faer::Mat<f64>> = (0..t_frames)
+            .map(|_| {
+                let h = faer::Mat::from_fn(n, n, |_, _| next());
+                &h + h.transpose()
+            })
+            .collect();
+        let cross: Vec<faer::Mat<f64>> = (0..t_frames).map(|_| faer::Mat::from_fn(n, s, |_, _| next())).collect();
+        let coupling: Vec<Vec<f64>> = (0..t_frames - 1).map(|_| (0..n).map(|_| next()).collect()).collect();
+        let size = s + t_frames * n;
+        // Dense, packed shared first: H[t][t] = H_t, H[t][t+1] = −diag(c_t), H[t][s] = B_t.
+        let dense = faer::Mat::from_fn(size, size, |i, j| match (i < s, j < s) {
+            (true, true) => shared[(i, j)],
+            (false, true) => cross[(i - s) / n][((i - s) % n, j)],
+            (true, false) => cross[(j - s) / n][((j - s) % n, i)],
+            (false, false) => {
+                let (ti, tj, a, b) = ((i - s) / n, (j - s) / n, (i - s) % n, (j - s) % n);
+                if ti == tj {
+                    diagonal[ti][(a, b)]
+                } else if ti.abs_diff(tj) == 1 && a == b {
+                    -coupling[ti.min(tj)][a]
+                } else {
+                    0.0
+                }
+            }
+        });
+        let system = System { diagonal, coupling, cross, shared };
+        let v: Vec<f64> = (0..size).map(|_| next()).collect();
+        let product = system.apply(&v);
+        for (i, p) in product.iter().enumerate() {
+            let want: f64 = (0..size).map(|j| dense[(i, j)] * v[j]).sum();
+            assert!((p - want).abs() < 1e-12, "row {i}: {p} vs {want}");
+        }
+        let form: f64 = (0..size).map(|i| v[i] * (0..size).map(|j| dense[(i, j)] * v[j]).sum::<f64>()).sum();
+        assert!((system.quadratic_form(&v) - form).abs() < 1e-12);
+    }
 }

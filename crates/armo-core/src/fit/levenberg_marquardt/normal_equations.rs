@@ -17,13 +17,14 @@ use faer::linalg::matmul::triangular::{self, BlockStructure};
 use faer::{Accum, Mat, Par};
 use nalgebra::Vector3;
 
-/// One frame's `H_t = Σ ω Jᵀ J` (n×n) of the keypoint and point-cloud residuals, and the
-/// gradient `Σ 2 ω Jᵀ r` (n) of the same terms (the exact gradient of the objective's data terms,
-/// which the tests compare with [`crate::objective`]).
+/// One frame's `H_t = Σ ω Jᵀ J` of the keypoint and point-cloud residuals, and the gradient
+/// `Σ 2 ω Jᵀ r` of the same terms (the exact gradient of the objective's data terms, which the
+/// tests compare with [`crate::objective`]), over the columns of [`FrameColumns`]: the frame's
+/// own n variables, then the s shared ones (w = n + s).
 pub struct FrameSystem {
-    /// `H_t`, `(n, n)`, already including the factor 2 of `∂(ω r²)`.
+    /// `H_t`, `(w, w)`, already including the factor 2 of `∂(ω r²)`.
     pub hessian: Mat<f64>,
-    /// `∂(λ_kp L_kp + λ_pc L_pc)/T` with respect to the frame's variables, `(n,)`.
+    /// `∂(λ_kp L_kp + λ_pc L_pc)/T` with respect to the columns' variables, `(w,)`.
     pub gradient: Vec<f64>,
 }
 
@@ -42,7 +43,7 @@ pub fn frame_system(
     columns: &FrameColumns,
     nearest: &NearestTriangles,
 ) -> Result<FrameSystem> {
-    let n = columns.len();
+    let n = columns.width();
     let rotvecs = &params.rotvecs[t];
     let gamma = params.translations[t];
     let transforms = forward_kinematics(model, &params.bone_scales, rotvecs);
@@ -67,7 +68,7 @@ pub fn frame_system(
                 }
                 let Some((pixel, projection)) = camera.project_with_jacobian(&p) else { continue };
                 if !filled {
-                    jacobian.keypoint(blend, params.keypoint_offsets.get(k), &mut column);
+                    jacobian.keypoint(k, blend, params.keypoint_offsets.get(k), &mut column);
                     filled = true;
                 }
                 let r = [pixel.x - obs[0], pixel.y - obs[1]];
