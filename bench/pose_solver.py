@@ -1,11 +1,13 @@
-"""The pose stage's two solvers side by side (issue 8 §1): Adam (the paper's) and
-Levenberg–Marquardt, on one synthetic session, in one run.
+"""The two solvers side by side (issue 8 §1): Adam (the paper's) and Levenberg–Marquardt, on one
+synthetic session, in one run.
 
-Both fits share everything but ``FitOptions.solver`` (the shape stage runs Adam in both, with
-the same seed, so the shapes are identical); reported per solver: the pose stage's wall time and
+Three fits: Adam throughout; LM in the pose stage (``solver="lm"``; the shape stage runs Adam in
+both, with the same seed, so the shapes are identical); and LM in both stages
+(``shape_solver="lm"`` too). Reported per fit: the pose stage's wall time and
 frames per second (the core's own clock), joint errors against the truth, keypoint reprojection
 errors, the objective at the result, iterations per phase and how many phases converged before
-their cap, and the final projected gradient norms. Prints a Markdown table and writes
+their cap, and the final projected gradient norms; the shape stage's time, iterations, final
+objective and bone scales at their bounds. Prints a Markdown table and writes
 ``bench/results/pose_solver.json``.
 
     python bench/pose_solver.py [--frames 600] [--seed 1] [--threads 2]
@@ -31,7 +33,6 @@ from armo.convergence import convergence_of  # noqa: E402
 from armo.synth.scoring import joint_errors_mm, keypoint_reprojection_errors_px  # noqa: E402
 
 RESULTS_JSON = Path(__file__).parent / "results" / "pose_solver.json"
-SOLVERS = ("adam", "lm")
 
 
 def evaluate(session: CachedSession, options: armo.FitOptions) -> dict[str, float]:
@@ -52,6 +53,14 @@ def evaluate(session: CachedSession, options: armo.FitOptions) -> dict[str, floa
         row[f"pose_phase{p}_converged_fraction"] = float(np.mean([c.converged for c in mine]))
         row[f"pose_phase{p}_final_gradient_norm_median"] = float(np.median([c.gradient_norm for c in mine]))
     row["convergence_warnings"] = float(sum("cap" in str(w.message) for w in caught))
+    shape = [h for h in result.history if h.stage == "shape"]
+    row["shape_stage_s"] = float(result.stage_seconds["shape"])
+    row["shape_phase2_iterations"] = float(len(shape[-1].total))
+    row["shape_objective"] = float(shape[-1].total[-1])
+    lower, upper = (np.asarray(b) for b in session.model.bone_scale_bounds)
+    alpha = np.asarray(result.params.bone_scales)
+    grouped = lower < upper
+    row["bone_scales_at_bounds"] = float(np.sum(grouped & ((alpha <= lower + 1e-9) | (alpha >= upper - 1e-9))))
     return row
 
 
@@ -66,7 +75,14 @@ ROWS = (
     ("pose_phase2_iterations_mean", "phase 2 iterations, mean per batch", "{:.1f}"),
     ("pose_phase2_converged_fraction", "phase 2 converged before the cap", "{:.2f}"),
     ("pose_phase2_final_gradient_norm_median", "phase 2 final gradient norm, median", "{:.3g}"),
+    ("shape_stage_s", "shape stage (s)", "{:.2f}"),
+    ("shape_phase2_iterations", "shape phase 2 iterations", "{:.0f}"),
+    ("shape_objective", "shape stage objective at its end", "{:.3f}"),
+    ("bone_scales_at_bounds", "joints whose bone scale is at a bound", "{:.0f}"),
 )
+
+#: The fits compared: name → FitOptions changes.
+CONFIGS = {"adam": {}, "lm": {"solver": "lm"}, "lm, lm shape": {"solver": "lm", "shape_solver": "lm"}}
 
 
 def main() -> None:
@@ -82,13 +98,13 @@ def main() -> None:
     if args.batch_size:
         base = base.replace(batch_size=args.batch_size)
     columns = {}
-    for solver in SOLVERS:
-        print(f"fitting {session.n_frames} frames with solver={solver} ...", flush=True)
-        columns[solver] = evaluate(session, base.replace(solver=solver))
+    for name, changes in CONFIGS.items():
+        print(f"fitting {session.n_frames} frames with {changes or 'the defaults'} ...", flush=True)
+        columns[name] = evaluate(session, base.replace(**changes))
     ratio = columns["lm"]["pose_stage_frames_per_s"] / columns["adam"]["pose_stage_frames_per_s"]
-    print("\n| | " + " | ".join(SOLVERS) + " |\n|---|" + "---|" * len(SOLVERS))
+    print("\n| | " + " | ".join(CONFIGS) + " |\n|---|" + "---|" * len(CONFIGS))
     for key, label, fmt in ROWS:
-        print(f"| {label} | " + " | ".join(fmt.format(columns[s][key]) for s in SOLVERS) + " |")
+        print(f"| {label} | " + " | ".join(fmt.format(columns[s][key]) for s in CONFIGS) + " |")
     print(f"\nLM / Adam pose-stage speed: {ratio:.2f}x")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"command": " ".join(["python"] + sys.argv), "n_frames": session.n_frames,

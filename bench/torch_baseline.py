@@ -230,7 +230,8 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=RESULTS_JSON)
     args = parser.parse_args()
     torch.set_num_threads(THREADS)
-    options = armo.FitOptions(n_threads=THREADS)
+    # The paper's objective: the torch implementation has no bone-scale prior (armo's addition).
+    options = armo.FitOptions(n_threads=THREADS, bone_scale_prior_weight=0.0)
     session = load_session(args.session_frames, args.seed)
     batch = batch_of(session, args.frames, options.max_points_per_frame)
 

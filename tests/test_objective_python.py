@@ -82,7 +82,8 @@ def reconstructed_value(e, options):
     per_frame = (options.keypoint_weight * f["keypoints"] + options.point_cloud_weight * f["point_cloud"]
                  + options.rotvec_bounds_weight * f["rotvec_bounds"] + options.rest_pose_weight * f["rest_pose"])
     temporal = options.temporal_weight * e.temporal.mean() if len(e.temporal) else 0.0
-    return per_frame.mean() + temporal + options.bone_scale_bounds_weight * e.bone_scale_bounds
+    return (per_frame.mean() + temporal + options.bone_scale_bounds_weight * e.bone_scale_bounds
+            + options.bone_scale_prior_weight * e.bone_scale_prior)
 
 
 # ----------------------------------------------------------------------------------- shapes and terms
@@ -213,6 +214,7 @@ def test_frozen_rotation_components_change_nothing_and_get_zero_gradient(session
     ("rotvec_bounds_weight", lambda e: e.frame_losses["rotvec_bounds"].mean()),
     ("temporal_weight", lambda e: e.temporal.mean()),
     ("bone_scale_bounds_weight", lambda e: e.bone_scale_bounds),
+    ("bone_scale_prior_weight", lambda e: e.bone_scale_prior),
 ])
 def test_doubling_a_weight_doubles_its_contribution_to_the_value(session, outside_bounds, weight, contribution):
     w = getattr(OPTIONS, weight)

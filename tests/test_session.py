@@ -67,20 +67,21 @@ def test_frames_option_fits_a_part_by_recording_frame_number(lab) -> None:
     assert list(part.frame_indices) == list(range(4, 16)) and part.complete
 
 
-def test_solver_flag_overrides_the_sessions_fit_solver(lab, monkeypatch) -> None:
+def test_solver_flags_override_the_sessions_fit_solvers(lab, monkeypatch) -> None:
     from types import SimpleNamespace
 
     seen = []
 
     def fit(self, **kwargs):
-        seen.append(self.options.solver)
+        seen.append((self.options.solver, self.options.shape_solver))
         return SimpleNamespace(n_frames=0)
 
     monkeypatch.setattr(armo.Session, "fit", fit)
-    path = _edit(lab, 'batch_size = 10', 'batch_size = 10\nsolver = "lm"')
+    path = _edit(lab, 'batch_size = 10', 'batch_size = 10\nsolver = "lm"\nshape_solver = "lm"')
     assert cli.main(["fit", str(path), "--no-progress"]) == 0
     assert cli.main(["fit", str(path), "--no-progress", "--solver", "adam"]) == 0
-    assert seen == ["lm", "adam"]
+    assert cli.main(["fit", str(path), "--no-progress", "--shape-solver", "adam"]) == 0
+    assert seen == [("lm", "lm"), ("adam", "lm"), ("lm", "adam")]
 
 
 @pytest.mark.parametrize(

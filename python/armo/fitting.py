@@ -50,6 +50,7 @@ _WEIGHT_FIELDS = (
     "rest_pose_weight",
     "geman_mcclure_scale_px",
     "keypoint_offset_weight",
+    "bone_scale_prior_weight",
 )
 
 
@@ -74,6 +75,10 @@ class FitOptions:
             the prior that holds placed keypoints (``place_keypoints``) near their definitions;
             1e4 makes a 1 cm offset cost 1, against about 1,600 px² per frame for a 1 cm
             misplacement seen by one camera at 4 px/mm: it decides only what the data leave open.
+        bone_scale_prior_weight: λ_α2, per squared change of a bone-scale group from 1 (summed
+            over groups): the pull of the bone scales towards the rig's proportions, which keeps
+            groups the data hardly determine off their bounds once the shape stage reaches its
+            optimum (``shape_solver="lm"``); 100 makes a group 10 % off cost 1.
 
     Optimiser (learning rates are Adam's step sizes per iteration):
         solver: the pose stage's optimiser. "adam": the paper's Adam with early stopping; "lm":
@@ -137,6 +142,7 @@ class FitOptions:
     rest_pose_weight: float = 0.5
     geman_mcclure_scale_px: float = 20.0
     keypoint_offset_weight: float = 1e4
+    bone_scale_prior_weight: float = 100.0
     solver: str = "adam"
     shape_solver: str = "adam"
     lr_scale: float = 0.005
@@ -335,6 +341,7 @@ class ObjectiveValue:
             (keypoints px², point_cloud m², rotvec_bounds rad, rest_pose rad).
         temporal: (T−1,) unweighted temporal term per transition.
         bone_scale_bounds: unweighted L_α.
+        bone_scale_prior: unweighted L_α2 = Σ_groups (α − 1)².
     """
 
     value: float
@@ -342,6 +349,7 @@ class ObjectiveValue:
     frame_losses: dict[str, np.ndarray]
     temporal: np.ndarray
     bone_scale_bounds: float
+    bone_scale_prior: float
 
 
 class Objective:
@@ -375,7 +383,7 @@ class Objective:
 
     def evaluate(self, params: Params) -> ObjectiveValue:
         """Value, gradient and every term at ``params``."""
-        value, grad, terms, temporal, bone_bounds = self._native.value_and_grad(
+        value, grad, terms, temporal, bone_bounds, bone_prior = self._native.value_and_grad(
             params.bone_scales, params.rotvecs, params.translations, params.scale
         )
         return ObjectiveValue(
@@ -384,6 +392,7 @@ class Objective:
             frame_losses={name: terms[:, i].copy() for i, name in enumerate(FRAME_TERMS)},
             temporal=temporal,
             bone_scale_bounds=bone_bounds,
+            bone_scale_prior=bone_prior,
         )
 
     def value_and_grad(self, params: Params) -> tuple[float, Params]:

@@ -223,6 +223,7 @@ fn data_gradient_of_the_normal_equations_is_the_objectives() {
         rest_pose: 0.0,
         geman_mcclure_scale_px: 15.0,
         keypoint_offsets: 0.0,
+        bone_scale_prior: 0.0,
     };
     let obj = objective(&s, w.clone());
     let mut cache = obj.new_cache();

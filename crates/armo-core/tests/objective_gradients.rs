@@ -100,6 +100,7 @@ fn weights() -> ObjectiveWeights {
         rest_pose: 0.3,
         geman_mcclure_scale_px: 20.0,
         keypoint_offsets: 40.0,
+        bone_scale_prior: 25.0,
     }
 }
 
@@ -114,6 +115,7 @@ fn zero_weights() -> ObjectiveWeights {
         rest_pose: 0.0,
         geman_mcclure_scale_px: 20.0,
         keypoint_offsets: 0.0,
+        bone_scale_prior: 0.0,
     }
 }
 
@@ -203,6 +205,7 @@ fn keypoint_offset_gradients_match_finite_differences() {
         &p,
         ObjectiveWeights {
             keypoint_offsets: 30.0,
+            bone_scale_prior: 7.0,
             ..zero.clone()
         },
         "offset prior",
@@ -261,6 +264,7 @@ fn estimated_offsets_pose_like_the_same_offsets_folded_into_the_model() {
     }
     let w = ObjectiveWeights {
         keypoint_offsets: 0.0,
+        bone_scale_prior: 0.0,
         ..weights()
     };
     let ea = Objective::new(&base, &p.cameras, frames(&p), w.clone())

@@ -70,6 +70,7 @@ fn weights_from(fields: &mut Fields<'_, '_>) -> PyResult<ObjectiveWeights> {
         rest_pose: fields.get("rest_pose_weight")?,
         geman_mcclure_scale_px: fields.get("geman_mcclure_scale_px")?,
         keypoint_offsets: fields.get("keypoint_offset_weight")?,
+        bone_scale_prior: fields.get("bone_scale_prior_weight")?,
     })
 }
 
@@ -247,7 +248,7 @@ impl Objective {
 
     /// `(value, d_bone_scales (J,), d_rotvecs (T,J,3), d_translations (T,3), d_scale,
     /// frame_terms (T,4): keypoints px², point cloud m², rotvec bounds, rest pose; temporal (T−1,),
-    /// bone_scale_bounds)`.
+    /// bone_scale_bounds, bone_scale_prior)`.
     #[allow(clippy::type_complexity)]
     fn value_and_grad<'py>(
         &self,
@@ -256,7 +257,7 @@ impl Objective {
         rotvecs: PyReadonlyArrayDyn<'py, f64>,
         translations: PyReadonlyArrayDyn<'py, f64>,
         scale: f64,
-    ) -> PyResult<(f64, Bound<'py, PyDict>, Bound<'py, PyAny>, Bound<'py, PyAny>, f64)> {
+    ) -> PyResult<(f64, Bound<'py, PyDict>, Bound<'py, PyAny>, Bound<'py, PyAny>, f64, f64)> {
         crate::guard::guarded(|| {
             let params = crate::model::params_from_arrays(&self.model, &bone_scales, &rotvecs, &translations, scale)?;
             let objective = self.objective()?;
@@ -279,6 +280,7 @@ impl Objective {
                 frame_terms_array(py, &e.frame_terms)?,
                 to_numpy(py, e.temporal, &[t])?,
                 e.bone_scale_bounds,
+                e.bone_scale_prior,
             ))
         })
     }

@@ -41,7 +41,7 @@ def final_frames(
     from armo.params import Params
 
     objective = _native.Objective(model._native, camera_arrays, keypoints, clouds, weights, n_threads=n_threads)
-    _, _, losses, temporal, _ = objective.value_and_grad(bone_scales, rotvecs, translations, scale)
+    _, _, losses, temporal, _, _ = objective.value_and_grad(bone_scales, rotvecs, translations, scale)
     posed = model.pose(Params(bone_scales, rotvecs, translations, scale), vertices=False, n_threads=n_threads)
     return {"rotvecs": rotvecs, "translations": translations, "joints": posed.joints, "keypoints": posed.keypoints,
             "losses": losses, "temporal": temporal}

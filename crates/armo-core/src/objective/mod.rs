@@ -2,7 +2,7 @@
 //!
 //! ```text
 //! L = (1/T) Σ_t ( λ_kp L_kp^t + λ_pc L_pc^t + λ_θ1 L_θ1^t + λ_θ2 L_θ2^t ) + λ_time L_time + λ_α L_α
-//!     + λ_δ L_δ
+//!     + λ_δ L_δ + λ_α2 L_α2
 //! ```
 //!
 //! - `L_kp^t` ([`keypoint_term`]): Geman–McClure keypoint reprojection, confidence weighted, px².
@@ -12,6 +12,10 @@
 //!   rotation bound penalties and the pull towards the rest pose.
 //! - `L_δ = Σ_k ‖δ_k‖²`, m²: the prior of keypoint offsets being estimated (only when
 //!   [`Params::keypoint_offsets`] is not empty), pulling them towards the model's definitions.
+//! - `L_α2 = Σ_groups (α − 1)²` ([`regularizers::bone_scale_prior`]): the pull of the bone
+//!   scales towards the rig's proportions. Without it, groups that the data hardly determine
+//!   drift to their bounds once a solver reaches the optimum (Levenberg–Marquardt does; Adam's
+//!   early stop had hidden it).
 //!
 //! The gradient chains the terms' cotangents of keypoints and vertices through
 //! [`crate::skinning`] and [`crate::kinematics`]. Frames are evaluated in parallel; the shared
@@ -53,6 +57,10 @@ pub struct ObjectiveWeights {
     pub geman_mcclure_scale_px: f64,
     /// λ_δ, per m² of squared keypoint offset (summed over keypoints).
     pub keypoint_offsets: f64,
+    /// λ_α2, per squared relative change of a bone-scale group from 1 (summed over groups): 100
+    /// makes a group 10 % off cost 1, against about 1,200 for the keypoint term of a shape stage
+    /// (`bench/RESULTS.md`, "The shape stage's solvers").
+    pub bone_scale_prior: f64,
 }
 
 impl Default for ObjectiveWeights {
@@ -66,6 +74,7 @@ impl Default for ObjectiveWeights {
             rest_pose: 0.5,
             geman_mcclure_scale_px: 20.0,
             keypoint_offsets: 1e4,
+            bone_scale_prior: 100.0,
         }
     }
 }
@@ -81,6 +90,7 @@ impl ObjectiveWeights {
             ("rotvec_bounds", self.rotvec_bounds),
             ("rest_pose", self.rest_pose),
             ("keypoint offsets", self.keypoint_offsets),
+            ("bone-scale prior", self.bone_scale_prior),
         ] {
             if !(w.is_finite() && w >= 0.0) {
                 return Err(ArmoError::Value(format!("the weight of the {name} term is {w}; it must be finite and >= 0")));
@@ -133,6 +143,8 @@ pub struct Evaluation {
     pub bone_scale_bounds: f64,
     /// Unweighted L_δ (0 when no offsets are estimated).
     pub keypoint_offsets: f64,
+    /// Unweighted L_α2.
+    pub bone_scale_prior: f64,
 }
 
 /// What one frame contributes: its terms and its gradient pieces, already weighted.
@@ -303,6 +315,9 @@ impl<'a> Objective<'a> {
         let bone_scale_bounds =
             regularizers::bone_scale_penalty(self.model, &params.bone_scales, w.bone_scale_bounds, &mut gradient.bone_scales);
         value += w.bone_scale_bounds * bone_scale_bounds;
+        let bone_scale_prior =
+            regularizers::bone_scale_prior(self.model, &params.bone_scales, w.bone_scale_prior, &mut gradient.bone_scales);
+        value += w.bone_scale_prior * bone_scale_prior;
         for frame in gradient.rotvecs.iter_mut() {
             for (jj, d) in frame.iter_mut().enumerate() {
                 *d = masked_rotvec(self.model, jj, d);
@@ -318,6 +333,7 @@ impl<'a> Objective<'a> {
             temporal,
             bone_scale_bounds,
             keypoint_offsets,
+            bone_scale_prior,
         })
     }
 

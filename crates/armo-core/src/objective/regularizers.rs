@@ -5,6 +5,7 @@
 //! L_α    = Σ_groups max(0, α − α_max, α_min − α)            (one entry per group)
 //! L_θ1^t = Σ_j Σ_c max(0, θ − θ_max, θ_min − θ)            (free components)
 //! L_θ2^t = Σ_j Σ_c |θ|                                       (free components)
+//! L_α2   = Σ_groups (α − 1)²                                 (one entry per group)
 //! ```
 //!
 //! Gradients: `∂‖d‖/∂d = d/‖d‖` (0 at d = 0), the box penalty's slope is +1 above, −1 below and
@@ -75,6 +76,26 @@ pub fn bone_scale_penalty(model: &BodyModel, bone_scales: &[f64], weight: f64, d
     for (j, g) in groups.iter().enumerate() {
         if let Some(g) = *g {
             d_bone_scales[j] += weight * slope_of_group[g];
+        }
+    }
+    total
+}
+
+/// `L_α2` over groups (each counted once, through its first member), adding `weight ∂L_α2` into
+/// `d_bone_scales` for every member (the group's shared-value derivative, as
+/// [`bone_scale_penalty`]).
+pub fn bone_scale_prior(model: &BodyModel, bone_scales: &[f64], weight: f64, d_bone_scales: &mut [f64]) -> f64 {
+    let groups = model.bone_groups();
+    let mut first_of_group = vec![usize::MAX; model.parts().bone_group_names.len()];
+    for (j, g) in groups.iter().enumerate() {
+        if let Some(g) = *g {
+            first_of_group[g] = first_of_group[g].min(j);
+        }
+    }
+    let total = first_of_group.iter().filter(|&&j| j != usize::MAX).map(|&j| (bone_scales[j] - 1.0).powi(2)).sum();
+    for (j, g) in groups.iter().enumerate() {
+        if let Some(g) = *g {
+            d_bone_scales[j] += weight * 2.0 * (bone_scales[first_of_group[g]] - 1.0);
         }
     }
     total

@@ -25,7 +25,8 @@
 //!   negative between them; this is the only coupling of frames, so `H` is block tridiagonal
 //!   with diagonal off-diagonal blocks and [`block_tridiagonal`] solves it in time linear in T;
 //! - rest-pose pull `|θ|` as `θ²/(2|θ₀|)`, Hessian `λ_θ2/(T |θ₀|)` (|θ₀| at least 0.05 rad);
-//! - the keypoint-offset prior `λ_δ ‖δ‖²`, exactly quadratic, Hessian `2λ_δ`.
+//! - the keypoint-offset prior `λ_δ ‖δ‖²` and the bone-scale prior `λ_α2 (α − 1)²`, exactly
+//!   quadratic, Hessians `2λ_δ` and `2λ_α2`.
 //!
 //! The shape stage also moves variables shared by every frame (σ, the bone-scale groups, the
 //! keypoint offsets; their Jacobian columns are in [`jacobians`]). Its temporal weight is 0, so
@@ -275,10 +276,14 @@ fn gauss_newton_system(
         cross.push(h.submatrix(0, n, n, s).to_owned());
         diagonal.push(h.submatrix(0, 0, n, n).to_owned());
     }
-    // The keypoint-offset prior λ_δ Σ‖δ‖² (not divided by T).
+    // The priors λ_δ Σ‖δ‖² and λ_α2 Σ (α − 1)² (not divided by T), exactly quadratic.
     let first_offset = s - 3 * columns.shared.n_offsets;
     for i in first_offset..s {
         shared[(i, i)] += 2.0 * w.keypoint_offsets;
+    }
+    let first_group = usize::from(columns.shared.scale);
+    for i in first_group..first_group + columns.shared.groups.len() {
+        shared[(i, i)] += 2.0 * w.bone_scale_prior;
     }
     let n_t = columns.n_translations();
     for (t, h) in diagonal.iter_mut().enumerate() {
