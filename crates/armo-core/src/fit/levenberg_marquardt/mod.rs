@@ -43,14 +43,17 @@
 //! μ follows Nielsen's rule: after a step that lowered L by a fraction ρ of the decrease the
 //! quadratic model predicted for it (the step as clamped to the box: clamps are not a poor
 //! model), `μ ← μ max(1/3, 1 − (2ρ − 1)³)`; after a rejected one μ grows by
-//! 2, 4, 8, … Trial steps are evaluated on the cloud's last nearest triangles (an upper bound of
-//! L, as between Adam's refreshes), which are searched again exactly every few iterations.
+//! 2, 4, 8, … A trial step is evaluated on the cloud's last nearest triangles (an upper bound of
+//! L) and, unless that clearly lowers L, again on exact ones: judged on the last ones alone,
+//! steps that slide cloud points onto other faces read as no better, and LM stalled far from
+//! the optimum (measured: the shape stage's test case stopped at an L that Adam then lowered by
+//! 0.4 % of the phase's decrease). The nearest triangles are searched exactly at least every
+//! few iterations and before every stop.
 //!
 //! A phase stops when two accepted steps in a row lower L by less than
 //! `relative_tolerance / window` of L each (the mean rate at which [`super::phase`] stops Adam
-//! over its window; one short step may only be a heavily damped one), the second right after an
-//! exact search, when no damped step lowers L any more (L is then stationary to working
-//! precision), or at `max_iterations`. Each iteration is one Gauss–Newton system and one or a
+//! over its window; one short step may only be a heavily damped one), when no damped step
+//! lowers L any more (L is then stationary to working precision), or at `max_iterations`. Each iteration is one Gauss–Newton system and one or a
 //! few evaluations; records are written before each step, as Adam's are.
 
 pub mod arrowhead;
@@ -83,10 +86,10 @@ const TEMPORAL_FLOOR: f64 = 1e-6;
 const INITIAL_DAMPING: f64 = 1e-4;
 /// Tries per iteration before the phase is declared stationary.
 const MAX_TRIES: usize = 12;
+/// Iterations between exact nearest-triangle searches at the current point.
+const REFRESH_EVERY: usize = 4;
 /// Rounds of a damped step that fix the variables it carries across their bounds.
 const BOUND_ROUNDS: usize = 4;
-/// Iterations between exact nearest-triangle searches (trial steps reuse the last ones).
-const REFRESH_EVERY: usize = 4;
 
 /// Runs Levenberg–Marquardt on the variables of `kinds`, starting from `params`; returns the
 /// history. Arguments as [`super::phase::run_phase`], without learning rates. Shared variables
@@ -136,21 +139,20 @@ pub fn run_lm_phase(
             other => other,
         })
     };
+    // `cache` holds the nearest triangles of the last exact search; the Gauss–Newton system and
+    // the records use those of `params` (searched again every REFRESH_EVERY iterations).
     let mut evaluation = evaluate(params, cache, 0, true)?;
     let mut exact = true; // whether `evaluation` used exact nearest triangles
     let tolerance = limits.relative_tolerance / limits.window.max(1) as f64;
     let mut damping = INITIAL_DAMPING;
     let mut growth = 2.0; // μ's factor at the next rejection (doubles with each one)
     let mut stop = false;
-    // A small decrease with cached nearest triangles: refresh them, and stop if the next step
-    // is small too.
-    let mut settling = false;
     let mut small_steps = 0; // accepted steps in a row that lowered L by less than the tolerance
     for iteration in 0..limits.max_iterations {
         if cancelled.load(Ordering::Relaxed) {
             return Err(ArmoError::Cancelled(format!("the fit was stopped in {label} at iteration {iteration}")));
         }
-        if !exact && (iteration % REFRESH_EVERY == 0 || settling) {
+        if !exact && (iteration % REFRESH_EVERY == 0 || small_steps > 0) {
             evaluation = evaluate(params, cache, iteration, true)?;
             exact = true;
         }
@@ -185,7 +187,14 @@ pub fn run_lm_phase(
             let predicted = -(taken.iter().zip(&gradient).map(|(d, g)| d * g).sum::<f64>() + 0.5 * system.quadratic_form(&taken));
             let mut trial = params.clone();
             layout.unpack(&trial_x, &mut trial);
-            match evaluate(&trial, cache, iteration + 1, false) {
+            // On the last nearest triangles first (cheap, an upper bound of L); a step that does
+            // not clearly lower that bound is judged on exact ones.
+            let mut outcome = evaluate(&trial, cache, iteration + 1, false);
+            let clear = matches!(&outcome, Ok(e) if evaluation.value - e.value > tolerance * evaluation.value.abs());
+            if !clear {
+                outcome = evaluate(&trial, cache, iteration + 1, true);
+            }
+            match outcome {
                 Ok(e) if e.value < evaluation.value => {
                     let decrease = evaluation.value - e.value;
                     let small = decrease <= tolerance * evaluation.value.abs();
@@ -193,15 +202,14 @@ pub fn run_lm_phase(
                     let gain = if predicted > 0.0 { decrease / predicted } else { 0.0 };
                     damping = (damping * (1.0 / 3.0_f64).max(1.0 - (2.0 * gain - 1.0).powi(3))).max(1e-12);
                     growth = 2.0;
-                    // One short step may only be a damped one: stop after two in a row, the
-                    // last from exact nearest triangles.
+                    // One short step may only be a damped one: stop after two in a row (a short
+                    // one was judged on exact nearest triangles).
                     small_steps = if small { small_steps + 1 } else { 0 };
-                    stop = small_steps >= 2 && exact;
-                    settling = small && !stop;
+                    stop = small_steps >= 2;
                     x = trial_x;
                     *params = trial;
                     evaluation = e;
-                    exact = false;
+                    exact = !clear;
                     accepted = true;
                     break;
                 }
@@ -214,9 +222,8 @@ pub fn run_lm_phase(
             }
         }
         if !accepted {
-            // Stationary with these nearest triangles: stop if they were exact, else refresh.
+            // Stationary with these nearest triangles: stop if they were exact, else search again.
             stop = exact;
-            settling = !exact;
             evaluation = evaluate(params, cache, iteration + 1, true)?;
             exact = true;
         }
