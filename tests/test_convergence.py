@@ -117,11 +117,12 @@ def test_a_store_written_with_seven_history_columns_still_reads(tiny_store, tmp_
             f.create_dataset(name, data=values[..., :7])
         f.attrs["history_columns"] = json.dumps(list(HISTORY_COLUMNS[:7]))
         options = json.loads(bytes(f["options/json"][()]).decode())
-        del options["solver"]
+        del options["solver"], options["shape_solver"], options["bone_scale_prior_weight"]
         del f["options/json"]
         f.create_dataset("options/json", data=np.frombuffer(json.dumps(options).encode(), np.uint8))
     new, results = armo.load_results(tiny_store), armo.load_results(old)
-    assert results.options["solver"] == "adam"
+    assert results.options["solver"] == results.options["shape_solver"] == "adam"
+    assert results.options["bone_scale_prior_weight"] == 0.0, "older stores were fitted without the prior"
     assert [(h.stage, h.batch, h.phase) for h in results.history] == [(h.stage, h.batch, h.phase) for h in new.history]
     for got, want in zip(results.history, new.history):
         np.testing.assert_array_equal(got.total, want.total)

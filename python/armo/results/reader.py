@@ -111,6 +111,7 @@ def load_results(path: Union[str, "os.PathLike[str]"]) -> Results:
             options = json.loads(bytes(f["options/json"][()]).decode())
             options.setdefault("solver", "adam")  # stores written before FitOptions.solver ran Adam
             options.setdefault("shape_solver", "adam")  # and before shape_solver, in the shape stage
+            options.setdefault("bone_scale_prior_weight", 0.0)  # and before the bone-scale prior
             fps = float(f.attrs["fps"])
             metadata = dict(json.loads(f.attrs.get("metadata", "{}")))
             metadata.update(
