@@ -53,12 +53,17 @@ pub fn rotvec_penalties(
     (l_bounds, l_rest)
 }
 
-/// `L_α` over groups (each group counted once, through its first member), adding `weight ∂L_α`
-/// into `d_bone_scales` for every member (the group's shared-value derivative, as in
-/// [`crate::pose`]).
-pub fn bone_scale_penalty(model: &BodyModel, bone_scales: &[f64], weight: f64, d_bone_scales: &mut [f64]) -> f64 {
+/// `Σ_groups f(α)` over the bone-scale groups (each counted once, through its first member,
+/// with that member's index), adding `weight · f'(α)` into `d_bone_scales` for every member (the
+/// group's shared-value derivative, as in [`crate::pose`]). `f` returns `(value, slope)`.
+fn sum_over_groups(
+    model: &BodyModel,
+    bone_scales: &[f64],
+    weight: f64,
+    d_bone_scales: &mut [f64],
+    f: impl Fn(usize, f64) -> (f64, f64),
+) -> f64 {
     let groups = model.bone_groups();
-    let bounds = &model.parts().bone_scale_bounds;
     let n_groups = model.parts().bone_group_names.len();
     let mut slope_of_group = vec![0.0; n_groups];
     let mut seen = vec![false; n_groups];
@@ -69,8 +74,8 @@ pub fn bone_scale_penalty(model: &BodyModel, bone_scales: &[f64], weight: f64, d
             continue;
         }
         seen[g] = true;
-        let (p, slope) = box_penalty(bone_scales[j], bounds[j].0, bounds[j].1);
-        total += p;
+        let (value, slope) = f(j, bone_scales[j]);
+        total += value;
         slope_of_group[g] = slope;
     }
     for (j, g) in groups.iter().enumerate() {
@@ -81,24 +86,16 @@ pub fn bone_scale_penalty(model: &BodyModel, bone_scales: &[f64], weight: f64, d
     total
 }
 
-/// `L_α2` over groups (each counted once, through its first member), adding `weight ∂L_α2` into
-/// `d_bone_scales` for every member (the group's shared-value derivative, as
-/// [`bone_scale_penalty`]).
+/// `L_α` over groups (each counted once, through its first member), adding `weight ∂L_α` into
+/// `d_bone_scales` for every member (the group's shared-value derivative, as in [`crate::pose`]).
+pub fn bone_scale_penalty(model: &BodyModel, bone_scales: &[f64], weight: f64, d_bone_scales: &mut [f64]) -> f64 {
+    let bounds = &model.parts().bone_scale_bounds;
+    sum_over_groups(model, bone_scales, weight, d_bone_scales, |j, a| box_penalty(a, bounds[j].0, bounds[j].1))
+}
+
+/// `L_α2` over groups, counted and differentiated as [`bone_scale_penalty`].
 pub fn bone_scale_prior(model: &BodyModel, bone_scales: &[f64], weight: f64, d_bone_scales: &mut [f64]) -> f64 {
-    let groups = model.bone_groups();
-    let mut first_of_group = vec![usize::MAX; model.parts().bone_group_names.len()];
-    for (j, g) in groups.iter().enumerate() {
-        if let Some(g) = *g {
-            first_of_group[g] = first_of_group[g].min(j);
-        }
-    }
-    let total = first_of_group.iter().filter(|&&j| j != usize::MAX).map(|&j| (bone_scales[j] - 1.0).powi(2)).sum();
-    for (j, g) in groups.iter().enumerate() {
-        if let Some(g) = *g {
-            d_bone_scales[j] += weight * 2.0 * (bone_scales[first_of_group[g]] - 1.0);
-        }
-    }
-    total
+    sum_over_groups(model, bone_scales, weight, d_bone_scales, |_, a| ((a - 1.0).powi(2), 2.0 * (a - 1.0)))
 }
 
 /// `(T−1) L_time` split per transition: returns the (T−1,) values

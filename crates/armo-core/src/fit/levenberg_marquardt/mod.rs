@@ -53,8 +53,9 @@
 //! A phase stops when two accepted steps in a row lower L by less than
 //! `relative_tolerance / window` of L each (the mean rate at which [`super::phase`] stops Adam
 //! over its window; one short step may only be a heavily damped one), when no damped step
-//! lowers L any more (L is then stationary to working precision), or at `max_iterations`. Each iteration is one Gauss–Newton system and one or a
-//! few evaluations; records are written before each step, as Adam's are.
+//! lowers L any more (L is then stationary to working precision), or at `max_iterations`. Each
+//! iteration is one Gauss–Newton system and one or a few evaluations; records are written before
+//! each step, as Adam's are.
 
 pub mod arrowhead;
 pub mod block_tridiagonal;
@@ -250,8 +251,8 @@ struct System {
     shared: faer::Mat<f64>,
 }
 
-/// The Gauss–Newton [`System`] at `params`: data terms, rest-pose pull, keypoint-offset prior
-/// and the temporal term.
+/// The Gauss–Newton [`System`] at `params`: data terms, rest-pose pull, the keypoint-offset and
+/// bone-scale priors and the temporal term.
 fn gauss_newton_system(
     model: &BodyModel,
     objective: &Objective<'_>,
@@ -393,7 +394,8 @@ fn damped_step(
     let mut step = Vec::new();
     for _ in 0..BOUND_ROUNDS {
         // rhs = −g − (H + μD) Δ_fixed, the free variables' share once the fixed ones have moved.
-        let moved = system.apply(&fixed);
+        // (H + μD)·0 in the first round, before anything is fixed: no product needed.
+        let moved = if fixed.iter().any(|&f| f != 0.0) { system.apply(&fixed) } else { vec![0.0; x.len()] };
         let rhs: Vec<f64> = (0..x.len()).map(|i| -gradient[i] - moved[i] - damping * scaling[i] * fixed[i]).collect();
         let free = solve_damped(system, &rhs, &held, &scaling, damping)?;
         step = free.iter().zip(&fixed).map(|(a, b)| a + b).collect();
