@@ -68,7 +68,6 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 HERE = pathlib.Path(__file__).resolve().parent
-OUT_PATH = HERE / "mouse.glb"
 
 MM_TO_M = 1e-3
 VOXEL_MM = 0.25
@@ -705,8 +704,28 @@ def check_keypoints(keypoints, verts):
 # dorsal-ish axis (ab/adduction, yaw; + turns an anterior bone to the animal's left).
 
 
-def dof_table():
-    """joint -> (mask, min_rad, max_rad); frozen components get [0, 0]."""
+# Rotation bounds of the freely moving rig, widened from the head-fixed one where fits of real
+# freely moving mice (DANNCE labels, bench/real_labels.py) left the spine's twist, the neck and
+# the scapulae on their bounds in 40-50 % of the frames: a rearing, grooming mouse twists its
+# trunk by up to ~40 deg per segment and pitches its head by up to ~70 deg.
+FREELY_MOVING_BOUNDS = {
+    "spine_lumbar": ([-0.7, -0.9, -0.9], [0.7, 0.9, 0.9]),
+    "spine_thoracic": ([-0.7, -0.9, -0.9], [0.7, 0.9, 0.9]),
+    "neck": ([-0.9, -1.2, -1.2], [0.9, 1.2, 1.2]),
+    "head": ([-0.9, -1.1, -1.1], [0.9, 1.1, 1.1]),
+}
+FREELY_MOVING_SCAPULA = ([-0.6, -0.6], [0.6, 0.6])  # twist and pitch; abduction as head-fixed
+RIGS = {"head_fixed": "mouse.glb", "freely_moving": "mouse_freely_moving.glb"}
+
+
+def dof_table(rig="head_fixed"):
+    """joint -> (mask, min_rad, max_rad); frozen components get [0, 0].
+
+    ``rig`` "head_fixed" is the default mouse (head-fixed on a treadmill); "freely_moving" widens
+    the spine, neck, head and scapula bounds (FREELY_MOVING_BOUNDS) for mice that rear and groom.
+    """
+    if rig not in RIGS:
+        raise ValueError(f"unknown rig {rig!r}; known: {sorted(RIGS)}")
     T = {}
 
     def put(name, lo, hi):
@@ -725,7 +744,11 @@ def dof_table():
             return (lo2, hi2) if sy > 0 else (-hi2, -lo2)
 
         a2 = mirrored(-0.4, 0.6)
-        put(f"scapula_{s}", [-0.3, -0.45, a2[0]], [0.3, 0.45, a2[1]])
+        if rig == "freely_moving":
+            (t_lo, p_lo), (t_hi, p_hi) = FREELY_MOVING_SCAPULA
+            put(f"scapula_{s}", [t_lo, p_lo, a2[0]], [t_hi, p_hi, a2[1]])
+        else:
+            put(f"scapula_{s}", [-0.3, -0.45, a2[0]], [0.3, 0.45, a2[1]])
         a2 = mirrored(-0.6, 0.9)
         put(f"shoulder_{s}", [-0.7, -1.3, a2[0]], [0.7, 1.3, a2[1]])
         put(f"elbow_{s}", [0, -1.4, 0], [0, 1.0, 0])  # hinge: flexion (-) / extension (+)
@@ -741,6 +764,9 @@ def dof_table():
     put("tail_0", [0, -0.8, -0.8], [0, 0.8, 0.8])
     for k in range(1, TAIL_JOINTS):
         put(f"tail_{k}", [0, -0.5, -0.5], [0, 0.5, 0.5])
+    if rig == "freely_moving":
+        for name, (lo, hi) in FREELY_MOVING_BOUNDS.items():
+            put(name, lo, hi)
     return T
 
 
@@ -958,7 +984,15 @@ def read_back_and_verify(path, verts_m, faces, weights, extras):
 # --------------------------------------------------------------------------------------------
 
 
-def main():
+def main(argv=None):
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--rig", choices=sorted(RIGS), default="head_fixed",
+                        help="head_fixed: assets/mouse.glb (the default); freely_moving: "
+                             "assets/mouse_freely_moving.glb (wider spine, neck, head and scapula bounds)")
+    args = parser.parse_args(argv)
+    out_path = HERE / RIGS[args.rig]
     prims = body_primitives()
     print_bone_lengths()
     verts, faces = build_mesh(prims)
@@ -974,7 +1008,7 @@ def main():
     joints_idx, weights = skinning_weights(verts, faces, prims)
     check_weights(joints_idx, weights)
 
-    dofs = dof_table()
+    dofs = dof_table(args.rig)
     groups = bone_scale_groups()
     n_free = count_free_parameters(dofs, groups)
     check_no_tearing(verts, faces, joints_idx, weights.astype(np.float64), R_local, offsets,
@@ -987,10 +1021,10 @@ def main():
     G_rest_m = G_rest.copy()
     G_rest_m[:, :3, 3] *= MM_TO_M
     extras = armo_metadata(keypoints, dofs, groups)
-    write_glb(OUT_PATH, verts_m, faces, vertex_normals(verts, faces), joints_idx, weights,
+    write_glb(out_path, verts_m, faces, vertex_normals(verts, faces), joints_idx, weights,
               R_local, offsets * MM_TO_M, G_rest_m, extras)
-    read_back_and_verify(OUT_PATH, verts_m, faces, weights, extras)
-    print(f"wrote {OUT_PATH}: V={len(verts)} F={len(faces)} joints={len(JOINTS)} "
+    read_back_and_verify(out_path, verts_m, faces, weights, extras)
+    print(f"wrote {out_path}: V={len(verts)} F={len(faces)} joints={len(JOINTS)} "
           f"free parameters={n_free}")
     return 0
 

@@ -77,7 +77,7 @@ def load_labels(folder: Path):
     return cameras, list(labels.names), labels.points_2d, labels.points_3d_m, labels.frame_indices
 
 
-def model_and_map(names, model_path=None):
+def model_and_map(names, model_path=None, rig=None):
     import armo
     from armo.keypoint_files import KeypointMap, KeypointTarget
 
@@ -88,7 +88,8 @@ def model_and_map(names, model_path=None):
             targets[name] = KeypointTarget(target)
         else:
             targets[name] = KeypointTarget(f"dannce_{name}", joint=target["joint"])
-    return armo.BodyModel.load(model_path), KeypointMap(targets, source="bench/real_labels.py KEYPOINT_MAP")
+    model = armo.BodyModel.builtin(rig) if rig else armo.BodyModel.load(model_path)
+    return model, KeypointMap(targets, source="bench/real_labels.py KEYPOINT_MAP")
 
 
 def on_model(model, keymap, names, labels_2d, frames):
@@ -220,6 +221,8 @@ def main() -> None:
                         help='FitOptions settings as JSON, e.g. \'{"shape_robust_scales_px": [80, 40]}\'')
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--model", type=Path, default=None, help="a body model file (default: the default mouse)")
+    parser.add_argument("--rig", choices=["head_fixed", "freely_moving"], default=None,
+                        help="a built-in rig of the default mouse instead of --model")
     parser.add_argument("--noise-px", type=float, nargs="+", default=[0.0, 2.0],
                         help="Gaussian noise added to the 2D labels (the labels are exact reprojections of the 3D ones)")
     parser.add_argument("--json", type=Path, default=Path(__file__).parent / "results" / "real_labels.json")
@@ -228,7 +231,7 @@ def main() -> None:
     if not folder.is_dir():
         raise SystemExit(f"no DANNCE labels at {folder} (set --data or ARMO_TEST_DATA)")
     cameras, names, labels_2d, points_3d, frames = load_labels(folder)
-    model, keymap = model_and_map(names, args.model)
+    model, keymap = model_and_map(names, args.model, args.rig)
     options = armo.FitOptions(temporal_weight=0.0, n_threads=args.threads)
     if args.fast:
         options = options.replace(shape_iterations=(40, 60), pose_iterations=(10, 40))

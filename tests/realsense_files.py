@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Mapping
+from typing import Callable, Iterable, Mapping
 
 import numpy as np
 
@@ -107,8 +107,10 @@ def software_device(spec: RecordingSpec = RecordingSpec()):
     return device, sensor, profiles
 
 
-def write_recording(path: Path, spec: RecordingSpec = RecordingSpec()) -> Path:
-    """Writes ``spec`` as a recording at ``path`` (``.db3`` or ``.bag``, as the library demands)."""
+def write_recording(path: Path, spec: RecordingSpec = RecordingSpec(), *,
+                    infrared: Callable[[int, int], np.ndarray] = infrared_pattern) -> Path:
+    """Writes ``spec`` as a recording at ``path`` (``.db3`` or ``.bag``, as the library demands);
+    ``infrared(i, index)`` makes imager ``index``'s (H, W) uint8 image of frame ``i``."""
     import pyrealsense2 as rs
 
     device, sensor, profiles = software_device(spec)
@@ -120,7 +122,7 @@ def write_recording(path: Path, spec: RecordingSpec = RecordingSpec()) -> Path:
         for name, profile in profiles.items():
             if i in spec.dropped.get(name, frozenset()):
                 continue
-            pixels = depth_pattern(i) if name == "depth" else infrared_pattern(i, int(name[-1]))
+            pixels = depth_pattern(i) if name == "depth" else infrared(i, int(name[-1]))
             frame = rs.software_video_frame()
             frame.pixels = pixels
             frame.bpp = pixels.itemsize

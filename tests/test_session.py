@@ -230,3 +230,15 @@ def test_a_signal_that_a_reader_turns_into_its_own_error_still_reads_as_interrup
     assert cli.main(["fit", "session.toml"]) == cli.EXIT_INTERRUPTED
     assert "interrupted" in capsys.readouterr().err
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before, "handlers restored"
+
+
+def test_a_session_names_a_built_in_rig(lab) -> None:
+    path = lab / "session.toml"
+    text = path.read_text()
+    assert "[model]\n" in text
+    path.write_text(text.replace("[model]\n", '[model]\nrig = "freely_moving"\n'))
+    session = armo.Session.load(path)
+    assert session.model_rig == "freely_moving" and session.input_hashes()["model"] == "builtin:freely_moving"
+    path.write_text(text.replace("[model]\n", '[model]\nrig = "rearing"\n'))
+    with pytest.raises(SessionError, match=r"model.rig: is 'rearing'; the built-in rigs are \['head_fixed', 'freely_moving'\]"):
+        armo.Session.load(path)

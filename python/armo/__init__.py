@@ -23,6 +23,7 @@ from armo.errors import (
     ShapeError,
     UnitWarning,
 )
+from armo.detection import Detections, Detector
 from armo.fitting import FitOptions, FitResult, LossHistory, Objective, ObjectiveValue, fit
 from armo.keypoint_files import KeypointTable, read_keypoints
 from armo.params import Params
@@ -41,6 +42,8 @@ def __getattr__(name: str) -> object:
     raise AttributeError(f"module 'armo' has no attribute {name!r}")
 
 __all__ = [
+    "Detections",
+    "Detector",
     "ArmoError",
     "FitDivergedError",
     "FitOptions",

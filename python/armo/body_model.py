@@ -125,6 +125,24 @@ class BodyModel:
         source = None if path is None else os.path.abspath(os.fspath(path))
         return cls(_native.Model.load(source), (("load", source),))
 
+    #: The built-in rigs of the default mouse (:meth:`builtin`).
+    BUILTIN_RIGS = ("head_fixed", "freely_moving")
+
+    @classmethod
+    def builtin(cls, rig: str = "head_fixed") -> BodyModel:
+        """A built-in rig of the default mouse: ``"head_fixed"`` (the default, :meth:`load` with
+        no path) or ``"freely_moving"``, the same mesh with wider spine, neck, head and scapula
+        rotation bounds for mice that rear and groom (``assets/build_mouse_model.py --rig``).
+
+        On real labels of a freely moving mouse (DANNCE, bench/real_labels.py, LM solver) the
+        freely moving rig lowers the 3D error of clean labels (0.93 → 0.81 mm) but not of noisy
+        ones; see bench/RESULTS.md.
+
+        Raises:
+            InvalidValueError: an unknown rig name (the message lists the known ones).
+        """
+        return cls(_native.Model.builtin(rig), (("builtin", rig),))
+
     @classmethod
     def from_bytes(cls, data: bytes, name: str = "<bytes>") -> BodyModel:
         """Loads a model from the bytes of a ``.glb``/``.gltf`` file (``name`` labels errors)."""
@@ -425,6 +443,8 @@ def _rebuild_model(recipe: tuple[tuple[object, ...], ...]) -> BodyModel:
             model = BodyModel.load(step[1])  # type: ignore[arg-type]
         elif kind == "bytes":
             model = BodyModel.from_bytes(step[1], step[2])  # type: ignore[arg-type]
+        elif kind == "builtin":
+            model = BodyModel.builtin(step[1])  # type: ignore[arg-type]
         elif kind == "keypoints" and model is not None:
             model = model.with_keypoints(json.loads(step[1]))  # type: ignore[arg-type]
         else:

@@ -21,6 +21,8 @@ __all__ = [
     "KeypointMapError",
     "CloudFileError",
     "CloudFileNotFoundError",
+    "DetectorModelError",
+    "DetectorInputError",
 ]
 
 
@@ -95,6 +97,17 @@ class CloudFileError(ArmoError, ValueError):
 
 class CloudFileNotFoundError(CloudFileError, FileNotFoundError):
     """A point-cloud file does not exist."""
+
+
+class DetectorModelError(ArmoError, ValueError):
+    """A keypoint and segmentation model (ONNX) that cannot be loaded or breaks the contract of
+    docs/detector.md (inputs, outputs, metadata, keypoint names); the message names the model and
+    what is wrong."""
+
+
+class DetectorInputError(ArmoError, ValueError):
+    """Images or detection files given to the detector that it cannot use (dtype, shape, sizes,
+    a detections folder that does not match the run); the message says what was expected."""
 
 
 class FitConvergenceWarning(UserWarning):

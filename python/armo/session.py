@@ -60,7 +60,7 @@ class SessionError(ArmoError, ValueError):
 
 _TOP_KEYS = {"calibration", "output", "fps", "model", "keypoints", "point_clouds", "fit"}
 _SECTION_KEYS = {
-    "model": {"path", "keypoint_map"},
+    "model": {"path", "rig", "keypoint_map"},
     "keypoints": {"files", "individual", "align", "ignore_fps", "offsets"},
     "point_clouds": {"file"},
 }
@@ -214,6 +214,7 @@ class Session:
     output: Path
     fps: Optional[float]
     model_path: Optional[Path]
+    model_rig: Optional[str]
     keypoint_map: Optional[Path]
     keypoint_files: Mapping[str, Path]
     individual: Union[str, int, None]
@@ -255,6 +256,15 @@ class Session:
                 raise check.fail("fps", f"must be a positive number, got {fps}")
         model = table.get("model", {})
         model_path = check.file(model["path"], "model.path") if "path" in model else None
+        model_rig = None
+        if "rig" in model:
+            from armo.body_model import BodyModel
+
+            model_rig = check.typed(model["rig"], "model.rig", str, f"a built-in rig name, one of {list(BodyModel.BUILTIN_RIGS)}")
+            if model_rig not in BodyModel.BUILTIN_RIGS:
+                raise check.fail("model.rig", f"is {model_rig!r}; the built-in rigs are {list(BodyModel.BUILTIN_RIGS)}")
+            if model_path is not None:
+                raise check.fail("model.rig", "and model.path are both given; give one")
         keymap = check.file(model["keypoint_map"], "model.keypoint_map") if "keypoint_map" in model else None
         kp = table.get("keypoints", {})
         files = check.typed(kp.get("files"), "keypoints.files", dict, "a table of camera name = keypoint file")
@@ -288,7 +298,7 @@ class Session:
         except (TypeError, ValueError) as error:
             raise check.fail("fit", str(error)) from error
         return cls(
-            path=path, calibration=calibration, output=output, fps=fps, model_path=model_path, keypoint_map=keymap,
+            path=path, calibration=calibration, output=output, fps=fps, model_path=model_path, model_rig=model_rig, keypoint_map=keymap,
             keypoint_files=keypoint_files, individual=individual, align=align, ignore_fps=ignore_fps,
             offsets={str(k): int(v) for k, v in offsets.items()}, cloud_file=cloud_file, options=options,
         )
@@ -313,7 +323,7 @@ class Session:
         from armo.keypoint_files import KeypointMap
         from armo.keypoint_files.aligned_file import AlignedKeypointFile
 
-        model = armo.BodyModel.load(self.model_path)
+        model = armo.BodyModel.builtin(self.model_rig) if self.model_rig else armo.BodyModel.load(self.model_path)
         group = armo.CameraGroup.load(self.calibration)
         missing = [name for name in self.keypoint_files if name not in group.names]
         if missing:
@@ -359,6 +369,8 @@ class Session:
         hashes.update({f"keypoints.{name}": _sha256(p) for name, p in self.keypoint_files.items()})
         if self.model_path:
             hashes["model"] = _sha256(self.model_path)
+        if self.model_rig:
+            hashes["model"] = f"builtin:{self.model_rig}"
         if self.keypoint_map:
             hashes["keypoint_map"] = _sha256(self.keypoint_map)
         if self.cloud_file:

@@ -79,6 +79,21 @@ impl Model {
         })
     }
 
+    /// A built-in rig of the default mouse by name (`head_fixed`, `freely_moving`).
+    #[staticmethod]
+    fn builtin(py: Python<'_>, name: &str) -> PyResult<Self> {
+        crate::guard::guarded(|| {
+            let model = py.detach(|| BodyModel::builtin_rig(name));
+            Ok(Self { inner: Arc::new(model.into_py_result()?) })
+        })
+    }
+
+    /// The names of the built-in rigs.
+    #[staticmethod]
+    fn builtin_names() -> Vec<&'static str> {
+        armo_core::default_model::BUILTIN_RIGS.iter().map(|(n, _, _)| *n).collect()
+    }
+
     /// Loads a model from the bytes of a `.glb` or `.gltf` file.
     #[staticmethod]
     #[pyo3(signature = (data, name="<bytes>"))]
