@@ -22,6 +22,8 @@ class SynthOptions:
         camera_elevation_range_rad: how far above the horizontal each camera looks down, uniform.
         camera_azimuth_jitter_rad: azimuths are ±45° and ±135° from the nose direction ± this.
         head_post_radius_m, head_post_length_m: the vertical cylinder above the head.
+        lick_tube: also a lick tube in front of the mouth (an occluder, with the head post).
+        lick_tube_radius_m, lick_tube_length_m: its size.
 
     Shape (``armo.synth.motion``):
         bone_scale_spread: each group's bone scale is 1 ± this (uniform), clipped to the bounds.
@@ -60,6 +62,9 @@ class SynthOptions:
         voxel_size_m: if set, the merged cloud is first reduced to one point (the mean) per voxel.
         max_points_per_frame: at most this many points are kept per frame (a random subset).
         frame_chunk: frames posed and rendered together (memory: chunk × N × 3 floats).
+    Images (``armo.synth.infrared``, ``make_session(images=True)``):
+        exposure_spread: standard deviation of the log exposure gain, per frame and view.
+        dot_spacing_px: the projector's dots: about one per this many pixels squared.
     """
 
     # rig
@@ -73,6 +78,9 @@ class SynthOptions:
     camera_azimuth_jitter_rad: float = 0.12
     head_post_radius_m: float = 0.002
     head_post_length_m: float = 0.03
+    lick_tube: bool = False
+    lick_tube_radius_m: float = 0.0008
+    lick_tube_length_m: float = 0.025
     # shape
     bone_scale_spread: float = 0.08
     scale_range: tuple[float, float] = (0.9, 1.1)
@@ -105,6 +113,9 @@ class SynthOptions:
     voxel_size_m: Optional[float] = None
     max_points_per_frame: int = 2000
     frame_chunk: int = 64
+    # images
+    exposure_spread: float = 0.2
+    dot_spacing_px: float = 6.0
 
     def __post_init__(self) -> None:
         def check(ok: bool, what: str) -> None:

@@ -268,4 +268,18 @@ def head_post_mesh(model: BodyModel, shape_placed: Params, options: SynthOptions
     bottom = np.array([head[0], head[1], skull_top - 0.5e-3])
     top = bottom + np.array([0.0, 0.0, options.head_post_length_m])
     v, f = cylinder_mesh(options.head_post_radius_m, bottom, top)
+    if options.lick_tube:
+        tube_v, tube_f = lick_tube_mesh(model, shape_placed, options)
+        v, f = np.concatenate([v, tube_v]), np.concatenate([f, tube_f + len(v)])
     return v, f, np.stack([bottom, top])
+
+
+def lick_tube_mesh(model: BodyModel, shape_placed: Params, options: SynthOptions) -> tuple[np.ndarray, np.ndarray]:
+    """A lick tube: a cylinder whose open end sits 3 mm in front of and 2 mm below the nose,
+    reaching forward and down at 30° (vertices (V, 3) metres, faces (F, 3))."""
+    posed = model.pose(shape_placed, vertices=False)
+    names = [k.name for k in model.keypoints]
+    nose = posed.keypoints[0][names.index("nose")] if "nose" in names else posed.joints[0][-1]
+    tip = nose + np.array([0.003, 0.0, -0.002])
+    direction = np.array([math.cos(math.radians(30)), 0.0, -math.sin(math.radians(30))])
+    return cylinder_mesh(options.lick_tube_radius_m, tip, tip + options.lick_tube_length_m * direction)

@@ -13,6 +13,7 @@ from armo.cameras import CameraGroup
 from armo.params import Params
 from armo.synth import depth as _depth
 from armo.synth import detections as _detections
+from armo.synth import infrared as _infrared
 from armo.synth import motion as _motion
 from armo.synth import rig as _rig
 from armo.synth.options import SynthOptions
@@ -23,7 +24,7 @@ DEPTH_VIEWS = (0, 2, 4, 6)
 """Views whose sensor is also a depth sensor (each camera's left IR sensor)."""
 
 # independent random streams, one per concern (and per frame where frames are generated one by one)
-_STREAM_RIG, _STREAM_SHAPE, _STREAM_MOTION, _STREAM_DETECTIONS, _STREAM_DEPTH = range(5)
+_STREAM_RIG, _STREAM_SHAPE, _STREAM_MOTION, _STREAM_DETECTIONS, _STREAM_DEPTH, _STREAM_IMAGES = range(6)
 
 
 def _rng(seed: int, stream: int, frame: Optional[int] = None) -> np.random.Generator:
@@ -55,6 +56,8 @@ class SyntheticSession:
         fps: frames per second.
         seed: the seed that made it.
         options: the :class:`SynthOptions` used.
+        images: (T, C, H, W) uint8 infrared frames (``make_session(images=True)``), else None.
+        masks: (T, C, H, W) uint8 true classes (0 background, 1 mouse, 2 treadmill, 3 occluder), else None.
     """
 
     model: BodyModel
@@ -73,6 +76,8 @@ class SyntheticSession:
     fps: float
     seed: int
     options: SynthOptions
+    images: Optional[np.ndarray] = None
+    masks: Optional[np.ndarray] = None
 
     @property
     def n_frames(self) -> int:
@@ -83,6 +88,15 @@ class SyntheticSession:
     def depth_views(self) -> tuple[int, ...]:
         """Indices of the views that are depth sensors (each camera's left IR sensor)."""
         return DEPTH_VIEWS
+
+    def projected_keypoints(self) -> tuple[np.ndarray, np.ndarray]:
+        """The true keypoints in every view, as a detector should find them in ``images``:
+        pixels (T, C, K, 2) float64 and visible (T, C, K) bool (in the image and not hidden
+        behind a nearer surface; dropouts and outliers of ``keypoints`` do not count)."""
+        pixels, _ = _project(self.views, self.truth_keypoints)
+        hidden = np.isin(self.detection_kinds, (_detections.HIDDEN_REPORTED, _detections.HIDDEN_MISSING,
+                                                _detections.OUT_OF_VIEW))
+        return np.moveaxis(pixels, 0, 1), ~hidden
 
     def truth_vertices(self, frames: Union[int, slice, Sequence[int], np.ndarray]) -> np.ndarray:
         """The true mesh of some frames, posed on demand.
@@ -148,6 +162,7 @@ def make_session(
     *,
     model: Optional[BodyModel] = None,
     options: Optional[SynthOptions] = None,
+    images: bool = False,
     **option_values: Any,
 ) -> SyntheticSession:
     """Generates a synthetic session; the same seed and options give an identical session.
@@ -158,6 +173,9 @@ def make_session(
         model: the body model (default: ``armo.BodyModel.load()``, the default mouse).
         options: a :class:`SynthOptions`; keyword arguments (``noise_px=0.0``, ...) override its
             fields.
+        images: also render every view's infrared frame (``session.images`` (T, C, H, W) uint8)
+            and true class masks (``session.masks``, classes of ``armo.detection.CLASSES``), from
+            the same renders (:mod:`armo.synth.infrared`; 2 × 0.3 MB per view and frame at 640×480).
 
     Returns:
         a frozen :class:`SyntheticSession`.
@@ -205,6 +223,12 @@ def make_session(
     keypoints = np.empty((n_frames, n_views, n_keypoints, 3))
     kinds = np.empty((n_frames, n_views, n_keypoints), dtype=np.int8)
     points, labels = [], []
+    if images:
+        image_rng = _rng(seed, _STREAM_IMAGES)
+        dots = [_infrared.DotPattern(image_rng, *v.image_size_px, options.dot_spacing_px) for v in views]
+        fur = image_rng.uniform(0.8, 1.2, len(model.faces))
+        frames_ir = np.empty((n_frames, n_views, sizes[0][1], sizes[0][0]), np.uint8)
+        frames_mask = np.empty_like(frames_ir)
     for start in range(0, n_frames, options.frame_chunk):
         stop = min(n_frames, start + options.frame_chunk)
         chunk = model.pose(truth.frames(start, stop), joints=False, keypoints=False).vertices
@@ -220,12 +244,23 @@ def make_session(
                 [(renders[c][0], renders[c][2]) for c in DEPTH_VIEWS], options)
             points.append(p)
             labels.append(lab)
+            if images:
+                frame_rng = _rng(seed, _STREAM_IMAGES, t)
+                for c, (view, (depth_m, triangle_id, object_id)) in enumerate(zip(views, renders)):
+                    gain = float(np.exp(frame_rng.normal(0.0, options.exposure_spread)))
+                    frames_ir[t, c] = _infrared.render_infrared(
+                        frame_rng, view.matrix, depth_m, triangle_id, object_id, view.to_camera(vertices), faces,
+                        _infrared.surface_points_in_world(view, depth_m), fur, dots[c], gain)
+                    frames_mask[t, c] = _infrared.class_mask(object_id)
 
-    for a in (keypoints, kinds, truth_joints, truth_keypoints, motion.behaviour, motion.stride_frequency_hz, *points, *labels):
+    rendered = (frames_ir, frames_mask) if images else ()
+    for a in (keypoints, kinds, truth_joints, truth_keypoints, motion.behaviour, motion.stride_frequency_hz, *points, *labels,
+              *rendered):
         a.setflags(write=False)
     return SyntheticSession(
         model=model, cameras=cameras, views=views, scene=scene, keypoints=keypoints, detection_kinds=kinds,
         points=tuple(points), point_labels=tuple(labels), truth=truth, truth_joints=truth_joints,
         truth_keypoints=truth_keypoints, behaviour=motion.behaviour, stride_frequency_hz=motion.stride_frequency_hz,
         fps=options.fps, seed=seed, options=options,
+        images=frames_ir if images else None, masks=frames_mask if images else None,
     )
