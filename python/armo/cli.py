@@ -4,6 +4,7 @@ Commands:
   demo        make a synthetic session, write it as a lab's files, fit it and show the accuracy
   fit         fit a session (session.toml) into its results store; resumes an interrupted run
   detect      keypoints and masks of videos or recordings by an ONNX detector
+  train-detector  fine-tune the detector on a lab's labelled frames (DeepLabCut, COCO)
   pointcloud  turn depth recordings into a cloud file for a session
   export      export a results store (NWB, movement netCDF, CSV, animated glTF, OBJ)
   report      the figures and an HTML page of a results store (losses, errors, PCA, warnings)
@@ -243,11 +244,12 @@ def _parser() -> argparse.ArgumentParser:
     view.add_argument("--no-cloud", action="store_true", help="leave the point clouds out")
     view.set_defaults(run=_view)
 
-    from armo.detection.cli import add_detect_parser
+    from armo.detection.cli import add_detect_parser, add_train_parser
     from armo.overlays.cli import add_overlay_parser
     from armo.report.cli import add_report_parser
 
     add_detect_parser(sub)
+    add_train_parser(sub)
     add_report_parser(sub)
     add_overlay_parser(sub)
 

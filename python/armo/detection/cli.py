@@ -15,9 +15,11 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from armo.errors import DetectorInputError
 
-__all__ = ["add_detect_parser", "run_detect"]
+__all__ = ["add_detect_parser", "run_detect", "add_train_parser", "run_train"]
 
 
 def add_detect_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -77,4 +79,75 @@ def run_detect(args: argparse.Namespace) -> int:
         kept = f", {done.skipped} were already done" if done.skipped else ""
         masks = f" and {done.masks_path}" if done.masks_path is not None else ""
         print(f"{source.name}: detected {done.detected} frames{kept}: {done.csv_path}{masks}")
+    return 0
+
+
+def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Adds ``train-detector`` (its ``run`` is :func:`run_train`)."""
+    parser = subparsers.add_parser(
+        "train-detector", help="fine-tune the default detector (or train one) on a lab's labelled frames",
+        description="Fine-tunes armo's default detector (or --start weights, or a new network with --from-scratch) on "
+                    "labelled frames of a DeepLabCut project and/or a COCO keypoint file, optionally mixed with renders "
+                    "of the synthetic world, holding out a share of the frames; prints the held-out error of the starting "
+                    "and the trained model and exports an ONNX model with the lab's keypoint names (docs/detector.md) and "
+                    "its weights (.npz, to fine-tune again). Needs PyTorch: pip install \"armo[train]\".",
+        epilog="Exit status: 0 done, 2 bad input, 130 interrupted.")
+    parser.add_argument("--deeplabcut", metavar="PROJECT", help="a DeepLabCut project folder (labeled-data/*/CollectedData_*.csv)")
+    parser.add_argument("--coco", metavar="JSON", help="a COCO keypoint file")
+    parser.add_argument("--coco-images", metavar="FOLDER", help="the COCO file's images (default: beside it)")
+    parser.add_argument("--start", metavar="WEIGHTS.npz", help="weights to start from (default: armo's default detector)")
+    parser.add_argument("--from-scratch", action="store_true", help="train a new network instead of fine-tuning")
+    parser.add_argument("--keypoint-map", metavar="TOML", help="the lab's body parts -> the starting model's keypoints")
+    parser.add_argument("--renders", type=int, default=0, metavar="N", help="mix in renders of N synthetic sessions (default: none)")
+    parser.add_argument("--held-out", type=float, default=0.2, help="share of the labelled frames held out (default: %(default)s)")
+    parser.add_argument("--minutes", type=float, default=5.0, help="training time budget (default: %(default)s)")
+    parser.add_argument("--steps", type=int, default=None, help="stop after this many steps instead")
+    parser.add_argument("--threads", type=int, default=2, help="PyTorch and onnxruntime threads (default: %(default)s)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--output", "-o", required=True, metavar="MODEL.onnx", help="the ONNX model to write")
+    parser.set_defaults(run=run_train)
+    return parser
+
+
+def run_train(args: argparse.Namespace) -> int:
+    """``armo-fit train-detector``: fine-tunes, prints the held-out errors; returns 0."""
+    from armo.errors import MissingDependencyError
+    from armo.optional import require
+
+    require("torch", "training a detector", MissingDependencyError, 'pip install "armo[train]"')
+    require("onnx", "exporting a detector", MissingDependencyError, 'pip install "armo[train]"')
+    from armo.detection.training.fine_tune import fine_tune
+    from armo.detection.training.samples import LabelledImages, coco_keypoints, deeplabcut_labelled_frames, rendered_images
+    from armo.keypoint_files import KeypointMap
+
+    if args.deeplabcut is None and args.coco is None:
+        raise DetectorInputError("no labelled frames: give --deeplabcut PROJECT and/or --coco FILE.json")
+    if not 0.0 < args.held_out < 1.0:
+        raise DetectorInputError(f"--held-out must be between 0 and 1, got {args.held_out}")
+    sets = []
+    if args.deeplabcut is not None:
+        sets.append(deeplabcut_labelled_frames(Path(args.deeplabcut)))
+    if args.coco is not None:
+        sets.append(coco_keypoints(Path(args.coco), None if args.coco_images is None else Path(args.coco_images)))
+    if len(sets) == 2:
+        a, b = sets
+        if a.names != b.names or a.images.shape[1:] != b.images.shape[1:]:
+            raise DetectorInputError(f"the DeepLabCut project ({a.names}, {a.images.shape[2]}x{a.images.shape[1]} px) and the "
+                                     f"COCO file ({b.names}, {b.images.shape[2]}x{b.images.shape[1]} px) differ in keypoints or "
+                                     f"image size; train on one")
+        labelled = LabelledImages(np.concatenate([a.images, b.images]), np.concatenate([a.keypoints_px, b.keypoints_px]),
+                                  np.concatenate([a.visible, b.visible]), a.names, None, f"{a.source} and {b.source}")
+    else:
+        labelled = sets[0]
+    keymap = KeypointMap.load(args.keypoint_map) if args.keypoint_map else None
+    renders = rendered_images(args.renders, 3, seed=5000) if args.renders > 0 else None
+    report = fine_tune(labelled, Path(args.output), start=None if args.start is None else Path(args.start),
+                       from_scratch=args.from_scratch, keypoint_map=keymap, renders=renders,
+                       held_out_fraction=args.held_out, minutes=None if args.steps else args.minutes, steps=args.steps,
+                       threads=args.threads, seed=args.seed)
+    b, a = report.before, report.after
+    print(f"held-out frames ({report.n_held_out}; {report.n_training} trained on): median keypoint error "
+          f"{b.median_px:.2f} px before, {a.median_px:.2f} px after (90th percentile {b.p90_px:.2f} -> {a.p90_px:.2f} px)")
+    print(f"per keypoint after: " + ", ".join(f"{k} {v:.2f}" for k, v in a.per_keypoint_median_px.items()))
+    print(f"wrote {report.output} and {report.weights}")
     return 0

@@ -73,7 +73,8 @@ class Detector:
     @classmethod
     def load(cls, path: Optional[PathLike] = None, *, threads: Optional[int] = None,
              providers: Optional[Sequence[str]] = None, batch_size: int = 8,
-             model: Optional["BodyModel"] = None, keypoint_map: Union["KeypointMap", PathLike, None] = None) -> "Detector":
+             model: Optional["BodyModel"] = None, keypoint_map: Union["KeypointMap", PathLike, None] = None,
+             check_keypoints: bool = True) -> "Detector":
         """Loads an ONNX model that honours docs/detector.md (``None``: armo's default model).
 
         Args:
@@ -85,6 +86,7 @@ class Detector:
             model: the body model the keypoints must fit (default: the default mouse).
             keypoint_map: a keypoint map (or its TOML file) from the model's keypoint names to
                 the body model's; without one the names must be the body model's own.
+            check_keypoints: False skips that check (measuring a detector of another animal).
 
         Raises:
             DetectorModelError: no such file, not an ONNX model, or a model that breaks the contract.
@@ -115,7 +117,8 @@ class Detector:
         except Exception as error:  # onnxruntime raises its own exception types for unreadable models
             raise DetectorModelError(f"{source}: onnxruntime cannot load it as an ONNX model: {error}") from None
         contract = read_contract(session, source)
-        _check_keypoint_names(contract, model, keypoint_map)
+        if check_keypoints:
+            _check_keypoint_names(contract, model, keypoint_map)
         return cls(session, contract, batch_size if contract.batch is None else contract.batch)
 
     @property
