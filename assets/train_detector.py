@@ -1,6 +1,8 @@
 #!/usr/bin/env python3
 """Train armo's default detector on renders of the synthetic world and export it to
-``python/armo/assets/detector.onnx`` (docs/detector.md), then measure it on renders it never saw.
+``python/armo/assets/detector.onnx`` (docs/detector.md; its weights, which ``armo-fit
+train-detector`` fine-tunes, beside it as ``detector_weights.npz``), then measure it on renders
+it never saw.
 
 Run by the maintainers (``pip install ".[train]"``; about an hour on 2 CPU cores, a GPU is used
 where present)::
@@ -59,7 +61,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
 
     import armo
-    from armo.detection.training.train import TrainSettings, export_onnx, measure, train
+    from armo.detection.training.train import TrainSettings, export_onnx, measure, save_weights, train
 
     t0 = time.monotonic()
     training = render_parallel(TRAIN_SEED, args.sessions, args.frames, args.processes)
@@ -69,6 +71,7 @@ def main(argv=None) -> int:
     net = train(training, TrainSettings(minutes=args.minutes, threads=args.threads),
                 log=lambda line: print(line, flush=True))
     export_onnx(net, args.output, training.names)
+    save_weights(net, args.output.with_name("detector_weights.npz"), training.names)  # armo-fit train-detector starts here
     size_mb = args.output.stat().st_size / 1e6
     detector = armo.Detector.load(args.output, threads=args.threads)
     result = measure(detector, held_out)

@@ -282,3 +282,31 @@ def test_detect_command_reads_mp4_videos_and_realsense_recordings(tmp_path, mode
     np.testing.assert_allclose(table.keypoints[:, 0, :2], np.stack([_moving_blob(i)[1] for i in range(6)]), atol=0.01)
     assert main(["detect", str(path), str(path), "--model", str(models["colour"]), "--output", str(out)]) == 2
     assert "share a file name stem" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("image_size, fixed", [((50, 37), None), ((90, 40), (64, 48)), ((30, 70), (64, 48))])
+def test_mask_decoding_matches_a_per_pixel_bilinear_reference(rng, image_size, fixed) -> None:
+    from armo.detection.decoding import class_masks
+    from armo.detection.geometry import placement
+
+    width, height = image_size
+    place = placement(width, height, input_width=None if fixed is None else fixed[0],
+                      input_height=None if fixed is None else fixed[1], size_multiple=8)
+    in_w, in_h = place.input_size
+    logits = rng.normal(size=(1, 4, in_h // 4, in_w // 4)).astype(np.float32)
+    logits[0, 1, 2:6, 3:8] += 3.0  # a blob of one class, so that uniform regions exist too
+    got = class_masks(logits, [place])[0]
+    h, w = logits.shape[2:]
+    m = place.image_to_grid_affine(w, h)
+    expected = np.empty((height, width), np.uint8)
+    for y in range(height):
+        for x in range(width):
+            u = min(max(m[0, 0] * x + m[0, 2], 0.0), w - 1)
+            v = min(max(m[1, 1] * y + m[1, 2], 0.0), h - 1)
+            j, i = min(int(np.floor(u)), w - 2), min(int(np.floor(v)), h - 2)
+            a, b = u - j, v - i
+            z = logits[0].astype(np.float64)
+            value = (1 - b) * ((1 - a) * z[:, i, j] + a * z[:, i, j + 1]) + b * ((1 - a) * z[:, i + 1, j] + a * z[:, i + 1, j + 1])
+            expected[y, x] = np.argmax(value)
+    np.testing.assert_array_equal(got, expected)
+    assert got.shape == (height, width) and 0 < np.mean(got == 1) < 1

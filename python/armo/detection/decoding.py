@@ -24,21 +24,22 @@ LOG_FLOOR = 1e-10
 
 def heatmap_peaks(heatmaps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(N, K, h, w) heatmaps in [0, 1] → ((N, K, 2) sub-pixel peaks (u, v) in grid cells,
-    (N, K) peak values)."""
+    (N, K) peak values). Cells beyond the border repeat the border's."""
     n, k, h, w = heatmaps.shape
     flat = heatmaps.reshape(n, k, h * w)
     best = np.argmax(flat, axis=2)
     peak = np.take_along_axis(flat, best[..., None], axis=2)[..., 0].astype(np.float64)
     v, u = np.divmod(best, w)
-    log_h = np.log(np.maximum(np.pad(heatmaps, ((0, 0), (0, 0), (1, 1), (1, 1)), mode="edge").astype(np.float64), LOG_FLOOR))
     nn, kk = np.meshgrid(np.arange(n), np.arange(k), indexing="ij")
 
     def at(dv: int, du: int) -> np.ndarray:
-        return log_h[nn, kk, v + 1 + dv, u + 1 + du]
+        cell = heatmaps[nn, kk, np.clip(v + dv, 0, h - 1), np.clip(u + du, 0, w - 1)]
+        return np.log(np.maximum(cell.astype(np.float64), LOG_FLOOR))
 
     centre = at(0, 0)
-    gx, gy = 0.5 * (at(0, 1) - at(0, -1)), 0.5 * (at(1, 0) - at(-1, 0))
-    dxx, dyy = at(0, 1) - 2.0 * centre + at(0, -1), at(1, 0) - 2.0 * centre + at(-1, 0)
+    right, left, down, up = at(0, 1), at(0, -1), at(1, 0), at(-1, 0)
+    gx, gy = 0.5 * (right - left), 0.5 * (down - up)
+    dxx, dyy = right - 2.0 * centre + left, down - 2.0 * centre + up
     dxy = 0.25 * (at(1, 1) - at(1, -1) - at(-1, 1) + at(-1, -1))
     det = dxx * dyy - dxy * dxy
     definite = (dxx < 0) & (det > 0)
@@ -49,20 +50,40 @@ def heatmap_peaks(heatmaps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.stack([u, v], axis=-1).astype(np.float64) + offsets, peak
 
 
+def _axis_samples(scale: float, offset: float, count: int, cells: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Bilinear sampling along one axis: grid coordinate of each of ``count`` pixels, clamped
+    to the grid (a replicated border), as lower cell, upper cell and the upper cell's weight."""
+    coordinate = np.clip(scale * np.arange(count) + offset, 0.0, cells - 1)
+    lower = np.minimum(np.floor(coordinate).astype(np.intp), max(cells - 2, 0))
+    upper = np.minimum(lower + 1, cells - 1)
+    return lower, upper, coordinate - lower
+
+
 def class_masks(logits: np.ndarray, places: "list[Placement]") -> list[np.ndarray]:
     """(N, S, h, w) logits → N (H, W) uint8 masks at each image's own resolution: every class's
-    logits resampled bilinearly onto the image's pixel grid, then the arg-max class."""
-    import cv2
+    logits resampled bilinearly onto the image's pixel grid, then the arg-max class.
 
+    A bilinear sample is a convex combination of four cells' logits, so where the same class wins
+    in all four cells it wins in the sample: those pixels take that class without resampling, and
+    only pixels between cells of different classes (the boundaries) are interpolated.
+    """
     n, s, h, w = logits.shape
     masks = []
     for i in range(n):
         width, height = places[i].image_size
         affine = places[i].image_to_grid_affine(w, h)
-        resampled = np.stack([
-            cv2.warpAffine(np.ascontiguousarray(logits[i, c], dtype=np.float32), affine, (width, height),
-                           flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
-            for c in range(s)
-        ])
-        masks.append(np.argmax(resampled, axis=0).astype(np.uint8))
+        x0, x1, fx = _axis_samples(affine[0, 0], affine[0, 2], width, w)
+        y0, y1, fy = _axis_samples(affine[1, 1], affine[1, 2], height, h)
+        cells = np.argmax(logits[i], axis=0).astype(np.uint8)  # (h, w)
+        same = cells[np.ix_(y0, x0)]
+        uniform = (same == cells[np.ix_(y0, x1)]) & (same == cells[np.ix_(y1, x0)]) & (same == cells[np.ix_(y1, x1)])
+        rows, cols = np.nonzero(~uniform)
+        if len(rows):
+            a, b = y0[rows], y1[rows]
+            c, d = x0[cols], x1[cols]
+            wy, wx = fy[rows], fx[cols]
+            z = logits[i].astype(np.float64)
+            blended = ((1 - wy) * ((1 - wx) * z[:, a, c] + wx * z[:, a, d]) + wy * ((1 - wx) * z[:, b, c] + wx * z[:, b, d]))
+            same[rows, cols] = np.argmax(blended, axis=0).astype(np.uint8)
+        masks.append(same)
     return masks
