@@ -133,7 +133,10 @@ def _demo(args: argparse.Namespace) -> int:
         raise ValueError(f"--frames must be at least 1, got {args.frames}")
     if args.threads is not None and args.threads < 1:
         raise ValueError(f"--threads must be at least 1, got {args.threads}")
-    run_demo(Path(args.output), n_frames=args.frames, seed=args.seed, n_threads=args.threads, compare=not args.no_compare)
+    if args.image_frames < 0:
+        raise ValueError(f"--image-frames must be at least 0, got {args.image_frames}")
+    run_demo(Path(args.output), n_frames=args.frames, seed=args.seed, n_threads=args.threads, compare=not args.no_compare,
+             image_frames=args.image_frames)
     return EXIT_OK
 
 
@@ -170,13 +173,18 @@ def _parser() -> argparse.ArgumentParser:
                           description="Makes a synthetic session of the treadmill rig with known truth, writes it as a lab would "
                                       "have it (calibration.toml, DeepLabCut tables, clouds.h5, session.toml) into --output, runs "
                                       "`armo-fit fit` on it (and again without the point-cloud term), prints the accuracy against the "
-                                      "truth and writes pictures and the report (`armo-fit report`).")
+                                      "truth and writes pictures and the report (`armo-fit report`); last, it detects keypoints and masks in "
+                                      "rendered infrared frames with the default detector and fits those, beside the fit of "
+                                      "the synthetic detections.")
     demo.add_argument("--output", default="armo-demo-output", help="folder for the session, results and pictures (default: %(default)s)")
     demo.add_argument("--frames", type=int, default=240, help="frames in the synthetic session (default: %(default)s)")
     demo.add_argument("--seed", type=int, default=0, help="seed of the session and the fit (default: %(default)s)")
     demo.add_argument("--threads", type=int, default=None, help="worker threads (default: one per core)")
     demo.add_argument("--no-compare", action="store_true",
                       help="skip the second fit without the point-cloud term (the report's comparison)")
+    demo.add_argument("--image-frames", type=int, default=24,
+                      help="frames of the last stage, from infrared images through the default detector to the fit "
+                           "(0 skips it; default: %(default)s)")
     demo.set_defaults(run=_demo)
 
     fit = sub.add_parser("fit", help="fit a session (session.toml) into its results store",

@@ -20,10 +20,11 @@ __all__ = ["run_demo"]
 
 
 def run_demo(output: Path, *, n_frames: int = 240, seed: int = 0, n_threads: Optional[int] = None,
-             compare: bool = True) -> dict[str, float]:
+             compare: bool = True, image_frames: int = 24) -> dict[str, float]:
     """Makes a synthetic session, fits it, prints accuracy and speed, writes pictures and the
     report to ``output``; returns the accuracy figures. ``compare`` also fits the session
-    without the point-cloud term, for the report's comparison (the paper's Fig. 5)."""
+    without the point-cloud term, for the report's comparison (the paper's Fig. 5);
+    ``image_frames`` > 0 ends with the fit from rendered images (:mod:`armo.demo_images`)."""
     import armo
     from armo.plots import plot_loss_history, render_fit_against_truth, render_views
     from armo.poses import example_poses
@@ -102,6 +103,11 @@ def run_demo(output: Path, *, n_frames: int = 240, seed: int = 0, n_threads: Opt
     if armo_fit(report_argv) != 0:
         raise RuntimeError(f"armo-fit {' '.join(report_argv)} failed")
     _write_overlays(output, stored, session)
+    if image_frames > 0:
+        from armo.demo_images import run_image_demo
+
+        from_images = run_image_demo(n_frames=image_frames, seed=seed, n_threads=n_threads)
+        scores.update(from_images or {})
     print(f"pictures, the report ({output / 'report' / 'report.html'}) and the results store are in {output.resolve()}; "
           f"re-run the fit with: armo-fit fit {session_path}")
     return scores

@@ -11,12 +11,13 @@ targets are Gaussians of σ cells on the stride-4 grid, whose cell u is centred 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 
 from armo.detection.training.samples import LabelledImages, left_right_pairs
 
-__all__ = ["CropSettings", "random_crops", "heatmap_targets"]
+__all__ = ["CropSettings", "animal_centres", "random_crops", "heatmap_targets"]
 
 
 @dataclass(frozen=True)
@@ -32,7 +33,7 @@ class CropSettings:
     stride: int = 4
 
 
-def _centres(samples: LabelledImages) -> np.ndarray:
+def animal_centres(samples: LabelledImages) -> np.ndarray:
     """The animal's centre per image: the mask's mouse pixels, else the labelled keypoints' mean."""
     centres = np.empty((len(samples), 2))
     for i in range(len(samples)):
@@ -60,14 +61,16 @@ def heatmap_targets(keypoints_px: np.ndarray, visible: np.ndarray, width_px: int
 
 
 def random_crops(samples: LabelledImages, rng: np.random.Generator, count: int,
-                 settings: CropSettings = CropSettings()) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                 settings: CropSettings = CropSettings(), centres: Optional[np.ndarray] = None,
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """``count`` random crops: images (B, H, W) uint8, keypoints (B, K, 2) crop px, visible (B, K),
-    masks (B, H, W) uint8 (255 where unknown: no mask, or outside the image)."""
+    masks (B, H, W) uint8 (255 where unknown: no mask, or outside the image). ``centres``:
+    :func:`animal_centres` of the samples, computed once by callers that crop repeatedly."""
     import cv2
 
     w, h = settings.width_px, settings.height_px
     partner = np.array(left_right_pairs(samples.names))
-    centres = _centres(samples)
+    centres = animal_centres(samples) if centres is None else centres
     pick = rng.integers(0, len(samples), count)
     images = np.empty((count, h, w), np.uint8)
     masks = np.full((count, h, w), 255, np.uint8)

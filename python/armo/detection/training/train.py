@@ -19,7 +19,7 @@ from typing import Callable, Optional, Sequence
 import numpy as np
 
 from armo.detection.contract import CLASSES
-from armo.detection.training.crops import CropSettings, heatmap_targets, random_crops
+from armo.detection.training.crops import CropSettings, animal_centres, heatmap_targets, random_crops
 from armo.detection.training.samples import LabelledImages
 
 __all__ = ["TrainSettings", "train", "export_onnx", "save_weights", "load_network", "measure", "Measurement",
@@ -49,9 +49,10 @@ def _torch(threads: int):
     return torch
 
 
-def _batch(sets: Sequence[LabelledImages], shares: np.ndarray, rng: np.random.Generator, settings: TrainSettings, torch):
+def _batch(sets: Sequence[LabelledImages], centres: Sequence[np.ndarray], shares: np.ndarray, rng: np.random.Generator,
+           settings: TrainSettings, torch):
     counts = rng.multinomial(settings.batch_size, shares)
-    parts = [random_crops(s, rng, int(n), settings.crops) for s, n in zip(sets, counts) if n > 0]
+    parts = [random_crops(s, rng, int(n), settings.crops, c) for s, c, n in zip(sets, centres, counts) if n > 0]
     images, keypoints, visible, masks = (np.concatenate([p[i] for p in parts]) for i in range(4))
     c = settings.crops
     x = (images.astype(np.float32) / 255.0 - INPUT_MEAN) / INPUT_STD
@@ -68,6 +69,7 @@ def train(samples, settings: TrainSettings = TrainSettings(), *, network=None, s
     if any(s.names != sets[0].names for s in sets):
         raise ValueError(f"training sets with different keypoint names: {[s.names for s in sets]}")
     share = np.full(len(sets), 1.0 / len(sets)) if shares is None else np.asarray(shares, float) / np.sum(shares)
+    centres = [animal_centres(s) for s in sets]
     torch = _torch(settings.threads)
     from torch.nn import functional as F
 
@@ -89,7 +91,7 @@ def train(samples, settings: TrainSettings = TrainSettings(), *, network=None, s
             break
         for group in optimiser.param_groups:
             group["lr"] = settings.learning_rate * 0.5 * (1.0 + math.cos(math.pi * progress))
-        x, heat, masks = _batch(sets, share, rng, settings, torch)
+        x, heat, masks = _batch(sets, centres, share, rng, settings, torch)
         logits, seg = net.heatmap_logits(x)
         weight = 1.0 + 10.0 * heat
         loss_kp = (F.binary_cross_entropy_with_logits(logits, heat, reduction="none") * weight).mean()
