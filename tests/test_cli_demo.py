@@ -28,7 +28,7 @@ def _assert_not_blank(path) -> None:
 
 def test_demo_fits_a_synthetic_session_reports_accuracy_and_writes_pictures(tmp_path, capsys):
     output = tmp_path / "demo"
-    assert cli.main(["demo", "--output", str(output), "--frames", "30", "--threads", "2"]) == 0
+    assert cli.main(["demo", "--output", str(output), "--frames", "30", "--threads", "2", "--image-frames", "4"]) == 0
     out = capsys.readouterr().out
     names = {p.name for p in output.glob("*.png")}
     assert {"fit_vs_truth.png", "loss_history.png", "model_pose_0.png"} <= names, names
@@ -53,6 +53,17 @@ def test_demo_fits_a_synthetic_session_reports_accuracy_and_writes_pictures(tmp_
 
     with av.open(str(next(output.glob("overlay_*.mp4")))) as video:
         assert sum(1 for _ in video.decode(video=0)) == 30
+    # The last stage: rendered infrared frames -> the default detector -> clouds -> fit, beside
+    # the fit of the synthetic detections of the same frames.
+    from armo.detection.detector import DEFAULT_DETECTOR_PATH
+
+    if DEFAULT_DETECTOR_PATH.is_file():
+        found = re.search(r"joints \(non-tail\): mean ([0-9.]+) mm from images, ([0-9.]+) mm from the synthetic detections", out)
+        assert found, out
+        from_images, from_detections = (float(v) for v in found.groups())
+        assert 0.0 < from_detections < 5.0 and 0.0 < from_images < 10.0, out
+    else:
+        assert "from images: skipped" in out
     # Re-running `armo-fit fit` on the demo's session resumes the finished store: same bits.
     before = results.joints()
     assert cli.main(["fit", str(output / "session.toml"), "--no-progress"]) == 0

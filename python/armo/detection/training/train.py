@@ -78,9 +78,10 @@ def train(samples, settings: TrainSettings = TrainSettings(), *, network=None, s
     torch.manual_seed(settings.seed)
     rng = np.random.default_rng(settings.seed)
     net = network if network is not None else DetectorNet(len(sets[0].names))
-    net.train()
+    device = torch.device("cuda" if torch.cuda.is_available() else "cpu")  # a GPU where one is present
+    net.to(device).train()
     optimiser = torch.optim.AdamW(net.parameters(), lr=settings.learning_rate, weight_decay=settings.weight_decay)
-    weights = torch.tensor(CLASS_WEIGHTS)
+    weights = torch.tensor(CLASS_WEIGHTS, device=device)
     start = time.monotonic()
     budget_s = None if settings.minutes is None else 60.0 * settings.minutes
     step, running = 0, None
@@ -91,7 +92,7 @@ def train(samples, settings: TrainSettings = TrainSettings(), *, network=None, s
             break
         for group in optimiser.param_groups:
             group["lr"] = settings.learning_rate * 0.5 * (1.0 + math.cos(math.pi * progress))
-        x, heat, masks = _batch(sets, centres, share, rng, settings, torch)
+        x, heat, masks = (t.to(device) for t in _batch(sets, centres, share, rng, settings, torch))
         logits, seg = net.heatmap_logits(x)
         weight = 1.0 + 10.0 * heat
         loss_kp = (F.binary_cross_entropy_with_logits(logits, heat, reduction="none") * weight).mean()
@@ -107,9 +108,9 @@ def train(samples, settings: TrainSettings = TrainSettings(), *, network=None, s
         if log is not None and step % 100 == 0:
             log(f"step {step}, {elapsed / 60:.1f} min: loss {running:.4f} (keypoints {loss_kp.item():.4f}), "
                 f"lr {optimiser.param_groups[0]['lr']:.2e}")
-    net.eval()
+    net.cpu().eval()
     if log is not None:
-        log(f"trained {step} steps of {settings.batch_size} crops in {(time.monotonic() - start) / 60:.1f} min")
+        log(f"trained {step} steps of {settings.batch_size} crops in {(time.monotonic() - start) / 60:.1f} min on {device}")
     return net
 
 
