@@ -116,7 +116,7 @@ def run_demo(output: Path, *, n_frames: int = 240, seed: int = 0, n_threads: Opt
 def _write_overlays(output: Path, stored: "armo.Results", session: "SyntheticSession") -> None:
     """The fitted mesh over two cameras' images (a PNG grid) and over one camera's video (MP4),
     when PyAV is installed (``pip install "armo[video]"``); the images are the synthetic scene
-    rendered by depth (the synthetic world has no infrared images yet)."""
+    rendered by depth (cheaper than the infrared frames of the demo's last stage)."""
     from armo.overlays import SyntheticSource, overlay_grid, spread_frames, write_overlay_video
 
     cameras = [stored.cameras[0].name, stored.cameras[len(stored.cameras) // 2].name]

@@ -13,7 +13,8 @@ numbers (``frame_numbers``, so that missing frames are reported before any work)
   frame numbers count the file's captures from 0 (as ``armo-fit pointcloud`` numbers a single
   recording's frames), or are librealsense's own frame numbers.
 - :class:`SyntheticSource`: the scene of an :mod:`armo.synth` session rendered as a grey,
-  depth-shaded image, a stand-in camera image (synthetic infrared images do not exist yet).
+  depth-shaded image, a cheap stand-in camera image (a session made with ``images=True`` has
+  infrared frames: give those as an :class:`ArraySource`).
 - :func:`open_source`: the source of a path (a recording by its suffix, else a video).
 """
 
@@ -243,8 +244,9 @@ def _recording_image(data: np.ndarray, pixel_format: str) -> np.ndarray:
 class SyntheticSource:
     """Stand-in camera images of an :mod:`armo.synth` session, frames ``0..T−1``.
 
-    Synthetic infrared images do not exist yet, so each frame is the session's true scene (the
-    mouse at its true pose, the treadmill sphere, the head post) rendered by the core's
+    Rendered on demand, without the infrared model (``make_session(images=True)`` holds those
+    frames; ``ArraySource(session.images[:, view])`` shows them): each frame is the session's
+    true scene (the mouse at its true pose, the treadmill sphere, the head post) rendered by the core's
     rasterizer for ``camera`` (:meth:`armo.synth.SyntheticSession.render`) and shown as grey by
     depth: the nearest surface bright, the farthest dark, empty pixels black. The depth range is
     the first frame's, kept for every frame (no flicker).
