@@ -56,6 +56,8 @@ def main(argv=None) -> int:
     parser.add_argument("--held-out-sessions", type=int, default=8)
     parser.add_argument("--processes", type=int, default=2, help="rendering processes")
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--start", type=Path, default=None, help="weights (.npz) to continue training from")
+    parser.add_argument("--learning-rate", type=float, default=2e-3)
     parser.add_argument("--output", type=Path, default=OUT)
     parser.add_argument("--json", type=Path, default=ROOT / "bench" / "results" / "detector.json")
     args = parser.parse_args(argv)
@@ -68,8 +70,15 @@ def main(argv=None) -> int:
     held_out = render_parallel(HELD_OUT_SEED, args.held_out_sessions, 2, args.processes)
     render_min = (time.monotonic() - t0) / 60
     print(f"rendered {len(training)} training and {len(held_out)} held-out images in {render_min:.1f} min", flush=True)
-    net = train(training, TrainSettings(minutes=args.minutes, threads=args.threads),
-                log=lambda line: print(line, flush=True))
+    from armo.detection.training.train import load_network
+
+    start_net = None
+    if args.start is not None:
+        start_net, start_names = load_network(args.start, args.threads)
+        if start_names != training.names:
+            raise SystemExit(f"{args.start} has keypoints {start_names}, the renders {training.names}")
+    net = train(training, TrainSettings(minutes=args.minutes, threads=args.threads, learning_rate=args.learning_rate),
+                network=start_net, log=lambda line: print(line, flush=True))
     export_onnx(net, args.output, training.names)
     save_weights(net, args.output.with_name("detector_weights.npz"), training.names)  # armo-fit train-detector starts here
     size_mb = args.output.stat().st_size / 1e6

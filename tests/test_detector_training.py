@@ -37,7 +37,7 @@ def test_crops_move_keypoints_with_the_image_and_mirror_left_and_right(rng) -> N
     image = blob_image(640, 480, centres, 3.0)
     samples = LabelledImages(image[None], centres[None], np.ones((1, 3), bool), names)
     assert left_right_pairs(names) == [0, 2, 1] and left_right_pairs(["leftear", "rightear", "tailbase"]) == [1, 0, 2]
-    settings = CropSettings(noise_std=0.0, brightness_range=(1.0, 1.0), centre_jitter_px=20.0)
+    settings = CropSettings(noise_std=0.0, brightness_range=(1.0, 1.0), centre_jitter_px=20.0, anywhere_share=0.0)
     images, keypoints, visible, masks = random_crops(samples, rng, 12, settings)
     assert images.shape == (12, 192, 256) and np.all(masks == 255)  # no masks: unknown classes
     for crop, points, seen in zip(images, keypoints, visible):

@@ -75,8 +75,14 @@ def class_masks(logits: np.ndarray, places: "list[Placement]") -> list[np.ndarra
         x0, x1, fx = _axis_samples(affine[0, 0], affine[0, 2], width, w)
         y0, y1, fy = _axis_samples(affine[1, 1], affine[1, 2], height, h)
         cells = np.argmax(logits[i], axis=0).astype(np.uint8)  # (h, w)
-        same = cells[np.ix_(y0, x0)]
-        uniform = (same == cells[np.ix_(y0, x1)]) & (same == cells[np.ix_(y1, x0)]) & (same == cells[np.ix_(y1, x1)])
+        # does cell (i, j) agree with its neighbours (i, j+1), (i+1, j), (i+1, j+1)? (the last
+        # row and column are their own neighbours, as the clamped samples are)
+        right = np.concatenate([cells[:, 1:], cells[:, -1:]], axis=1)
+        down = np.concatenate([cells[1:], cells[-1:]], axis=0)
+        diagonal = np.concatenate([right[1:], right[-1:]], axis=0)
+        agree = (cells == right) & (cells == down) & (cells == diagonal)
+        same = cells.take(y0, axis=0).take(x0, axis=1)
+        uniform = agree.take(y0, axis=0).take(x0, axis=1)
         rows, cols = np.nonzero(~uniform)
         if len(rows):
             a, b = y0[rows], y1[rows]

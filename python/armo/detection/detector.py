@@ -165,15 +165,17 @@ class Detector:
         count = len(images) if c.batch is None else c.batch
         tensor = np.zeros((count, c.channels, in_h, in_w), np.float32)
         shrink = new_w < width or new_h < height
-        for i, image in enumerate(images):
-            if image.ndim == 3 and c.channels == 1:
-                image = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
-            if (new_w, new_h) != (width, height):
-                image = cv2.resize(image, (new_w, new_h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
-            pixels = image.astype(np.float32).reshape(new_h, new_w, -1)
-            for ch in range(c.channels):
-                source = pixels[..., 0] if pixels.shape[-1] == 1 else pixels[..., ch]
-                tensor[i, ch, :new_h, :new_w] = (source * c.scale - c.mean[ch]) / c.std[ch]
+        if images.ndim == 4 and c.channels == 1:
+            images = np.stack([cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) for image in images])
+        if (new_w, new_h) != (width, height):
+            interpolation = cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
+            images = np.stack([cv2.resize(image, (new_w, new_h), interpolation=interpolation) for image in images])
+        pixels = images.astype(np.float32)
+        for ch in range(c.channels):
+            source = pixels if pixels.ndim == 3 else pixels[..., ch]  # grey images feed every channel
+            # (p·scale − mean)/std as one multiply-add over the batch
+            np.multiply(source, np.float32(c.scale / c.std[ch]), out=tensor[:len(images), ch, :new_h, :new_w])
+            tensor[:len(images), ch, :new_h, :new_w] -= np.float32(c.mean[ch] / c.std[ch])
         return tensor, place
 
     def _run(self, images: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:

@@ -26,6 +26,9 @@ class CropSettings:
     height_px: int = 192
     scale_range: tuple[float, float] = (0.75, 1.35)
     centre_jitter_px: float = 50.0
+    #: share of crops centred anywhere in the image, not on the animal: the background, treadmill
+    #: and props far from the mouse must be classified too
+    anywhere_share: float = 0.3
     flip: bool = True
     brightness_range: tuple[float, float] = (0.6, 1.5)
     noise_std: float = 4.0
@@ -78,7 +81,10 @@ def random_crops(samples: LabelledImages, rng: np.random.Generator, count: int,
     visible = np.empty((count, len(samples.names)), bool)
     for b, i in enumerate(pick):
         scale = float(np.exp(rng.uniform(*np.log(settings.scale_range))))
-        centre = centres[i] + rng.normal(0.0, settings.centre_jitter_px / 2, 2)
+        if rng.random() < settings.anywhere_share:
+            centre = rng.uniform([0.0, 0.0], [samples.images.shape[2] - 1, samples.images.shape[1] - 1])
+        else:
+            centre = centres[i] + rng.normal(0.0, settings.centre_jitter_px / 2, 2)
         mirror = settings.flip and rng.random() < 0.5
         a = np.array([[-scale if mirror else scale, 0.0], [0.0, scale]])
         offset = np.array([w / 2 - 0.5, h / 2 - 0.5]) - a @ centre
