@@ -37,6 +37,10 @@ def run_image_demo(*, n_frames: int = 24, seed: int = 0, n_threads: Optional[int
     masks = found.mouse_masks().reshape(t, c, *session.images.shape[2:])
     rng = np.random.default_rng(seed)
     depth_cameras = [session.cameras[v] for v in session.depth_views]
+    # the rig's box, as a lab sets it for `armo-fit pointcloud`: above the treadmill's top,
+    # the mouse faces +x, its tail hangs towards −x (the treadmill's centre is the world origin)
+    top_m = session.options.sphere_radius_m
+    crop_box_m = ([-0.16, -0.06, top_m - 0.04], [0.10, 0.06, top_m + 0.07])
     clouds = []
     for frame in range(t):
         per_camera = []
@@ -46,8 +50,8 @@ def run_image_demo(*, n_frames: int = 24, seed: int = 0, n_threads: Optional[int
             noisy = np.where(finite, depth_m + rng.normal(0.0, 1.0, depth_m.shape) * session.options.depth_noise_per_m
                              * np.where(finite, depth_m, 0.0) ** 2, 0.0)
             per_camera.append((noisy, masks[frame, v]))
-        clouds.append(clean_cloud(per_camera, depth_cameras, max_points=session.options.max_points_per_frame,
-                                  n_threads=n_threads).points)
+        clouds.append(clean_cloud(per_camera, depth_cameras, crop_box_m=crop_box_m,
+                                  max_points=session.options.max_points_per_frame, n_threads=n_threads).points)
     options = armo.FitOptions(n_threads=n_threads, seed=seed, place_keypoints=False)
     start = time.perf_counter()
     from_images = armo.fit(session.model, session.cameras, keypoints=keypoints, points=clouds,

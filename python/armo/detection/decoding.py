@@ -59,6 +59,19 @@ def _axis_samples(scale: float, offset: float, count: int, cells: int) -> tuple[
     return lower, upper, coordinate - lower
 
 
+def _pixels_of_cells(cell_rows: np.ndarray, cell_cols: np.ndarray, y0: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The image pixels whose lower sampling cell is one of the given cells. ``y0`` and ``x0``
+    do not decrease, so each cell's pixels are a rectangle of rows × columns."""
+    row_start = np.searchsorted(y0, cell_rows, side="left")
+    row_count = np.searchsorted(y0, cell_rows, side="right") - row_start
+    col_start = np.searchsorted(x0, cell_cols, side="left")
+    col_count = np.searchsorted(x0, cell_cols, side="right") - col_start
+    sizes = row_count * col_count
+    which = np.repeat(np.arange(len(sizes)), sizes)
+    local = np.arange(int(sizes.sum())) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+    return row_start[which] + local // col_count[which], col_start[which] + local % col_count[which]
+
+
 def class_masks(logits: np.ndarray, places: "list[Placement]") -> list[np.ndarray]:
     """(N, S, h, w) logits → N (H, W) uint8 masks at each image's own resolution: every class's
     logits resampled bilinearly onto the image's pixel grid, then the arg-max class.
@@ -82,8 +95,7 @@ def class_masks(logits: np.ndarray, places: "list[Placement]") -> list[np.ndarra
         diagonal = np.concatenate([right[1:], right[-1:]], axis=0)
         agree = (cells == right) & (cells == down) & (cells == diagonal)
         same = cells.take(y0, axis=0).take(x0, axis=1)
-        uniform = agree.take(y0, axis=0).take(x0, axis=1)
-        rows, cols = np.nonzero(~uniform)
+        rows, cols = _pixels_of_cells(*np.nonzero(~agree), y0, x0)
         if len(rows):
             a, b = y0[rows], y1[rows]
             c, d = x0[cols], x1[cols]

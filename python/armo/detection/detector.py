@@ -144,10 +144,23 @@ class Detector:
         """
         batch = _checked_images(images)
         keypoints, masks = [], []
-        for start in range(0, len(batch), self.batch_size):
-            k, m = self._run(batch[start:start + self.batch_size])
-            keypoints.append(k)
-            masks.extend(m)
+        # decoding batch i overlaps inference of batch i + 1 (onnxruntime releases the GIL)
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=1) as decoder:
+            pending = []
+            for start in range(0, len(batch), self.batch_size):
+                chunk = batch[start:start + self.batch_size]
+                outputs, place, count = self._infer(chunk)
+                pending.append(decoder.submit(self._decode, outputs, place, count))
+                if len(pending) > 1:
+                    k, m = pending.pop(0).result()
+                    keypoints.append(k)
+                    masks.extend(m)
+            for job in pending:
+                k, m = job.result()
+                keypoints.append(k)
+                masks.extend(m)
         return Detections(
             keypoints=np.concatenate(keypoints) if keypoints else np.zeros((0, len(self.keypoint_names), 3)),
             masks=(np.stack(masks) if masks else np.zeros((0,) + batch.shape[1:3], np.uint8)) if self.contract.has_segmentation else None,
@@ -178,7 +191,7 @@ class Detector:
             tensor[:len(images), ch, :new_h, :new_w] -= np.float32(c.mean[ch] / c.std[ch])
         return tensor, place
 
-    def _run(self, images: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+    def _infer(self, images: np.ndarray) -> tuple[list, Placement, int]:
         c = self.contract
         tensor, place = self._prepare(images)
         wanted = [HEATMAPS] + ([SEGMENTATION] if c.has_segmentation else [])
@@ -186,9 +199,13 @@ class Detector:
             outputs = self._session.run(wanted, {c.input_name: tensor})
         except Exception as error:  # onnxruntime's own exception types
             raise DetectorModelError(f"{c.source}: inference failed on a batch of {tensor.shape} ({error})") from None
-        n = len(images)
+        return outputs, place, len(images)
+
+    def _decode(self, outputs: list, place: Placement, n: int) -> tuple[np.ndarray, list[np.ndarray]]:
+        c = self.contract
         heatmaps = np.asarray(outputs[0])
-        self._check_output(HEATMAPS, heatmaps, len(tensor), len(c.keypoint_names))
+        batch = n if c.batch is None else c.batch
+        self._check_output(HEATMAPS, heatmaps, batch, len(c.keypoint_names))
         heatmaps = heatmaps[:n]
         if c.heatmap_activation == "sigmoid":
             heatmaps = 1.0 / (1.0 + np.exp(-heatmaps.astype(np.float64)))
@@ -200,7 +217,7 @@ class Detector:
         masks: list[np.ndarray] = []
         if c.has_segmentation:
             logits = np.asarray(outputs[1])
-            self._check_output(SEGMENTATION, logits, len(tensor), len(CLASSES))
+            self._check_output(SEGMENTATION, logits, batch, len(CLASSES))
             masks = class_masks(logits[:n], [place] * n)
         return keypoints, masks
 
