@@ -50,6 +50,18 @@ def heatmap_peaks(heatmaps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.stack([u, v], axis=-1).astype(np.float64) + offsets, peak
 
 
+def _argmax_classes(values: np.ndarray) -> np.ndarray:
+    """(S, ...) → (...) uint8 index of the largest, first on ties, by S − 1 comparisons (several
+    times faster than ``np.argmax(axis=0)`` over a short leading axis)."""
+    best = values[0].copy()
+    index = np.zeros(values.shape[1:], np.uint8)
+    for k in range(1, len(values)):
+        larger = values[k] > best
+        index[larger] = k
+        np.maximum(best, values[k], out=best)
+    return index
+
+
 def _axis_samples(scale: float, offset: float, count: int, cells: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Bilinear sampling along one axis: grid coordinate of each of ``count`` pixels, clamped
     to the grid (a replicated border), as lower cell, upper cell and the upper cell's weight."""
@@ -87,7 +99,7 @@ def class_masks(logits: np.ndarray, places: "list[Placement]") -> list[np.ndarra
         affine = places[i].image_to_grid_affine(w, h)
         x0, x1, fx = _axis_samples(affine[0, 0], affine[0, 2], width, w)
         y0, y1, fy = _axis_samples(affine[1, 1], affine[1, 2], height, h)
-        cells = np.argmax(logits[i], axis=0).astype(np.uint8)  # (h, w)
+        cells = _argmax_classes(logits[i])  # (h, w)
         # does cell (i, j) agree with its neighbours (i, j+1), (i+1, j), (i+1, j+1)? (the last
         # row and column are their own neighbours, as the clamped samples are)
         right = np.concatenate([cells[:, 1:], cells[:, -1:]], axis=1)
@@ -97,11 +109,12 @@ def class_masks(logits: np.ndarray, places: "list[Placement]") -> list[np.ndarra
         same = cells.take(y0, axis=0).take(x0, axis=1)
         rows, cols = _pixels_of_cells(*np.nonzero(~agree), y0, x0)
         if len(rows):
-            a, b = y0[rows], y1[rows]
-            c, d = x0[cols], x1[cols]
+            top, bottom = y0[rows] * w, y1[rows] * w
+            left, right_col = x0[cols], x1[cols]
             wy, wx = fy[rows], fx[cols]
-            z = logits[i].astype(np.float64)
-            blended = ((1 - wy) * ((1 - wx) * z[:, a, c] + wx * z[:, a, d]) + wy * ((1 - wx) * z[:, b, c] + wx * z[:, b, d]))
-            same[rows, cols] = np.argmax(blended, axis=0).astype(np.uint8)
+            z = logits[i].reshape(s, h * w).astype(np.float64)
+            blended = ((1 - wy) * ((1 - wx) * z.take(top + left, axis=1) + wx * z.take(top + right_col, axis=1))
+                       + wy * ((1 - wx) * z.take(bottom + left, axis=1) + wx * z.take(bottom + right_col, axis=1)))
+            same[rows, cols] = _argmax_classes(blended)
         masks.append(same)
     return masks
