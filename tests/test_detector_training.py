@@ -140,3 +140,21 @@ def test_train_detector_fine_tunes_on_the_real_deeplabcut_project(shared_data, t
     detector = armo.Detector.load(out, keypoint_map=mapping)
     assert detector.keypoint_names == ("snout", "leftear", "rightear", "tailbase")
     assert out.with_suffix(".npz").is_file()
+
+
+def test_fine_tuning_mixes_renders_under_the_labs_names(shared_data, tmp_path, torch) -> None:
+    from armo.detection.training import rendered_images
+    from armo.detection.training.fine_tune import DEFAULT_WEIGHTS_PATH, fine_tune, renamed
+
+    frames = deeplabcut_labelled_frames(shared_data / "dlc_openfield")
+    renders = rendered_images(1, 1, seed=5000)
+    match = [4 if n == "leftear" else None for n in frames.names]  # the model's left_ear only
+    mixed = renamed(renders, frames.names, match)
+    assert mixed.names == frames.names and not mixed.visible[:, [0, 2, 3]].any()
+    np.testing.assert_array_equal(mixed.keypoints_px[:, 1], renders.keypoints_px[:, 4])
+    report = fine_tune(frames, tmp_path / "mixed.onnx", start=DEFAULT_WEIGHTS_PATH if DEFAULT_WEIGHTS_PATH.is_file() else None,
+                       from_scratch=not DEFAULT_WEIGHTS_PATH.is_file(), renders=renders, held_out_fraction=0.5,
+                       minutes=None, steps=3, threads=1, log=None)
+    assert report.output.is_file() and report.n_training == 1 and report.n_held_out == 1
+    assert report.matched == {"snout": "nose", "leftear": "left_ear", "rightear": "right_ear", "tailbase": "tail_base"} \
+        or not DEFAULT_WEIGHTS_PATH.is_file()
