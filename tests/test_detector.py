@@ -295,7 +295,7 @@ def test_mask_decoding_matches_a_per_pixel_bilinear_reference(rng, image_size, f
     in_w, in_h = place.input_size
     logits = rng.normal(size=(1, 4, in_h // 4, in_w // 4)).astype(np.float32)
     logits[0, 1, 2:6, 3:8] += 3.0  # a blob of one class, so that uniform regions exist too
-    got = class_masks(logits, [place])[0]
+    got = class_masks(logits, place)[0]
     h, w = logits.shape[2:]
     m = place.image_to_grid_affine(w, h)
     expected = np.empty((height, width), np.uint8)

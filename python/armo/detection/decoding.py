@@ -84,21 +84,22 @@ def _pixels_of_cells(cell_rows: np.ndarray, cell_cols: np.ndarray, y0: np.ndarra
     return row_start[which] + local // col_count[which], col_start[which] + local % col_count[which]
 
 
-def class_masks(logits: np.ndarray, places: "list[Placement]") -> list[np.ndarray]:
-    """(N, S, h, w) logits → N (H, W) uint8 masks at each image's own resolution: every class's
-    logits resampled bilinearly onto the image's pixel grid, then the arg-max class.
+def class_masks(logits: np.ndarray, place: "Placement") -> list[np.ndarray]:
+    """(N, S, h, w) logits of images placed alike (one batch) → N (H, W) uint8 masks at the
+    images' resolution: every class's logits resampled bilinearly onto the image's pixel grid,
+    then the arg-max class.
 
     A bilinear sample is a convex combination of four cells' logits, so where the same class wins
     in all four cells it wins in the sample: those pixels take that class without resampling, and
     only pixels between cells of different classes (the boundaries) are interpolated.
     """
     n, s, h, w = logits.shape
+    width, height = place.image_size
+    affine = place.image_to_grid_affine(w, h)
+    x0, x1, fx = _axis_samples(affine[0, 0], affine[0, 2], width, w)  # the same for every image
+    y0, y1, fy = _axis_samples(affine[1, 1], affine[1, 2], height, h)
     masks = []
     for i in range(n):
-        width, height = places[i].image_size
-        affine = places[i].image_to_grid_affine(w, h)
-        x0, x1, fx = _axis_samples(affine[0, 0], affine[0, 2], width, w)
-        y0, y1, fy = _axis_samples(affine[1, 1], affine[1, 2], height, h)
         cells = _argmax_classes(logits[i])  # (h, w)
         # does cell (i, j) agree with its neighbours (i, j+1), (i+1, j), (i+1, j+1)? (the last
         # row and column are their own neighbours, as the clamped samples are)

@@ -218,7 +218,7 @@ class Detector:
         if c.has_segmentation:
             logits = np.asarray(outputs[1])
             self._check_output(SEGMENTATION, logits, batch, len(CLASSES))
-            masks = class_masks(logits[:n], [place] * n)
+            masks = class_masks(logits[:n], place)
         return keypoints, masks
 
     def _check_output(self, name: str, value: np.ndarray, batch: int, channels: int) -> None:
