@@ -23,8 +23,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "python" / "armo" / "assets" / "detector.onnx"
 TRAIN_SEED, HELD_OUT_SEED = 1000, 900000
@@ -43,9 +41,7 @@ def render_parallel(first_seed: int, n_sessions: int, frames: int, processes: in
     chunks = [(first_seed + i, 1, frames) for i in range(n_sessions)]
     with multiprocessing.get_context("spawn").Pool(processes) as pool:
         parts = pool.map(_render, chunks)
-    return LabelledImages(np.concatenate([p.images for p in parts]), np.concatenate([p.keypoints_px for p in parts]),
-                          np.concatenate([p.visible for p in parts]), parts[0].names, np.concatenate([p.masks for p in parts]),
-                          f"renders of {n_sessions} sessions from seed {first_seed}")
+    return LabelledImages.concatenate(parts, f"renders of {n_sessions} sessions from seed {first_seed}")
 
 
 def main(argv=None) -> int:

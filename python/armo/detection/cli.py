@@ -15,8 +15,6 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from armo.errors import DetectorInputError
 
 __all__ = ["add_detect_parser", "run_detect", "add_train_parser", "run_train"]
@@ -129,16 +127,7 @@ def run_train(args: argparse.Namespace) -> int:
         sets.append(deeplabcut_labelled_frames(Path(args.deeplabcut)))
     if args.coco is not None:
         sets.append(coco_keypoints(Path(args.coco), None if args.coco_images is None else Path(args.coco_images)))
-    if len(sets) == 2:
-        a, b = sets
-        if a.names != b.names or a.images.shape[1:] != b.images.shape[1:]:
-            raise DetectorInputError(f"the DeepLabCut project ({a.names}, {a.images.shape[2]}x{a.images.shape[1]} px) and the "
-                                     f"COCO file ({b.names}, {b.images.shape[2]}x{b.images.shape[1]} px) differ in keypoints or "
-                                     f"image size; train on one")
-        labelled = LabelledImages(np.concatenate([a.images, b.images]), np.concatenate([a.keypoints_px, b.keypoints_px]),
-                                  np.concatenate([a.visible, b.visible]), a.names, None, f"{a.source} and {b.source}")
-    else:
-        labelled = sets[0]
+    labelled = sets[0] if len(sets) == 1 else LabelledImages.concatenate(sets, f"{sets[0].source} and {sets[1].source}")
     keymap = KeypointMap.load(args.keypoint_map) if args.keypoint_map else None
     renders = rendered_images(args.renders, 3, seed=5000) if args.renders > 0 else None
     report = fine_tune(labelled, Path(args.output), start=None if args.start is None else Path(args.start),
@@ -148,6 +137,6 @@ def run_train(args: argparse.Namespace) -> int:
     b, a = report.before, report.after
     print(f"held-out frames ({report.n_held_out}; {report.n_training} trained on): median keypoint error "
           f"{b.median_px:.2f} px before, {a.median_px:.2f} px after (90th percentile {b.p90_px:.2f} -> {a.p90_px:.2f} px)")
-    print(f"per keypoint after: " + ", ".join(f"{k} {v:.2f}" for k, v in a.per_keypoint_median_px.items()))
+    print("per keypoint after: " + ", ".join(f"{k} {v:.2f}" for k, v in a.per_keypoint_median_px.items()))
     print(f"wrote {report.output} and {report.weights}")
     return 0

@@ -32,6 +32,21 @@ class LabelledImages:
     def __len__(self) -> int:
         return len(self.images)
 
+    @classmethod
+    def concatenate(cls, parts: Sequence["LabelledImages"], source: str) -> "LabelledImages":
+        """One set of several with the same keypoint names and image size (masks kept only if
+        every part has them)."""
+        first = parts[0]
+        for part in parts[1:]:
+            if part.names != first.names or part.images.shape[1:] != first.images.shape[1:]:
+                raise DetectorInputError(
+                    f"{first.source} ({first.names}, {first.images.shape[2]}x{first.images.shape[1]} px) and {part.source} "
+                    f"({part.names}, {part.images.shape[2]}x{part.images.shape[1]} px) differ in keypoints or image size; "
+                    f"train on one")
+        masks = np.concatenate([p.masks for p in parts]) if all(p.masks is not None for p in parts) else None
+        return cls(np.concatenate([p.images for p in parts]), np.concatenate([p.keypoints_px for p in parts]),
+                   np.concatenate([p.visible for p in parts]), first.names, masks, source)
+
     def subset(self, index: np.ndarray) -> "LabelledImages":
         return LabelledImages(self.images[index], self.keypoints_px[index], self.visible[index], self.names,
                               None if self.masks is None else self.masks[index], self.source)
@@ -68,22 +83,18 @@ def rendered_images(n_sessions: int, frames_per_session: int, *, seed: int = 0, 
     placement and motion; frames 0.1 s apart), every view, with their true keypoints and masks."""
     import armo.synth
 
-    images, keypoints, visible, masks = [], [], [], []
-    names: tuple[str, ...] = ()
+    parts = []
     for s in range(n_sessions):
         session = armo.synth.make_session(frames_per_session, seed=seed + s, images=True, lick_tube=lick_tube, fps=10.0)
         pixels, seen = session.projected_keypoints()
         chosen = list(range(len(session.views))) if views is None else list(views)
-        images.append(session.images[:, chosen].reshape(-1, *session.images.shape[2:]))
-        masks.append(session.masks[:, chosen].reshape(-1, *session.masks.shape[2:]))
-        keypoints.append(pixels[:, chosen].reshape(-1, *pixels.shape[2:]))
-        visible.append(seen[:, chosen].reshape(-1, seen.shape[2]))
-        names = tuple(k.name for k in session.model.keypoints)
-    kp = np.concatenate(keypoints)
-    vis = np.concatenate(visible)
-    kp[~vis] = np.nan
-    return LabelledImages(np.concatenate(images), kp, vis, names, np.concatenate(masks),
-                          f"renders of {n_sessions} synthetic sessions from seed {seed}")
+        kp = pixels[:, chosen].reshape(-1, *pixels.shape[2:])
+        vis = seen[:, chosen].reshape(-1, seen.shape[2])
+        kp[~vis] = np.nan
+        parts.append(LabelledImages(session.images[:, chosen].reshape(-1, *session.images.shape[2:]), kp, vis,
+                                    tuple(k.name for k in session.model.keypoints),
+                                    session.masks[:, chosen].reshape(-1, *session.masks.shape[2:]), f"session {seed + s}"))
+    return LabelledImages.concatenate(parts, f"renders of {n_sessions} synthetic sessions from seed {seed}")
 
 
 def deeplabcut_labelled_frames(project: Path) -> LabelledImages:
