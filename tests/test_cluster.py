@@ -103,7 +103,11 @@ def test_a_killed_client_leaves_a_store_the_same_command_resumes(session, local_
         "data = np.load(sys.argv[1]); n = int(data['n_frames'])\n"
         "cameras = armo.CameraGroup.from_dict(json.loads(open(sys.argv[2]).read()))\n"
         "obs = ArrayObservations(data['keypoints'], [data[f'points_{t}'] for t in range(n)])\n"
-        "def show(stage, done, total, **info): print(stage, done, total, flush=True)\n"
+        "import os, time\n"
+        "def show(stage, done, total, batches_done=0, **info):\n"
+        "    print(stage, batches_done, flush=True)\n"
+        "    if stage == 'pose' and batches_done > 0 and os.environ.get('PAUSE_AFTER_FIRST_COMMIT'):\n"
+        "        time.sleep(120)  # holds the commit loop: the kill lands with batches still to commit\n"
         "if __name__ == '__main__':  # worker processes import this module too\n"
         "    with connect(workers=2) as client:\n"
         "        fit_to_store(armo.BodyModel.load(), cameras, obs, sys.argv[3], options=OPTIONS.replace(\n"
@@ -111,11 +115,15 @@ def test_a_killed_client_leaves_a_store_the_same_command_resumes(session, local_
     )
     store = folder / "results.h5"
     command = [sys.executable, str(script), str(folder / "session.npz"), str(folder / "cameras.json"), str(store)]
-    child = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, start_new_session=True)
+    # Between printing a line and this process reading it the client goes on committing (a
+    # loaded CI run once saw all 5 batches committed by the kill), so the first run holds its
+    # commit loop after the first commit and is killed there.
+    child = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, start_new_session=True,
+                             env={**os.environ, "PAUSE_AFTER_FIRST_COMMIT": "1"})
     assert child.stdout is not None
     for line in child.stdout:
-        stage, done, _ = line.split()
-        if stage == "pose" and int(done) > 0:
+        stage, batches_done = line.split()
+        if stage == "pose" and int(batches_done) > 0:
             break
     os.killpg(child.pid, signal.SIGKILL)  # the client and the cluster it started, at once
     child.wait(timeout=60)
