@@ -207,6 +207,34 @@ def test_armo_fit_killed_and_rerun_gives_the_uninterrupted_result(lab, tmp_path)
             assert got[name][()].tobytes() == want[name][()].tobytes(), name
 
 
+def test_python_m_armo_cli_exits_130_when_the_interrupt_passed_through_exec_code(tmp_path) -> None:
+    # CPython under `python -m` exits by SIGINT (status -2), whatever main returned, once a
+    # KeyboardInterrupt has gone through code that exec() ran from a string, even a handled one
+    # (a CI run of the test above saw it). Here the signal lands in such code, deterministically.
+    import subprocess
+    import sys
+
+    (tmp_path / "interrupted_in_exec.py").write_text(
+        "import sys\n"
+        "from armo import cli\n"
+        "def main():\n"
+        "    try:\n"
+        "        exec('import os, signal\\nos.kill(os.getpid(), signal.SIGINT)\\nfor _ in range(10**6): pass\\n')\n"
+        "    except KeyboardInterrupt:\n"
+        "        print('interrupted', file=sys.stderr)\n"
+        "        return cli.EXIT_INTERRUPTED\n"
+        "    return 0\n"
+        "if __name__ == '__main__':\n"
+        "    (cli.exit_with if sys.argv[1:] == ['exit_with'] else sys.exit)(main())\n"
+    )
+    run = lambda *how: subprocess.run([sys.executable, "-m", "interrupted_in_exec", *how], cwd=tmp_path,  # noqa: E731
+                                      capture_output=True, text=True, timeout=120)
+    plain = run()
+    assert plain.stderr.strip() == "interrupted" and plain.returncode in (-2, 130)  # -2 on CPython 3.8–3.13 at least
+    fixed = run("exit_with")
+    assert fixed.stderr.strip() == "interrupted" and fixed.returncode == 130, fixed.stderr
+
+
 def test_a_signal_that_a_reader_turns_into_its_own_error_still_reads_as_interrupted(monkeypatch, capsys) -> None:
     # pandas' C reader turns a KeyboardInterrupt raised inside its read() into a ParserError;
     # armo-fit must still exit as interrupted (130), not as bad input (2).

@@ -23,10 +23,11 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import os
 import signal
 import sys
 from pathlib import Path
-from typing import Iterator, Optional, Sequence
+from typing import Iterator, NoReturn, Optional, Sequence
 
 from armo.session import parse_frame_range
 
@@ -336,5 +337,22 @@ def _on_main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
+def exit_with(status: int) -> NoReturn:
+    """Leaves the process with ``status``, under ``python -m armo.cli`` too.
+
+    There CPython (3.8 and later) exits by SIGINT instead, whatever the status, once a
+    KeyboardInterrupt has passed through code that ``exec`` ran from a string (dataclasses and
+    namedtuples make their methods so), even one that ``main`` handled: ``Py_RunMain`` checks a
+    flag that such code sets. An interrupted run therefore leaves at once (``os._exit``) with
+    its output flushed; its results store is closed by then.
+    """
+    if status == EXIT_INTERRUPTED:
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(Exception):
+                stream.flush()
+        os._exit(status)
+    sys.exit(status)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_with(main())

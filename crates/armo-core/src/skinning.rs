@@ -16,7 +16,7 @@
 //! Keypoint offsets δ_k being estimated (carried by joint b_k) add `σ RA_b δ_k` to `P_k`, so
 //! `∂P_k δ_kᵀ` to `S_b` and `∂δ_k = σ RA_bᵀ ∂P_k`.
 
-use crate::body_model::BodyModel;
+use crate::body_model::{BodyModel, VertexInfluences};
 use crate::kinematics::{JointCotangents, JointTransforms};
 use nalgebra::{Matrix3, Vector3};
 
@@ -33,13 +33,45 @@ pub fn skin_vertices(
 ) {
     debug_assert_eq!(out.len(), model.n_vertices() * 3);
     for ((rest, influences), o) in model.rest_vertices().iter().zip(model.skin()).zip(out.chunks_exact_mut(3)) {
-        let mut v = Vector3::zeros();
-        for (j, w) in influences.iter() {
-            v += (transforms.skin_rotations[j] * rest + transforms.skin_translations[j]) * w;
-        }
-        let v = v * scale + translation;
-        o.copy_from_slice(v.as_slice());
+        o.copy_from_slice(skin_vertex(rest, influences, transforms, scale, translation).as_slice());
     }
+}
+
+/// As [`skin_vertices`], for the vertices `indices` only (each below N): the same values, bit
+/// for bit, for an evaluation that needs a few of them (the corners of cached nearest triangles).
+///
+/// # Shapes
+/// - `out`: `(len(indices), 3)` flat
+pub fn skin_vertex_subset(
+    model: &BodyModel,
+    transforms: &JointTransforms,
+    scale: f64,
+    translation: &Vector3<f64>,
+    indices: &[u32],
+    out: &mut [f64],
+) {
+    debug_assert_eq!(out.len(), indices.len() * 3);
+    let (rest, skin) = (model.rest_vertices(), model.skin());
+    for (&i, o) in indices.iter().zip(out.chunks_exact_mut(3)) {
+        let i = i as usize;
+        o.copy_from_slice(skin_vertex(&rest[i], &skin[i], transforms, scale, translation).as_slice());
+    }
+}
+
+/// `M_i` of the module docs.
+#[inline]
+fn skin_vertex(
+    rest: &Vector3<f64>,
+    influences: &VertexInfluences,
+    transforms: &JointTransforms,
+    scale: f64,
+    translation: &Vector3<f64>,
+) -> Vector3<f64> {
+    let mut v = Vector3::zeros();
+    for (j, w) in influences.iter() {
+        v += (transforms.skin_rotations[j] * rest + transforms.skin_translations[j]) * w;
+    }
+    v * scale + translation
 }
 
 /// Joint positions: `(J, 3)` flat, metres, world frame.
@@ -121,17 +153,31 @@ impl SkinCotangentSums {
     /// Adds the vertex cotangents `d_vertices`: `(N, 3)` flat, `∂L/∂M`.
     pub fn add_vertices(&mut self, model: &BodyModel, d_vertices: &[f64]) {
         for ((rest, influences), d) in model.rest_vertices().iter().zip(model.skin()).zip(d_vertices.chunks_exact(3)) {
-            // Point-cloud cotangents touch only the corners of the nearest triangles.
-            if d[0] == 0.0 && d[1] == 0.0 && d[2] == 0.0 {
-                continue;
-            }
-            let d = Vector3::new(d[0], d[1], d[2]);
-            self.d_translation += d;
-            for (j, w) in influences.iter() {
-                let dw = d * w;
-                self.rotation_sums[j] += dw * rest.transpose();
-                self.translation_sums[j] += dw;
-            }
+            self.add_vertex(rest, influences, d);
+        }
+    }
+
+    /// As [`Self::add_vertices`] for the cotangents `d_subset` (`(len(indices), 3)` flat) of the
+    /// vertices `indices` (ascending: the same sums, bit for bit, as the dense cotangents).
+    pub fn add_vertex_subset(&mut self, model: &BodyModel, indices: &[u32], d_subset: &[f64]) {
+        let (rest, skin) = (model.rest_vertices(), model.skin());
+        for (&i, d) in indices.iter().zip(d_subset.chunks_exact(3)) {
+            self.add_vertex(&rest[i as usize], &skin[i as usize], d);
+        }
+    }
+
+    #[inline]
+    fn add_vertex(&mut self, rest: &Vector3<f64>, influences: &VertexInfluences, d: &[f64]) {
+        // Point-cloud cotangents touch only the corners of the nearest triangles.
+        if d[0] == 0.0 && d[1] == 0.0 && d[2] == 0.0 {
+            return;
+        }
+        let d = Vector3::new(d[0], d[1], d[2]);
+        self.d_translation += d;
+        for (j, w) in influences.iter() {
+            let dw = d * w;
+            self.rotation_sums[j] += dw * rest.transpose();
+            self.translation_sums[j] += dw;
         }
     }
 

@@ -350,3 +350,99 @@ fn observations_of_the_wrong_shape_are_errors_naming_the_frame() {
     let err = Objective::new(&p.model, &p.cameras, frames, weights()).err().expect("must fail");
     assert!(err.to_string().contains("frame 1"), "{err}");
 }
+
+#[test]
+fn cached_cloud_term_poses_only_the_cached_corners_with_the_same_bits() {
+    use armo_core::kinematics::forward_kinematics;
+    use armo_core::objective::point_cloud_term::{NearestTriangles, PointCloudTerm};
+    use armo_core::skinning::{skin_vertices, SkinCotangentSums};
+
+    // The default mouse (many vertices, few of them corners of the nearest triangles) and a
+    // cloud near its surface; the nearest triangles are found at one pose, then the pose moves.
+    let model = BodyModel::default_mouse().expect("built-in model");
+    let mut r = rng(17);
+    let mut params = Params::rest(model.n_joints(), 1);
+    for j in 0..model.n_joints() {
+        params.rotvecs[0][j] = random_vector(&mut r, 0.1);
+    }
+    params.translations[0] = random_vector(&mut r, 0.01);
+    let posed = |p: &Params| {
+        let transforms = forward_kinematics(&model, &p.bone_scales, &p.rotvecs[0]);
+        let mut vertices = vec![0.0; model.n_vertices() * 3];
+        skin_vertices(&model, &transforms, p.scale, &p.translations[0], &mut vertices);
+        (transforms, vertices)
+    };
+    let (_, vertices) = posed(&params);
+    let n = model.n_vertices();
+    let points: Vec<Vector3<f64>> = (0..150)
+        .map(|_| {
+            let i = r.random_range(0..n);
+            Vector3::new(vertices[3 * i], vertices[3 * i + 1], vertices[3 * i + 2]) + random_vector(&mut r, 0.002)
+        })
+        .collect();
+    let term = PointCloudTerm::new(&model);
+    let mut state = NearestTriangles::default();
+    let weight = 3.5;
+    term.value_and_vjp(&vertices, &points, &mut state, true, weight).expect("exact search");
+    for j in 0..model.n_joints() {
+        params.rotvecs[0][j] += random_vector(&mut r, 0.02);
+    }
+    params.scale = 1.03;
+    let (transforms, vertices) = posed(&params);
+
+    let mut dense_sums = SkinCotangentSums::zeros(model.n_joints());
+    let mut dense_state = state.clone();
+    let (dense, d_vertices) = term.value_and_vjp(&vertices, &points, &mut dense_state, false, weight).expect("cached");
+    dense_sums.add_vertices(&model, &d_vertices);
+    let mut sums = SkinCotangentSums::zeros(model.n_joints());
+    let sparse = term
+        .cached_value_and_vjp(&model, &transforms, params.scale, &params.translations[0], &points, &state, weight, &mut sums)
+        .expect("finite")
+        .expect("the state holds one triangle per point");
+    assert!(dense > 0.0);
+    assert_eq!(sparse.to_bits(), dense.to_bits());
+    assert_eq!(sums.rotation_sums, dense_sums.rotation_sums);
+    assert_eq!(sums.translation_sums, dense_sums.translation_sums);
+    assert_eq!(sums.d_translation, dense_sums.d_translation);
+    // No triangles for these points (another cloud): the caller must search exactly.
+    let fewer = &points[..10];
+    assert!(term
+        .cached_value_and_vjp(&model, &transforms, params.scale, &params.translations[0], fewer, &state, weight, &mut sums)
+        .expect("no evaluation")
+        .is_none());
+    // A pose that is not finite is an error, as on the dense path.
+    let broken = forward_kinematics(&model, &params.bone_scales, &vec![Vector3::new(f64::NAN, 0.0, 0.0); model.n_joints()]);
+    let error = term
+        .cached_value_and_vjp(&model, &broken, params.scale, &params.translations[0], &points, &state, weight, &mut sums)
+        .expect_err("non-finite vertices");
+    assert!(error.to_string().contains("non-finite coordinate"), "{error}");
+}
+
+#[test]
+fn cached_evaluations_between_refreshes_match_the_term_on_the_cached_triangles() {
+    // The objective between refreshes: an exact evaluation fills the cache, a moved pose is
+    // evaluated on it; its gradient matches finite differences of the cached value itself
+    // (the cached triangles fixed), which the sparse posing must not change.
+    let p = problem(3, 8);
+    let mut w = zero_weights();
+    w.point_cloud = 2e4;
+    let obj = objective(&p, w);
+    let mut cache = obj.new_cache();
+    obj.evaluate_cached(&p.params, &mut cache, true).expect("exact");
+    let mut moved = p.params.clone();
+    for t in 0..3 {
+        moved.rotvecs[t][2] += Vector3::new(0.01, -0.02, 0.015);
+    }
+    let e = obj.evaluate_cached(&moved, &mut cache, false).expect("cached");
+    let h = 1e-6;
+    for (t, j, axis) in [(0, 2, 0), (2, 4, 1), (0, 0, 2)] {
+        let mut plus = moved.clone();
+        plus.rotvecs[t][j][axis] += h;
+        let mut minus = moved.clone();
+        minus.rotvecs[t][j][axis] -= h;
+        let value = |q: &Params| obj.evaluate_cached(q, &mut cache.clone(), false).expect("cached").value;
+        let fd = (value(&plus) - value(&minus)) / (2.0 * h);
+        let analytic = e.gradient.rotvecs[t][j][axis];
+        assert!((fd - analytic).abs() <= 1e-6 * (1.0 + fd.abs()), "frame {t} joint {j} axis {axis}: fd {fd} vs {analytic}");
+    }
+}

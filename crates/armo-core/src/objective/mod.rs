@@ -389,12 +389,24 @@ impl<'a> Objective<'a> {
             }
         }
         if wanted(w.point_cloud) && !data.points.is_empty() {
-            let mut vertices = vec![0.0; model.n_vertices() * 3];
-            skin_vertices(model, &transforms, params.scale, &gamma, &mut vertices);
-            let (value, d_vertices) =
-                self.point_cloud.value_and_vjp(&vertices, data.points, cache, refresh, w.point_cloud * inv_t)?;
-            terms.point_cloud = value;
-            sums.add_vertices(model, &d_vertices);
+            let weight = w.point_cloud * inv_t;
+            let cached = if refresh {
+                None
+            } else {
+                self.point_cloud.cached_value_and_vjp(
+                    model, &transforms, params.scale, &gamma, data.points, cache, weight, &mut sums,
+                )?
+            };
+            terms.point_cloud = match cached {
+                Some(value) => value,
+                None => {
+                    let mut vertices = vec![0.0; model.n_vertices() * 3];
+                    skin_vertices(model, &transforms, params.scale, &gamma, &mut vertices);
+                    let (value, d_vertices) = self.point_cloud.value_and_vjp(&vertices, data.points, cache, refresh, weight)?;
+                    sums.add_vertices(model, &d_vertices);
+                    value
+                }
+            };
         }
         let (cot, d_scale, d_translation) = sums.into_joint_cotangents(&transforms, params.scale, None);
         let (mut d_rotvecs, d_bone_scales) = forward_kinematics_vjp(model, rotvecs, &transforms, cot);

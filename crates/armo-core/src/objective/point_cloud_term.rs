@@ -4,11 +4,15 @@
 //! An optimiser moves the mesh a little per iteration, so each frame keeps its [`MeshBvh`]
 //! (refitted, not rebuilt, when the vertices move) and the nearest triangle of every point.
 //! A refresh searches the tree (exact); in between, the closest point on the cached triangle
-//! is used (exact on that triangle, an upper bound of the true term).
+//! is used (exact on that triangle, an upper bound of the true term), and only those
+//! triangles' corners are posed ([`PointCloudTerm::cached_value_and_vjp`]: the same bits as
+//! posing every vertex, for about a third of the skinning).
 
 use crate::body_model::BodyModel;
-use crate::error::Result;
-use crate::point_mesh::{MeshBvh, NearestSearch};
+use crate::error::{ArmoError, Result};
+use crate::kinematics::JointTransforms;
+use crate::point_mesh::{closest_point_on_triangle, MeshBvh, NearestSearch};
+use crate::skinning::{skin_vertex_subset, SkinCotangentSums};
 use nalgebra::Vector3;
 
 /// Per-frame state kept between evaluations.
@@ -16,6 +20,10 @@ use nalgebra::Vector3;
 pub struct NearestTriangles {
     tree: Option<MeshBvh>,
     triangles: Vec<u32>,
+    /// The corners of `triangles`, ascending, each once.
+    corners: Vec<u32>,
+    /// Each point's triangle as three indices into `corners`.
+    local_faces: Vec<[u32; 3]>,
 }
 
 impl NearestTriangles {
@@ -23,6 +31,24 @@ impl NearestTriangles {
     /// cache holds that many.
     pub fn triangles_for(&self, n_points: usize) -> Option<&[u32]> {
         (self.triangles.len() == n_points).then_some(&self.triangles[..])
+    }
+
+    /// The corners of the cached triangles, ascending, each once, and each point's triangle as
+    /// three indices into them (empty before the first exact search).
+    pub fn corners(&self) -> (&[u32], &[[u32; 3]]) {
+        (&self.corners, &self.local_faces)
+    }
+
+    /// Keeps `triangles` (of `faces`) and the corners they need.
+    fn set_triangles(&mut self, triangles: Vec<u32>, faces: &[[u32; 3]]) {
+        let mut corners: Vec<u32> = triangles.iter().flat_map(|&t| faces[t as usize]).collect();
+        corners.sort_unstable();
+        corners.dedup();
+        // Every corner is in the list just built: the search finds it.
+        let local = |v: u32| corners.binary_search(&v).unwrap_or_else(|i| i) as u32;
+        self.local_faces = triangles.iter().map(|&t| faces[t as usize].map(local)).collect();
+        self.corners = corners;
+        self.triangles = triangles;
     }
 }
 
@@ -70,9 +96,62 @@ impl PointCloudTerm {
         };
         let result = tree.point_cloud_loss_and_vjp(&flat, search)?;
         if exact {
-            state.triangles = result.nearest.iter().map(|n| n.triangle).collect();
+            state.set_triangles(result.nearest.iter().map(|n| n.triangle).collect(), &self.faces);
         }
         let d = result.d_vertices.iter().map(|x| x * weight).collect();
         Ok((result.loss, d))
+    }
+
+    /// Between refreshes, without posing the whole mesh: `L_pc` on the cached triangles of
+    /// `state`, posing only their corners, with `weight · ∂L_pc/∂vertices` added to `sums`.
+    /// The same values, bit for bit, as [`Self::value_and_vjp`] with `refresh = false` followed
+    /// by [`SkinCotangentSums::add_vertices`] (same operations, same order). `None` when
+    /// `state` holds no triangles for these points (the caller searches exactly).
+    ///
+    /// # Errors
+    /// [`ArmoError::Value`] if a posed corner is not finite, as the dense path.
+    #[allow(clippy::too_many_arguments)] // the frame's pose and the term's inputs
+    pub fn cached_value_and_vjp(
+        &self,
+        model: &BodyModel,
+        transforms: &JointTransforms,
+        scale: f64,
+        translation: &Vector3<f64>,
+        points: &[Vector3<f64>],
+        state: &NearestTriangles,
+        weight: f64,
+        sums: &mut SkinCotangentSums,
+    ) -> Result<Option<f64>> {
+        if points.is_empty() || state.triangles.len() != points.len() || state.local_faces.len() != points.len() {
+            return Ok(None);
+        }
+        let mut posed = vec![0.0; state.corners.len() * 3];
+        skin_vertex_subset(model, transforms, scale, translation, &state.corners, &mut posed);
+        if let Some(i) = posed.iter().position(|v| !v.is_finite()) {
+            return Err(ArmoError::Value(format!(
+                "vertex {} has a non-finite coordinate ({})",
+                state.corners[i / 3],
+                posed[i]
+            )));
+        }
+        let corner = |i: u32| Vector3::new(posed[3 * i as usize], posed[3 * i as usize + 1], posed[3 * i as usize + 2]);
+        let inv_p = 1.0 / points.len() as f64;
+        let mut d_corners = vec![0.0; posed.len()];
+        let mut sq_distances = Vec::with_capacity(points.len());
+        for (x, face) in points.iter().zip(&state.local_faces) {
+            let projection = closest_point_on_triangle(x, &corner(face[0]), &corner(face[1]), &corner(face[2]));
+            sq_distances.push(projection.sq_distance);
+            let pull = (x - projection.point) * (-2.0 * inv_p);
+            for (&c, &b) in face.iter().zip(&projection.barycentric) {
+                let d = &mut d_corners[3 * c as usize..3 * c as usize + 3];
+                for k in 0..3 {
+                    d[k] += b * pull[k];
+                }
+            }
+        }
+        let loss = sq_distances.iter().sum::<f64>() * inv_p;
+        d_corners.iter_mut().for_each(|d| *d *= weight);
+        sums.add_vertex_subset(model, &state.corners, &d_corners);
+        Ok(Some(loss))
     }
 }

@@ -12,7 +12,7 @@ use crate::objective::robust::geman_mcclure_derivative;
 use crate::objective::{FrameData, ObjectiveWeights};
 use crate::params::Params;
 use crate::point_mesh::closest_point_on_triangle;
-use crate::skinning::{keypoint_positions, skin_vertices};
+use crate::skinning::{keypoint_positions, skin_vertex_subset};
 use faer::linalg::matmul::triangular::{self, BlockStructure};
 use faer::{Accum, Mat, Par};
 use nalgebra::Vector3;
@@ -86,14 +86,16 @@ pub fn frame_system(
     }
     if weights.point_cloud > 0.0 && !frame.points.is_empty() {
         if let Some(triangles) = nearest.triangles_for(frame.points.len()) {
-            let mut vertices = vec![0.0; model.n_vertices() * 3];
-            skin_vertices(model, &transforms, params.scale, &gamma, &mut vertices);
-            let vertex = |i: u32| Vector3::new(vertices[3 * i as usize], vertices[3 * i as usize + 1], vertices[3 * i as usize + 2]);
+            // Only the corners of the nearest triangles are posed.
+            let (corners, local_faces) = nearest.corners();
+            let mut posed = vec![0.0; corners.len() * 3];
+            skin_vertex_subset(model, &transforms, params.scale, &gamma, corners, &mut posed);
+            let corner = |i: u32| Vector3::new(posed[3 * i as usize], posed[3 * i as usize + 1], posed[3 * i as usize + 2]);
             let omega = weights.point_cloud * inv_t / frame.points.len() as f64;
             let root = (2.0 * omega).sqrt();
-            for (x, &tri) in frame.points.iter().zip(triangles) {
+            for ((x, &tri), local) in frame.points.iter().zip(triangles).zip(local_faces) {
                 let face = model.faces()[tri as usize];
-                let (a, b, c) = (vertex(face[0]), vertex(face[1]), vertex(face[2]));
+                let (a, b, c) = (corner(local[0]), corner(local[1]), corner(local[2]));
                 let projection = closest_point_on_triangle(x, &a, &b, &c);
                 let e = x - projection.point;
                 let distance = e.norm();
