@@ -446,3 +446,32 @@ fn cached_evaluations_between_refreshes_match_the_term_on_the_cached_triangles()
         assert!((fd - analytic).abs() <= 1e-6 * (1.0 + fd.abs()), "frame {t} joint {j} axis {axis}: fd {fd} vs {analytic}");
     }
 }
+
+#[test]
+fn a_frames_first_tree_refitted_from_the_rest_mesh_finds_the_exact_nearest_points() {
+    use armo_core::kinematics::forward_kinematics;
+    use armo_core::objective::point_cloud_term::{NearestTriangles, PointCloudTerm};
+    use armo_core::point_mesh::MeshBvh;
+    use armo_core::skinning::skin_vertices;
+
+    // A pose far from the rest pose, so that the refitted tree suits it badly.
+    let model = BodyModel::default_mouse().expect("built-in model");
+    let mut r = rng(23);
+    let mut params = Params::rest(model.n_joints(), 1);
+    for j in 0..model.n_joints() {
+        params.rotvecs[0][j] = random_vector(&mut r, 0.5);
+    }
+    let transforms = forward_kinematics(&model, &params.bone_scales, &params.rotvecs[0]);
+    let mut vertices = vec![0.0; model.n_vertices() * 3];
+    skin_vertices(&model, &transforms, params.scale, &params.translations[0], &mut vertices);
+    let points: Vec<Vector3<f64>> = (0..300).map(|_| random_vector(&mut r, 0.04)).collect();
+    let term = PointCloudTerm::new(&model);
+    let (value, _) = term.value_and_vjp(&vertices, &points, &mut NearestTriangles::default(), true, 1.0).expect("exact");
+    let built = MeshBvh::new(&vertices, model.faces()).expect("tree");
+    let brute: f64 = points
+        .iter()
+        .map(|p| built.nearest_brute_force(p).expect("a face").sq_distance)
+        .sum::<f64>()
+        / points.len() as f64;
+    assert!((value - brute).abs() <= 1e-12 * brute, "{value} vs brute force {brute}");
+}

@@ -14,6 +14,7 @@ use crate::kinematics::JointTransforms;
 use crate::point_mesh::{closest_point_on_triangle, MeshBvh, NearestSearch};
 use crate::skinning::{skin_vertex_subset, SkinCotangentSums};
 use nalgebra::Vector3;
+use std::sync::OnceLock;
 
 /// Per-frame state kept between evaluations.
 #[derive(Clone, Debug, Default)]
@@ -56,12 +57,38 @@ impl NearestTriangles {
 #[derive(Clone, Debug)]
 pub struct PointCloudTerm {
     faces: Vec<[u32; 3]>,
+    /// The rest mesh, `(N, 3)` flat.
+    rest_vertices: Vec<f64>,
+    /// A tree of the rest mesh, built at the first need: each frame's first tree is a copy of
+    /// it refitted to the frame's pose, for a small part of a build's time (measured: a build
+    /// took about as long as the rest of a frame's first evaluation). Queries stay exact; only
+    /// their speed depends on how well the tree suits the pose.
+    rest_tree: OnceLock<MeshBvh>,
 }
 
 impl PointCloudTerm {
     /// For the faces of `model`.
     pub fn new(model: &BodyModel) -> Self {
-        Self { faces: model.faces().to_vec() }
+        Self {
+            faces: model.faces().to_vec(),
+            rest_vertices: model.rest_vertices().iter().flat_map(|v| [v.x, v.y, v.z]).collect(),
+            rest_tree: OnceLock::new(),
+        }
+    }
+
+    /// A new tree for posed `vertices`: the rest tree, refitted.
+    fn tree_for(&self, vertices: &[f64]) -> Result<MeshBvh> {
+        let rest = match self.rest_tree.get() {
+            Some(tree) => tree,
+            // Frames evaluated in parallel may each build it; every build is the same tree.
+            None => {
+                let tree = MeshBvh::new(&self.rest_vertices, &self.faces)?;
+                self.rest_tree.get_or_init(|| tree)
+            }
+        };
+        let mut tree = rest.clone();
+        tree.update_vertices(vertices)?;
+        Ok(tree)
     }
 
     /// `L_pc` and `weight · ∂L_pc/∂vertices` (`(N, 3)` flat) for posed `vertices` (`(N, 3)` flat).
@@ -86,7 +113,7 @@ impl PointCloudTerm {
                 tree.update_vertices(vertices)?;
                 tree
             }
-            None => state.tree.insert(MeshBvh::new(vertices, &self.faces)?),
+            None => state.tree.insert(self.tree_for(vertices)?),
         };
         let search = match (exact, have_cache) {
             (false, _) => NearestSearch::Cached(&state.triangles),
