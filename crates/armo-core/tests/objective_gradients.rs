@@ -351,28 +351,36 @@ fn observations_of_the_wrong_shape_are_errors_naming_the_frame() {
     assert!(err.to_string().contains("frame 1"), "{err}");
 }
 
+/// One frame of the default mouse with every joint rotated by up to `spread_rad` per axis.
+fn random_mouse_pose(model: &BodyModel, r: &mut rand_chacha::ChaCha8Rng, spread_rad: f64) -> Params {
+    let mut params = Params::rest(model.n_joints(), 1);
+    for j in 0..model.n_joints() {
+        params.rotvecs[0][j] = random_vector(r, spread_rad);
+    }
+    params
+}
+
+/// Frame 0's joint transforms and posed vertices, `(N, 3)` flat.
+fn posed_mesh(model: &BodyModel, p: &Params) -> (armo_core::kinematics::JointTransforms, Vec<f64>) {
+    let transforms = armo_core::kinematics::forward_kinematics(model, &p.bone_scales, &p.rotvecs[0]);
+    let mut vertices = vec![0.0; model.n_vertices() * 3];
+    armo_core::skinning::skin_vertices(model, &transforms, p.scale, &p.translations[0], &mut vertices);
+    (transforms, vertices)
+}
+
 #[test]
 fn cached_cloud_term_poses_only_the_cached_corners_with_the_same_bits() {
     use armo_core::kinematics::forward_kinematics;
     use armo_core::objective::point_cloud_term::{NearestTriangles, PointCloudTerm};
-    use armo_core::skinning::{skin_vertices, SkinCotangentSums};
+    use armo_core::skinning::SkinCotangentSums;
 
     // The default mouse (many vertices, few of them corners of the nearest triangles) and a
     // cloud near its surface; the nearest triangles are found at one pose, then the pose moves.
     let model = BodyModel::default_mouse().expect("built-in model");
     let mut r = rng(17);
-    let mut params = Params::rest(model.n_joints(), 1);
-    for j in 0..model.n_joints() {
-        params.rotvecs[0][j] = random_vector(&mut r, 0.1);
-    }
+    let mut params = random_mouse_pose(&model, &mut r, 0.1);
     params.translations[0] = random_vector(&mut r, 0.01);
-    let posed = |p: &Params| {
-        let transforms = forward_kinematics(&model, &p.bone_scales, &p.rotvecs[0]);
-        let mut vertices = vec![0.0; model.n_vertices() * 3];
-        skin_vertices(&model, &transforms, p.scale, &p.translations[0], &mut vertices);
-        (transforms, vertices)
-    };
-    let (_, vertices) = posed(&params);
+    let (_, vertices) = posed_mesh(&model, &params);
     let n = model.n_vertices();
     let points: Vec<Vector3<f64>> = (0..150)
         .map(|_| {
@@ -388,7 +396,7 @@ fn cached_cloud_term_poses_only_the_cached_corners_with_the_same_bits() {
         params.rotvecs[0][j] += random_vector(&mut r, 0.02);
     }
     params.scale = 1.03;
-    let (transforms, vertices) = posed(&params);
+    let (transforms, vertices) = posed_mesh(&model, &params);
 
     let mut dense_sums = SkinCotangentSums::zeros(model.n_joints());
     let mut dense_state = state.clone();
@@ -449,21 +457,14 @@ fn cached_evaluations_between_refreshes_match_the_term_on_the_cached_triangles()
 
 #[test]
 fn a_frames_first_tree_refitted_from_the_rest_mesh_finds_the_exact_nearest_points() {
-    use armo_core::kinematics::forward_kinematics;
     use armo_core::objective::point_cloud_term::{NearestTriangles, PointCloudTerm};
     use armo_core::point_mesh::MeshBvh;
-    use armo_core::skinning::skin_vertices;
 
     // A pose far from the rest pose, so that the refitted tree suits it badly.
     let model = BodyModel::default_mouse().expect("built-in model");
     let mut r = rng(23);
-    let mut params = Params::rest(model.n_joints(), 1);
-    for j in 0..model.n_joints() {
-        params.rotvecs[0][j] = random_vector(&mut r, 0.5);
-    }
-    let transforms = forward_kinematics(&model, &params.bone_scales, &params.rotvecs[0]);
-    let mut vertices = vec![0.0; model.n_vertices() * 3];
-    skin_vertices(&model, &transforms, params.scale, &params.translations[0], &mut vertices);
+    let params = random_mouse_pose(&model, &mut r, 0.5);
+    let (_, vertices) = posed_mesh(&model, &params);
     let points: Vec<Vector3<f64>> = (0..300).map(|_| random_vector(&mut r, 0.04)).collect();
     let term = PointCloudTerm::new(&model);
     let (value, _) = term.value_and_vjp(&vertices, &points, &mut NearestTriangles::default(), true, 1.0).expect("exact");
