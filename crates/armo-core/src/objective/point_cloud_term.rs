@@ -11,7 +11,7 @@
 use crate::body_model::BodyModel;
 use crate::error::{ArmoError, Result};
 use crate::kinematics::JointTransforms;
-use crate::point_mesh::{closest_point_on_triangle, MeshBvh, NearestSearch};
+use crate::point_mesh::{closest_point_on_triangle, loss_and_vertex_pulls, MeshBvh, NearestPoint, NearestSearch};
 use crate::skinning::{skin_vertex_subset, SkinCotangentSums};
 use nalgebra::Vector3;
 use std::sync::OnceLock;
@@ -162,21 +162,16 @@ impl PointCloudTerm {
             )));
         }
         let corner = |i: u32| Vector3::new(posed[3 * i as usize], posed[3 * i as usize + 1], posed[3 * i as usize + 2]);
-        let inv_p = 1.0 / points.len() as f64;
+        let nearest: Vec<NearestPoint> = points
+            .iter()
+            .zip(&state.local_faces)
+            .zip(&state.triangles)
+            .map(|((x, face), &t)| {
+                NearestPoint::from_projection(t, &closest_point_on_triangle(x, &corner(face[0]), &corner(face[1]), &corner(face[2])))
+            })
+            .collect();
         let mut d_corners = vec![0.0; posed.len()];
-        let mut sq_distances = Vec::with_capacity(points.len());
-        for (x, face) in points.iter().zip(&state.local_faces) {
-            let projection = closest_point_on_triangle(x, &corner(face[0]), &corner(face[1]), &corner(face[2]));
-            sq_distances.push(projection.sq_distance);
-            let pull = (x - projection.point) * (-2.0 * inv_p);
-            for (&c, &b) in face.iter().zip(&projection.barycentric) {
-                let d = &mut d_corners[3 * c as usize..3 * c as usize + 3];
-                for k in 0..3 {
-                    d[k] += b * pull[k];
-                }
-            }
-        }
-        let loss = sq_distances.iter().sum::<f64>() * inv_p;
+        let loss = loss_and_vertex_pulls(points.iter().copied(), &nearest, state.local_faces.iter().copied(), &mut d_corners);
         d_corners.iter_mut().for_each(|d| *d *= weight);
         sums.add_vertex_subset(model, &state.corners, &d_corners);
         Ok(Some(loss))

@@ -166,23 +166,37 @@ impl MeshBvh {
     fn point_cloud_loss_vjp_from_nearest(&self, points: &[f64], nearest: Vec<NearestPoint>) -> PointCloudLoss {
         let mut d_vertices = vec![0.0; self.n_vertices() * 3];
         let sq_distances: Vec<f64> = nearest.iter().map(|n| n.sq_distance).collect();
-        if nearest.is_empty() {
-            return PointCloudLoss { loss: 0.0, d_vertices, sq_distances, nearest };
-        }
-        let inv_p = 1.0 / nearest.len() as f64;
-        let loss = sq_distances.iter().sum::<f64>() * inv_p;
-        for (x, n) in points.chunks_exact(3).zip(&nearest) {
-            let pull = (point_at(x) - n.point) * (-2.0 * inv_p);
-            let face = self.faces()[n.triangle as usize];
-            for (&vertex, &b) in face.iter().zip(&n.barycentric) {
-                let d = &mut d_vertices[3 * vertex as usize..3 * vertex as usize + 3];
-                for k in 0..3 {
-                    d[k] += b * pull[k];
-                }
-            }
-        }
+        let faces = nearest.iter().map(|n| self.faces()[n.triangle as usize]);
+        let loss = loss_and_vertex_pulls(points.chunks_exact(3).map(point_at), &nearest, faces, &mut d_vertices);
         PointCloudLoss { loss, d_vertices, sq_distances, nearest }
     }
+}
+
+/// `L_pc = (1/P) Σ_x d(x)²` of points with their `nearest` surface points (0 for none), and its
+/// gradient added to `d_vertices` (`(·, 3)` flat): each point's pull `−2 (x − p)/P` spread over
+/// the corners of its face (`faces`, indices into `d_vertices`) by barycentric weight. Serial
+/// sums in point order, so a caller that indexes a subset of the vertices gets the same bits.
+pub(crate) fn loss_and_vertex_pulls(
+    points: impl Iterator<Item = Vector3<f64>>,
+    nearest: &[NearestPoint],
+    faces: impl Iterator<Item = [u32; 3]>,
+    d_vertices: &mut [f64],
+) -> f64 {
+    if nearest.is_empty() {
+        return 0.0;
+    }
+    let inv_p = 1.0 / nearest.len() as f64;
+    let loss = nearest.iter().map(|n| n.sq_distance).sum::<f64>() * inv_p;
+    for ((x, n), face) in points.zip(nearest).zip(faces) {
+        let pull = (x - n.point) * (-2.0 * inv_p);
+        for (&vertex, &b) in face.iter().zip(&n.barycentric) {
+            let d = &mut d_vertices[3 * vertex as usize..3 * vertex as usize + 3];
+            for k in 0..3 {
+                d[k] += b * pull[k];
+            }
+        }
+    }
+    loss
 }
 
 /// A point from 3 values.
