@@ -147,20 +147,20 @@ class Detector:
         # decoding batch i overlaps inference of batch i + 1 (onnxruntime releases the GIL)
         from concurrent.futures import ThreadPoolExecutor
 
+        def collect(job) -> None:
+            k, m = job.result()
+            keypoints.append(k)
+            masks.extend(m)
+
         with ThreadPoolExecutor(max_workers=1) as decoder:
             pending = []
             for start in range(0, len(batch), self.batch_size):
-                chunk = batch[start:start + self.batch_size]
-                outputs, place, count = self._infer(chunk)
+                outputs, place, count = self._infer(batch[start:start + self.batch_size])
                 pending.append(decoder.submit(self._decode, outputs, place, count))
                 if len(pending) > 1:
-                    k, m = pending.pop(0).result()
-                    keypoints.append(k)
-                    masks.extend(m)
+                    collect(pending.pop(0))
             for job in pending:
-                k, m = job.result()
-                keypoints.append(k)
-                masks.extend(m)
+                collect(job)
         return Detections(
             keypoints=np.concatenate(keypoints) if keypoints else np.zeros((0, len(self.keypoint_names), 3)),
             masks=(np.stack(masks) if masks else np.zeros((0,) + batch.shape[1:3], np.uint8)) if self.contract.has_segmentation else None,
