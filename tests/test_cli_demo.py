@@ -55,15 +55,10 @@ def test_demo_fits_a_synthetic_session_reports_accuracy_and_writes_pictures(tmp_
         assert sum(1 for _ in video.decode(video=0)) == 30
     # The last stage: rendered infrared frames -> the default detector -> clouds -> fit, beside
     # the fit of the synthetic detections of the same frames.
-    from armo.detection.detector import DEFAULT_DETECTOR_PATH
-
-    if DEFAULT_DETECTOR_PATH.is_file():
-        found = re.search(r"joints \(non-tail\): mean ([0-9.]+) mm from images, ([0-9.]+) mm from the synthetic detections", out)
-        assert found, out
-        from_images, from_detections = (float(v) for v in found.groups())
-        assert 0.0 < from_detections < 5.0 and 0.0 < from_images < 10.0, out
-    else:
-        assert "from images: skipped" in out
+    found = re.search(r"joints \(non-tail\): mean ([0-9.]+) mm from images, ([0-9.]+) mm from the synthetic detections", out)
+    assert found, out
+    from_images, from_detections = (float(v) for v in found.groups())
+    assert 0.0 < from_detections < 5.0 and 0.0 < from_images < 10.0, out
     # Re-running `armo-fit fit` on the demo's session resumes the finished store: same bits.
     before = results.joints()
     assert cli.main(["fit", str(output / "session.toml"), "--no-progress"]) == 0

@@ -155,14 +155,10 @@ def test_files_that_are_no_model_and_bad_images_are_clear_errors(tmp_path, model
         found.mouse_masks()
 
 
-def test_the_default_detector_loads_or_says_it_is_not_installed():
-    from armo.detection.detector import DEFAULT_DETECTOR_PATH
-
-    if DEFAULT_DETECTOR_PATH.is_file():
-        assert len(armo.Detector.load().keypoint_names) > 0
-    else:
-        with pytest.raises(DetectorModelError, match="docs/detector.md"):
-            armo.Detector.load()
+def test_the_default_detector_ships_with_the_package_and_loads():
+    # The model is committed and packaged (python/armo/assets/): an install without it is broken.
+    detector = armo.Detector.load()
+    assert detector.keypoint_names == tuple(k.name for k in armo.BodyModel.load().keypoints)
 
 
 def test_detections_feed_the_fit_and_the_cloud_cleaner(models):

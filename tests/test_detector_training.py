@@ -62,7 +62,7 @@ def test_deeplabcut_labelled_frames_of_the_real_project(shared_data) -> None:
         deeplabcut_labelled_frames(shared_data / "gltf")
 
 
-def test_coco_keypoints_shift_to_pixel_centres_and_refuse_bad_files(tmp_path) -> None:
+def test_coco_keypoints_are_pixel_indices_and_bad_files_are_refused(tmp_path) -> None:
     import cv2
 
     for i in range(2):
@@ -75,11 +75,37 @@ def test_coco_keypoints_shift_to_pixel_centres_and_refuse_bad_files(tmp_path) ->
     }
     (tmp_path / "labels.json").write_text(json.dumps(document))
     frames = coco_keypoints(tmp_path / "labels.json")
-    np.testing.assert_allclose(frames.keypoints_px[0, 0], [10.0, 20.0])
+    np.testing.assert_allclose(frames.keypoints_px[0, 0], [10.5, 20.5])
     assert np.isnan(frames.keypoints_px[0, 1]).all() and frames.visible.tolist() == [[True, False], [True, True]]
     (tmp_path / "bad.json").write_text('{"images": []}')
     with pytest.raises(DetectorInputError, match="not a COCO keypoint file"):
         coco_keypoints(tmp_path / "bad.json")
+    document["annotations"].append({"id": 12, "image_id": 3, "keypoints": [1, 2, 2, 3, 4, 2]})
+    (tmp_path / "dangling.json").write_text(json.dumps(document))
+    with pytest.raises(DetectorInputError, match="annotation 12 names image 3"):
+        coco_keypoints(tmp_path / "dangling.json")
+    with pytest.raises(DetectorInputError, match="no annotations with an image in"):
+        coco_keypoints(tmp_path / "labels.json", tmp_path / "elsewhere")
+
+
+def test_a_coco_file_that_sleap_io_writes_from_the_real_deeplabcut_project_reads_as_the_project(shared_data, tmp_path) -> None:
+    """A COCO file by another tool (sleap-io's writer) of real labels: the same images and the
+    same keypoints, name by name, as the DeepLabCut reader gives for the project itself."""
+    sio = pytest.importorskip("sleap_io", reason='the COCO writer is sleap-io\'s (pip install "armo[io]")')
+    import pandas as pd
+
+    project = shared_data / "dlc_openfield"
+    table_path = next(project.glob("labeled-data/*/CollectedData_*.csv"))
+    image_names = [Path(str(name)).name for name in pd.read_csv(table_path, header=[0, 1, 2], index_col=0).index]
+    coco_path = tmp_path / "labels.json"
+    sio.save_coco(sio.load_dlc(str(table_path)), str(coco_path), image_filenames=image_names)
+    from_coco = coco_keypoints(coco_path, table_path.parent)
+    from_project = deeplabcut_labelled_frames(project)
+    assert len(from_coco) == len(from_project) == 2 and "114 without their image" in from_coco.source
+    np.testing.assert_array_equal(from_coco.images, from_project.images)
+    order = [from_coco.names.index(name) for name in from_project.names]
+    np.testing.assert_allclose(from_coco.keypoints_px[:, order], from_project.keypoints_px, atol=1e-9)
+    np.testing.assert_array_equal(from_coco.visible[:, order], from_project.visible)
 
 
 @pytest.fixture

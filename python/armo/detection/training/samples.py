@@ -140,8 +140,13 @@ def deeplabcut_labelled_frames(project: Path) -> LabelledImages:
 
 def coco_keypoints(annotations: Path, images_folder: Optional[Path] = None) -> LabelledImages:
     """A COCO keypoint file (``images``, ``annotations`` with ``keypoints`` [x, y, v]*K,
-    ``categories[0].keypoints`` names); one annotated animal per image (the first). COCO's
-    pixel convention (the top-left pixel's corner at 0) is shifted to OpenCV's (its centre at 0)."""
+    ``categories[0].keypoints`` names); one annotated animal per image (the first); images
+    that are missing are skipped, and said so, as in a DeepLabCut project.
+
+    COCO keypoints are pixel indices (the top-left pixel's centre at 0; detectron2 adds 0.5 to
+    reach its corner convention, mmpose and sleap-io take them as they are), which is OpenCV's
+    convention: they are read unshifted. Visibility 1 (labelled, occluded) and 2 both count as
+    labelled."""
     import cv2
 
     annotations = Path(annotations)
@@ -153,12 +158,18 @@ def coco_keypoints(annotations: Path, images_folder: Optional[Path] = None) -> L
     except (OSError, ValueError, KeyError, IndexError, TypeError) as error:
         raise DetectorInputError(f"{annotations}: not a COCO keypoint file ({error})") from None
     folder = Path(images_folder) if images_folder is not None else annotations.parent
-    images, keypoints, visible, size, seen = [], [], [], None, set()
+    images, keypoints, visible, size, seen, missing = [], [], [], None, set(), 0
     for note in notes:
         if note["image_id"] in seen:
             continue
         seen.add(note["image_id"])
+        if note["image_id"] not in files:
+            raise DetectorInputError(f"{annotations}: annotation {note.get('id')} names image {note['image_id']}, "
+                                     f"which the file's images do not list")
         path = folder / files[note["image_id"]]
+        if not path.is_file():
+            missing += 1
+            continue
         image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         if image is None:
             raise DetectorInputError(f"{annotations}: image {path} cannot be read")
@@ -169,10 +180,11 @@ def coco_keypoints(annotations: Path, images_folder: Optional[Path] = None) -> L
         if len(triples) != len(names):
             raise DetectorInputError(f"{annotations}: annotation {note.get('id')} has {len(triples)} keypoints, the category {len(names)}")
         labelled = triples[:, 2] > 0
-        xy = np.where(labelled[:, None], triples[:, :2] - 0.5, np.nan)
         images.append(image)
-        keypoints.append(xy)
+        keypoints.append(np.where(labelled[:, None], triples[:, :2], np.nan))
         visible.append(labelled)
     if not images:
-        raise DetectorInputError(f"{annotations}: no annotations")
-    return LabelledImages(np.stack(images), np.stack(keypoints), np.stack(visible), names, None, f"COCO file {annotations}")
+        raise DetectorInputError(f"{annotations}: no annotations with an image in {folder}"
+                                 if missing else f"{annotations}: no annotations")
+    source = f"COCO file {annotations} ({len(images)} annotated images" + (f"; {missing} without their image)" if missing else ")")
+    return LabelledImages(np.stack(images), np.stack(keypoints), np.stack(visible), names, None, source)
