@@ -85,8 +85,10 @@ class FitOptions:
             Levenberg–Marquardt on the Gauss–Newton normal equations (block tridiagonal over a
             batch's frames, bounds held exactly), which stops when converged rather than at the
             iteration caps. Measured (bench/RESULTS.md): "lm" reaches a lower objective and lower
-            errors, as fast as Adam on sessions with point clouds, several times slower on
-            keypoints alone.
+            errors, at 0.5–0.7× Adam's pose-stage speed on sessions with point clouds and several
+            times slower on keypoints alone. Its steps are held to 0.5 rad per rotation
+            component, yet which of the objective's local optima it reaches can still follow
+            rounding in a few frames (bench/input_sensitivity.py).
         shape_solver: the shape stage's optimiser, "adam" or "lm" (its normal equations are an
             arrowhead: the frames share σ, the bone scales and the keypoint offsets). "lm" goes
             to the optimum of the shape objective; where the data hardly determine some bone

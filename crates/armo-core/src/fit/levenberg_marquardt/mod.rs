@@ -50,6 +50,11 @@
 //! 0.4 % of the phase's decrease). The nearest triangles are searched exactly at least every
 //! few iterations and before every stop.
 //!
+//! A trust region keeps steps in their basin: each frame's step is shortened until no rotation
+//! component moves by more than 0.5 rad. The objective has many minima per frame (Geman–McClure,
+//! bounds), and longer steps jumped between them: which optimum LM reached then depended on
+//! rounding (an ulp in the input moved keypoints by up to 92 mm; bench/RESULTS.md).
+//!
 //! A phase stops when two accepted steps in a row lower L by less than
 //! `relative_tolerance / window` of L each (the mean rate at which [`super::phase`] stops Adam
 //! over its window; one short step may only be a heavily damped one), when no damped step
@@ -91,6 +96,11 @@ const MAX_TRIES: usize = 12;
 const REFRESH_EVERY: usize = 4;
 /// Rounds of a damped step that fix the variables it carries across their bounds.
 const BOUND_ROUNDS: usize = 4;
+/// The largest change of one rotation component (radians) in one step, per frame. Measured on
+/// the DANNCE labels (bench/RESULTS.md, "How far the fit moves…"): without it an ulp in the
+/// labels moved LM's keypoints by up to 92 mm (the shape held), with 0.5 rad by 5 mm, and the
+/// fits were more accurate; 0.25 and 0.1 rad ran into the iteration caps.
+const MAX_ROTATION_STEP_RAD: f64 = 0.5;
 
 /// Runs Levenberg–Marquardt on the variables of `kinds`, starting from `params`; returns the
 /// history. Arguments as [`super::phase::run_phase`], without learning rates. Shared variables
@@ -172,10 +182,11 @@ pub fn run_lm_phase(
             .collect();
         let mut accepted = false;
         for _ in 0..MAX_TRIES {
-            let Some(step) = damped_step(&system, &x, &gradient, &held, &bounds, damping) else {
+            let Some(mut step) = damped_step(&system, &x, &gradient, &held, &bounds, damping) else {
                 damping *= 10.0;
                 continue;
             };
+            limit_rotation_steps(&mut step, n_shared, n, columns.n_translations(), MAX_ROTATION_STEP_RAD);
             let mut trial_x: Vec<f64> = x.iter().zip(&step).map(|(v, d)| v + d).collect();
             project(&mut trial_x, &bounds);
             if trial_x == x {
@@ -230,6 +241,24 @@ pub fn run_lm_phase(
         }
     }
     Ok(history)
+}
+
+/// Shortens each frame's share of `step` (packed: `n_shared` shared variables, then `n` per
+/// frame, the first `n_translations` of them translations) so that none of its rotation
+/// components moves by more than `radius`; the shared variables shrink with the frame that
+/// shrinks most. Each frame keeps its direction, and the box is kept: every point between a
+/// point and its projected step is inside it.
+fn limit_rotation_steps(step: &mut [f64], n_shared: usize, n: usize, n_translations: usize, radius: f64) {
+    let mut smallest = 1.0_f64;
+    for block in step[n_shared..].chunks_mut(n.max(1)) {
+        let largest = block[n_translations.min(block.len())..].iter().fold(0.0_f64, |m, d| m.max(d.abs()));
+        if largest > radius {
+            let shrink = radius / largest;
+            smallest = smallest.min(shrink);
+            block.iter_mut().for_each(|d| *d *= shrink);
+        }
+    }
+    step[..n_shared].iter_mut().for_each(|d| *d *= smallest);
 }
 
 /// The Gauss–Newton matrix of a batch, in blocks (n variables per frame, s shared):
@@ -470,6 +499,36 @@ fn solve_damped(system: &System, rhs: &[f64], held: &[bool], scaling: &[f64], da
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn rotation_steps_are_limited_frame_by_frame_and_shared_ones_with_the_most_shortened_frame() {
+        // 2 shared, then 3 frames of 2 translations + 3 rotations.
+        let (n_shared, n, n_t, radius) = (2, 5, 2, 0.5);
+        #[rustfmt::skip]
+        let original = vec![
+            1.0, -2.0,
+            0.3, 0.1, 0.2, -0.4, 0.5,   // frame 0: within the radius, kept
+            0.2, 0.4, 2.0, -1.0, 0.5,   // frame 1: largest rotation 2.0, shortened by 4
+            5.0, 0.0, 0.1, -1.0, 0.25,  // frame 2: a long translation alone is not limited; rotation 1.0, by 2
+        ];
+        let mut step = original.clone();
+        limit_rotation_steps(&mut step, n_shared, n, n_t, radius);
+        let expected_factors = [1.0, 0.25, 0.5];
+        for (t, factor) in expected_factors.iter().enumerate() {
+            for i in 0..n {
+                let k = n_shared + t * n + i;
+                assert!((step[k] - factor * original[k]).abs() < 1e-15, "frame {t}, variable {i}: {} vs {}", step[k], original[k]);
+            }
+            let largest = (n_t..n).map(|i| step[n_shared + t * n + i].abs()).fold(0.0, f64::max);
+            assert!(largest <= radius + 1e-15);
+        }
+        assert_eq!(&step[..n_shared], &[0.25, -0.5]);
+        // Nothing to shorten: the step is untouched, bit for bit.
+        let mut small: Vec<f64> = original.iter().map(|v| v * 0.1).collect();
+        let before = small.clone();
+        limit_rotation_steps(&mut small, n_shared, n, n_t, radius);
+        assert_eq!(small, before);
+    }
 
     #[test]
     fn system_products_match_the_dense_matrix() {
