@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import platform
 import sys
 import time
@@ -26,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from real_labels import load_labels, model_and_map, on_model  # noqa: E402
+from real_labels import DEFAULT_DATA, dannce_folder, load_labels, model_and_map, on_model  # noqa: E402
 
 SETTINGS = {
     "adam": {},
@@ -43,14 +42,11 @@ def main() -> None:
     import armo
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--data", type=Path, default=Path(os.environ.get("ARMO_TEST_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data")))
+    parser.add_argument("--data", type=Path, default=DEFAULT_DATA)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--json", type=Path, default=Path(__file__).parent / "results" / "input_sensitivity.json")
     args = parser.parse_args()
-    folder = args.data / "dannce_mouse"
-    if not folder.is_dir():
-        raise SystemExit(f"no DANNCE labels at {folder} (set --data or ARMO_TEST_DATA)")
-    cameras, names, labels_2d, _, frames = load_labels(folder)
+    cameras, names, labels_2d, _, frames = load_labels(dannce_folder(args.data))
     model, keymap = model_and_map(names)
     fit_model, keypoints, _ = on_model(model, keymap, names, labels_2d, frames)
     moved = keypoints.copy()

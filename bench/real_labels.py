@@ -67,6 +67,18 @@ TAIL_POINTS = ("Tail(mid)", "Tail(end)")
 IMAGE_SIZE_PX = (1320, 1048)
 
 
+#: The real test data (``$ARMO_TEST_DATA``, else ``../shared/data`` beside the project).
+DEFAULT_DATA = Path(os.environ.get("ARMO_TEST_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
+
+
+def dannce_folder(data: Path) -> Path:
+    """The DANNCE labels' folder under ``data``; exits saying where it looked when it is absent."""
+    folder = data / "dannce_mouse"
+    if not folder.is_dir():
+        raise SystemExit(f"no DANNCE labels at {folder} (set --data or ARMO_TEST_DATA)")
+    return folder
+
+
 def load_labels(folder: Path):
     """Cameras (metres, zero-based pixels) and the labels (:class:`armo.keypoint_files.label3d.Label3DLabels`)."""
     import armo
@@ -215,7 +227,7 @@ def main() -> None:
     import armo
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--data", type=Path, default=Path(os.environ.get("ARMO_TEST_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data")))
+    parser.add_argument("--data", type=Path, default=DEFAULT_DATA)
     parser.add_argument("--fast", action="store_true", help="small iteration caps (development)")
     parser.add_argument("--options", type=json.loads, default={},
                         help='FitOptions settings as JSON, e.g. \'{"shape_robust_scales_px": [80, 40]}\'')
@@ -227,10 +239,7 @@ def main() -> None:
                         help="Gaussian noise added to the 2D labels (the labels are exact reprojections of the 3D ones)")
     parser.add_argument("--json", type=Path, default=Path(__file__).parent / "results" / "real_labels.json")
     args = parser.parse_args()
-    folder = args.data / "dannce_mouse"
-    if not folder.is_dir():
-        raise SystemExit(f"no DANNCE labels at {folder} (set --data or ARMO_TEST_DATA)")
-    cameras, names, labels_2d, points_3d, frames = load_labels(folder)
+    cameras, names, labels_2d, points_3d, frames = load_labels(dannce_folder(args.data))
     model, keymap = model_and_map(names, args.model, args.rig)
     options = armo.FitOptions(temporal_weight=0.0, n_threads=args.threads)
     if args.fast:
