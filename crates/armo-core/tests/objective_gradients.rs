@@ -388,10 +388,10 @@ fn cached_cloud_term_poses_only_the_cached_corners_with_the_same_bits() {
             Vector3::new(vertices[3 * i], vertices[3 * i + 1], vertices[3 * i + 2]) + random_vector(&mut r, 0.002)
         })
         .collect();
-    let term = PointCloudTerm::new(&model);
+    let term = PointCloudTerm::default();
     let mut state = NearestTriangles::default();
     let weight = 3.5;
-    term.value_and_vjp(&vertices, &points, &mut state, true, weight).expect("exact search");
+    term.value_and_vjp(&model, &vertices, &points, &mut state, true, weight).expect("exact search");
     for j in 0..model.n_joints() {
         params.rotvecs[0][j] += random_vector(&mut r, 0.02);
     }
@@ -400,7 +400,7 @@ fn cached_cloud_term_poses_only_the_cached_corners_with_the_same_bits() {
 
     let mut dense_sums = SkinCotangentSums::zeros(model.n_joints());
     let mut dense_state = state.clone();
-    let (dense, d_vertices) = term.value_and_vjp(&vertices, &points, &mut dense_state, false, weight).expect("cached");
+    let (dense, d_vertices) = term.value_and_vjp(&model, &vertices, &points, &mut dense_state, false, weight).expect("cached");
     dense_sums.add_vertices(&model, &d_vertices);
     let mut sums = SkinCotangentSums::zeros(model.n_joints());
     let sparse = term
@@ -466,8 +466,8 @@ fn a_frames_first_tree_refitted_from_the_rest_mesh_finds_the_exact_nearest_point
     let params = random_mouse_pose(&model, &mut r, 0.5);
     let (_, vertices) = posed_mesh(&model, &params);
     let points: Vec<Vector3<f64>> = (0..300).map(|_| random_vector(&mut r, 0.04)).collect();
-    let term = PointCloudTerm::new(&model);
-    let (value, _) = term.value_and_vjp(&vertices, &points, &mut NearestTriangles::default(), true, 1.0).expect("exact");
+    let term = PointCloudTerm::default();
+    let (value, _) = term.value_and_vjp(&model, &vertices, &points, &mut NearestTriangles::default(), true, 1.0).expect("exact");
     let built = MeshBvh::new(&vertices, model.faces()).expect("tree");
     let brute: f64 = points
         .iter()

@@ -193,7 +193,7 @@ impl<'a> Objective<'a> {
                 return Err(ArmoError::Value(format!("point {i} of the cloud of frame {t} is not finite")));
             }
         }
-        Ok(Self { model, cameras, frames, point_cloud: PointCloudTerm::new(model), weights, skip_zero_weight_terms: false })
+        Ok(Self { model, cameras, frames, point_cloud: PointCloudTerm::default(), weights, skip_zero_weight_terms: false })
     }
 
     /// This objective, not computing the data terms whose weight is 0 (their per-frame values
@@ -402,7 +402,7 @@ impl<'a> Objective<'a> {
                 None => {
                     let mut vertices = vec![0.0; model.n_vertices() * 3];
                     skin_vertices(model, &transforms, params.scale, &gamma, &mut vertices);
-                    let (value, d_vertices) = self.point_cloud.value_and_vjp(&vertices, data.points, cache, refresh, weight)?;
+                    let (value, d_vertices) = self.point_cloud.value_and_vjp(model, &vertices, data.points, cache, refresh, weight)?;
                     sums.add_vertices(model, &d_vertices);
                     value
                 }

@@ -53,36 +53,26 @@ impl NearestTriangles {
     }
 }
 
-/// The term, for one model's topology.
-#[derive(Clone, Debug)]
+/// The term, for one model: every call takes that model (its faces, its rest mesh); a new
+/// term is `PointCloudTerm::default()`.
+#[derive(Clone, Debug, Default)]
 pub struct PointCloudTerm {
-    faces: Vec<[u32; 3]>,
-    /// The rest mesh, `(N, 3)` flat.
-    rest_vertices: Vec<f64>,
-    /// A tree of the rest mesh, built at the first need: each frame's first tree is a copy of
-    /// it refitted to the frame's pose, for a small part of a build's time (measured: a build
-    /// took about as long as the rest of a frame's first evaluation). Queries stay exact; only
-    /// their speed depends on how well the tree suits the pose.
+    /// A tree of the model's rest mesh, built at the first need: each frame's first tree is a
+    /// copy of it refitted to the frame's pose, for a small part of a build's time (measured: a
+    /// build took about as long as the rest of a frame's first evaluation). Queries stay exact;
+    /// only their speed depends on how well the tree suits the pose.
     rest_tree: OnceLock<MeshBvh>,
 }
 
 impl PointCloudTerm {
-    /// For the faces of `model`.
-    pub fn new(model: &BodyModel) -> Self {
-        Self {
-            faces: model.faces().to_vec(),
-            rest_vertices: model.rest_vertices().iter().flat_map(|v| [v.x, v.y, v.z]).collect(),
-            rest_tree: OnceLock::new(),
-        }
-    }
-
     /// A new tree for posed `vertices`: the rest tree, refitted.
-    fn tree_for(&self, vertices: &[f64]) -> Result<MeshBvh> {
+    fn tree_for(&self, model: &BodyModel, vertices: &[f64]) -> Result<MeshBvh> {
         let rest = match self.rest_tree.get() {
             Some(tree) => tree,
             // Frames evaluated in parallel may each build it; every build is the same tree.
             None => {
-                let tree = MeshBvh::new(&self.rest_vertices, &self.faces)?;
+                let rest_vertices: Vec<f64> = model.rest_vertices().iter().flat_map(|v| [v.x, v.y, v.z]).collect();
+                let tree = MeshBvh::new(&rest_vertices, model.faces())?;
                 self.rest_tree.get_or_init(|| tree)
             }
         };
@@ -94,6 +84,7 @@ impl PointCloudTerm {
     /// `L_pc` and `weight · ∂L_pc/∂vertices` (`(N, 3)` flat) for posed `vertices` (`(N, 3)` flat).
     pub fn value_and_vjp(
         &self,
+        model: &BodyModel,
         vertices: &[f64],
         points: &[Vector3<f64>],
         state: &mut NearestTriangles,
@@ -113,7 +104,7 @@ impl PointCloudTerm {
                 tree.update_vertices(vertices)?;
                 tree
             }
-            None => state.tree.insert(self.tree_for(vertices)?),
+            None => state.tree.insert(self.tree_for(model, vertices)?),
         };
         let search = match (exact, have_cache) {
             (false, _) => NearestSearch::Cached(&state.triangles),
@@ -123,7 +114,7 @@ impl PointCloudTerm {
         };
         let result = tree.point_cloud_loss_and_vjp(&flat, search)?;
         if exact {
-            state.set_triangles(result.nearest.iter().map(|n| n.triangle).collect(), &self.faces);
+            state.set_triangles(result.nearest.iter().map(|n| n.triangle).collect(), model.faces());
         }
         let d = result.d_vertices.iter().map(|x| x * weight).collect();
         Ok((result.loss, d))
