@@ -87,8 +87,10 @@ class FitOptions:
             iteration caps. Measured (bench/RESULTS.md): "lm" reaches a lower objective and lower
             errors, at 0.5–0.7× Adam's pose-stage speed on sessions with point clouds and several
             times slower on keypoints alone. Its steps are held to 0.5 rad per rotation
-            component, yet which of the objective's local optima it reaches can still follow
-            rounding in a few frames (bench/input_sensitivity.py).
+            component, and with ``temporal_weight=0`` each frame is solved on its own (its own
+            damping and stop: another frame's labels do not change its result), yet which of
+            the objective's local optima it reaches can still follow rounding in a few frames
+            (bench/input_sensitivity.py).
         shape_solver: the shape stage's optimiser, "adam" or "lm" (its normal equations are an
             arrowhead: the frames share σ, the bone scales and the keypoint offsets). "lm" goes
             to the optimum of the shape objective; where the data hardly determine some bone

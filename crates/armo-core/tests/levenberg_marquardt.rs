@@ -9,7 +9,7 @@ use armo_core::fit::layout::{LearningRates, Layout, VariableKind};
 use armo_core::fit::levenberg_marquardt::jacobians::{FrameColumns, PoseJacobian};
 use armo_core::fit::levenberg_marquardt::normal_equations::frame_system;
 use armo_core::fit::levenberg_marquardt::run_lm_phase;
-use armo_core::fit::phase::{run_phase, PhaseLimits};
+use armo_core::fit::phase::{projected_gradient_norm, run_phase, PhaseLimits};
 use armo_core::kinematics::forward_kinematics;
 use armo_core::objective::{FrameData, Objective, ObjectiveWeights};
 use armo_core::pose::{pose, PoseRequest};
@@ -376,4 +376,54 @@ fn bounds_are_held_exactly_when_the_data_pull_beyond_them() {
         }
     }
     assert!(at_bound > 0, "no component reached its bound: the test does not press on them");
+}
+
+#[test]
+fn frames_that_nothing_couples_are_solved_apart_and_the_batch_history_is_theirs() {
+    let model = BodyModel::default_mouse().expect("the built-in model loads");
+    let mut s = scene(model, 3, 1.5, 31, 0.15);
+    let w = ObjectiveWeights { temporal: 0.0, ..ObjectiveWeights::default() };
+    let mut start = s.truth.clone();
+    let mut r = rng(6);
+    for t in 0..3 {
+        for j in 1..s.model.n_joints() {
+            start.rotvecs[t][j] = start.rotvecs[t][j] * 0.5 + random_vector(&mut r, 0.02);
+        }
+        start.translations[t] += random_vector(&mut r, 0.003);
+    }
+    let no = AtomicBool::new(false);
+    let solve = |s: &Scene| {
+        let obj = objective(s, w.clone()).skipping_zero_weight_terms();
+        let mut params = start.clone();
+        let mut cache = obj.new_cache();
+        let history = run_lm_phase(&s.model, &obj, &mut params, &POSE, &limits(200, 1e-8), "lm", &mut cache, &no).expect("runs");
+        (params, history)
+    };
+    let (first, history) = solve(&s);
+    // The batch's last record is the batch objective's at the result (exact nearest triangles:
+    // every frame stopped before its cap, and a stop is judged on exact ones).
+    eprintln!("{} records, L {} -> {}", history.len(), history[0].value, history.last().map_or(0.0, |h| h.value));
+    assert!(history.len() < 200, "a frame stopped at the cap");
+    let obj = objective(&s, w.clone()).skipping_zero_weight_terms();
+    let e = obj.evaluate(&first).expect("evaluates");
+    let last = history.last().expect("records");
+    assert!((last.value - e.value).abs() < 1e-12 * e.value.abs(), "history ends at L = {}, the batch's L is {}", last.value, e.value);
+    let temporal = e.temporal.iter().sum::<f64>() / e.temporal.len() as f64;
+    assert!((last.temporal - temporal).abs() < 1e-12 * temporal, "temporal {} vs {temporal}", last.temporal);
+    let layout = Layout::new(&s.model, 3, &POSE);
+    let norm = projected_gradient_norm(&layout.pack(&first), &layout.pack(&e.gradient), &layout.bounds(&s.model));
+    assert!((last.gradient_norm - norm).abs() < 1e-9 * norm, "gradient norm {} vs the batch's {norm}", last.gradient_norm);
+    for pair in history.windows(2) {
+        assert!(pair[1].value <= pair[0].value, "the batch's L rose: {} -> {}", pair[0].value, pair[1].value);
+    }
+    // Frame 2's labels move by a pixel: frames 0 and 1 are fitted to the same bits, frame 2 is not.
+    for v in s.keypoints[2].chunks_mut(3) {
+        v[0] += 1.0;
+    }
+    let (second, _) = solve(&s);
+    for t in 0..2 {
+        assert_eq!(first.rotvecs[t], second.rotvecs[t], "frame {t}'s rotations moved with frame 2's labels");
+        assert_eq!(first.translations[t], second.translations[t], "frame {t}'s translation moved with frame 2's labels");
+    }
+    assert_ne!(first.rotvecs[2], second.rotvecs[2], "frame 2 did not follow its own labels");
 }

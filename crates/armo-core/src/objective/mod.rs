@@ -224,6 +224,20 @@ impl<'a> Objective<'a> {
         &self.frames[t]
     }
 
+    /// The objective of frame `t` alone, with the same weights and settings. Without the
+    /// temporal term a batch's L is the mean of its frames' (the per-frame terms are divided by
+    /// T, the shape priors are not and are the same in every frame).
+    pub fn single_frame(&self, t: usize) -> Self {
+        Self {
+            model: self.model,
+            cameras: self.cameras,
+            frames: vec![self.frames[t]],
+            weights: self.weights.clone(),
+            point_cloud: PointCloudTerm::default(),
+            skip_zero_weight_terms: self.skip_zero_weight_terms,
+        }
+    }
+
     /// A fresh nearest-triangle cache for these frames (see [`Objective::evaluate_cached`]).
     pub fn new_cache(&self) -> Vec<NearestTriangles> {
         self.frames.iter().map(|_| NearestTriangles::default()).collect()

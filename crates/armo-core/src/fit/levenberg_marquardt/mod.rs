@@ -55,6 +55,10 @@
 //! bounds), and longer steps jumped between them: which optimum LM reached then depended on
 //! rounding (an ulp in the input moved keypoints by up to 92 mm; bench/RESULTS.md).
 //!
+//! Where nothing couples the frames (no shared variables, no temporal term) each frame is
+//! solved alone, with its own μ, decisions and stop ([`frame_by_frame`]): with one decision for
+//! the batch, one frame's data steered every other frame's path.
+//!
 //! A phase stops when two accepted steps in a row lower L by less than
 //! `relative_tolerance / window` of L each (the mean rate at which [`super::phase`] stops Adam
 //! over its window; one short step may only be a heavily damped one), when no damped step
@@ -64,6 +68,7 @@
 
 pub mod arrowhead;
 pub mod block_tridiagonal;
+mod frame_by_frame;
 pub mod jacobians;
 pub mod normal_equations;
 
@@ -105,7 +110,9 @@ const MAX_ROTATION_STEP_RAD: f64 = 0.5;
 /// Runs Levenberg–Marquardt on the variables of `kinds`, starting from `params`; returns the
 /// history. Arguments as [`super::phase::run_phase`], without learning rates. Shared variables
 /// (σ, bone scales, keypoint offsets) need `λ_time = 0`, as in the shape stage: they couple
-/// every frame, and the frames are then eliminated independently ([`arrowhead`]).
+/// every frame, and the frames are then eliminated independently ([`arrowhead`]). With
+/// neither shared variables nor the temporal term nothing couples the frames, and each is
+/// solved on its own ([`frame_by_frame`]).
 #[allow(clippy::too_many_arguments)] // the phase's inputs, each used once
 pub fn run_lm_phase(
     model: &BodyModel,
@@ -136,10 +143,39 @@ pub fn run_lm_phase(
             "{label}: the Levenberg–Marquardt solver moves shared variables ({kinds:?}) only without the temporal term (λ_time = 0, as in the shape stage)"
         )));
     }
-    let mut history = Vec::new();
     if layout.is_empty() || limits.max_iterations == 0 {
-        return Ok(history);
+        return Ok(Vec::new());
     }
+    if n_shared == 0 && t_frames > 1 && objective.weights().temporal == 0.0 {
+        return frame_by_frame::run_frames_apart(model, objective, params, kinds, limits, label, cache, cancelled);
+    }
+    run_lm_batch(model, objective, params, kinds, limits, label, cache, cancelled, None)
+}
+
+/// The root translation and masked rotations of one frame, as each record saw them.
+pub(crate) type Trajectory = Vec<(nalgebra::Vector3<f64>, Vec<nalgebra::Vector3<f64>>)>;
+
+/// [`run_lm_phase`] on the whole batch at once: one μ and one accept-or-reject decision for
+/// all its frames. `trajectory`, when given, receives frame 0's pose at every record (for a
+/// single-frame batch: see [`frame_by_frame`]).
+#[allow(clippy::too_many_arguments)] // run_lm_phase's inputs and the trajectory
+pub(crate) fn run_lm_batch(
+    model: &BodyModel,
+    objective: &Objective<'_>,
+    params: &mut Params,
+    kinds: &[VariableKind],
+    limits: &PhaseLimits,
+    label: &str,
+    cache: &mut [NearestTriangles],
+    cancelled: &AtomicBool,
+    mut trajectory: Option<&mut Trajectory>,
+) -> Result<Vec<IterationRecord>> {
+    let t_frames = params.n_frames();
+    let layout = Layout::new(model, t_frames, kinds);
+    let columns = FrameColumns::new(model, kinds);
+    let n = columns.len();
+    let n_shared = columns.shared.len();
+    let mut history = Vec::new();
     let bounds = layout.bounds(model);
     let mut x = layout.pack(params);
     project(&mut x, &bounds);
@@ -169,6 +205,10 @@ pub fn run_lm_phase(
         }
         let gradient = layout.pack(&evaluation.gradient);
         history.push(IterationRecord::new(iteration, &evaluation, projected_gradient_norm(&x, &gradient, &bounds)));
+        if let Some(poses) = trajectory.as_deref_mut() {
+            let masked = params.rotvecs[0].iter().enumerate().map(|(j, r)| masked_rotvec(model, j, r)).collect();
+            poses.push((params.translations[0], masked));
+        }
         if stop || iteration + 1 == limits.max_iterations {
             break;
         }
