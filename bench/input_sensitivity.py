@@ -6,10 +6,11 @@ DANNCE labels (all six cameras, the keypoint map and options of ``bench/real_lab
 per solver setting: as they are, and with every 2D label moved one unit in the last place
 towards +∞ (at most 2.3e-13 px for these pixel values). It reports how far the fitted keypoints
 move (median, 99th percentile, max, mm), how far the pose stage's final loss moves, and how many phases
-stopped at their caps. Two more settings hold the shape (one shape iteration per phase), so
-that only the pose stage can move.
+stopped at their caps, and how far the bone scales (max |Δα|) and keypoint offsets move. Two
+more settings hold the shape (one shape iteration per phase), so that only the pose stage can
+move; ``--shape`` adds settings that show what moves the shape.
 
-    python bench/input_sensitivity.py [--data ../shared/data] [--json bench/results/input_sensitivity.json]
+    python bench/input_sensitivity.py [--data ../shared/data] [--shape] [--json bench/results/input_sensitivity.json]
 """
 
 from __future__ import annotations
@@ -37,6 +38,18 @@ SETTINGS = {
     "lm pose stage, shape held": {"solver": "lm", "shape_iterations": (1, 1)},
 }
 
+#: With ``--shape``: what moves the shape. Adam's shape stage run to its stopping test, the
+#: keypoints not placed (no offsets to trade against the bone scales), stronger priors.
+SHAPE_SETTINGS = {
+    "adam, shape to its stopping test": {"shape_iterations": (300, 1000)},
+    "adam, keypoints not placed": {"place_keypoints": False},
+    "lm pose stage, keypoints not placed": {"solver": "lm", "place_keypoints": False},
+    "adam, offset prior 1e5": {"keypoint_offset_weight": 1e5},
+    "lm pose stage, offset prior 1e5": {"solver": "lm", "keypoint_offset_weight": 1e5},
+    "adam, bone-scale prior 1e3": {"bone_scale_prior_weight": 1e3},
+    "lm pose stage, bone-scale prior 1e3": {"solver": "lm", "bone_scale_prior_weight": 1e3},
+}
+
 
 def main() -> None:
     import armo
@@ -44,6 +57,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--data", type=Path, default=DEFAULT_DATA)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--shape", action="store_true", help="also the settings that show what moves the shape")
     parser.add_argument("--json", type=Path, default=Path(__file__).parent / "results" / "input_sensitivity.json")
     args = parser.parse_args()
     cameras, names, labels_2d, _, frames = load_labels(dannce_folder(args.data))
@@ -56,7 +70,8 @@ def main() -> None:
     print(f"{len(frames)} frames, {len(cameras)} cameras; labels moved by one ulp: {step_px.min():.2g}-{step_px.max():.2g} px", flush=True)
     warnings.simplefilter("ignore", armo.errors.FitConvergenceWarning)
     rows = {}
-    for label, changes in SETTINGS.items():
+    settings = {**SETTINGS, **(SHAPE_SETTINGS if args.shape else {})}
+    for label, changes in settings.items():
         options = armo.FitOptions(temporal_weight=0.0, n_threads=args.threads, **changes)
         fits = []
         for data in (keypoints, moved):
@@ -66,16 +81,22 @@ def main() -> None:
         (a, seconds_a), (b, seconds_b) = fits
         distance_mm = 1e3 * np.linalg.norm(a.keypoints - b.keypoints, axis=-1).ravel()
         at_cap = sum(1 for phase in a.convergence if not phase.converged)
+        bone_scale_shift = float(np.abs(np.asarray(a.params.bone_scales) - np.asarray(b.params.bone_scales)).max())
+        offsets = [r.keypoint_offsets for r in (a, b)]
+        offset_shift_mm = (float(1e3 * np.linalg.norm(offsets[0] - offsets[1], axis=-1).max())
+                           if all(o is not None and len(o) for o in offsets) else 0.0)
         row = {
             "keypoint_shift_mm": {"median": float(np.median(distance_mm)), "p99": float(np.percentile(distance_mm, 99)),
                                   "max": float(distance_mm.max())},
             "final_pose_loss": [float(sum(h.total[-1] for h in r.history if h.stage == "pose" and h.phase == 2)) for r in (a, b)],
+            "bone_scale_shift": bone_scale_shift, "keypoint_offset_shift_mm": offset_shift_mm,
             "phases_at_cap": at_cap, "phases": len(a.convergence), "seconds": [seconds_a, seconds_b],
         }
         rows[label] = row
         k = row["keypoint_shift_mm"]
         print(f"{label:>27}: keypoints move median {k['median']:.2g} / p99 {k['p99']:.2g} / max {k['max']:.3g} mm; final pose loss "
-              f"{row['final_pose_loss'][0]:.6f} -> {row['final_pose_loss'][1]:.6f}; {at_cap} of {row['phases']} phases at their cap; "
+              f"{row['final_pose_loss'][0]:.6f} -> {row['final_pose_loss'][1]:.6f}; bone scales move {bone_scale_shift:.2g}, offsets "
+              f"{offset_shift_mm:.2g} mm; {at_cap} of {row['phases']} phases at their cap; "
               f"{seconds_a:.1f} s per fit", flush=True)
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps({
