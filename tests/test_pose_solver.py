@@ -66,3 +66,20 @@ def test_lm_holds_rotations_within_their_bounds(session, fits) -> None:
     free = np.asarray(session.model.dof_masks, dtype=bool)
     rotvecs = result.params.rotvecs
     assert np.all(rotvecs[:, free] >= lower[free]) and np.all(rotvecs[:, free] <= upper[free])
+
+
+def test_without_the_temporal_term_lm_fits_each_frame_the_same_whatever_batch_holds_it(session) -> None:
+    # Nothing couples the frames: each is solved on its own, so how frames are batched cannot
+    # change a bit of the result; where batches overlap, the join's blend of two equal copies
+    # rounds (within an ulp or two).
+    base = armo.FitOptions(n_threads=2, shape_frames=20, temporal_weight=0.0, solver="lm")
+    whole, apart, overlapping = (
+        armo.fit(session.model, session.cameras, keypoints=session.keypoints, points=session.points,
+                 options=base.replace(batch_size=size, batch_overlap=overlap))
+        for size, overlap in ((40, 0), (15, 0), (13, 4)))
+    assert len({h.batch for h in apart.history if h.stage == "pose"}) == 3
+    np.testing.assert_array_equal(whole.params.bone_scales, apart.params.bone_scales)
+    np.testing.assert_array_equal(whole.params.rotvecs, apart.params.rotvecs)
+    np.testing.assert_array_equal(whole.params.translations, apart.params.translations)
+    np.testing.assert_allclose(overlapping.params.rotvecs, whole.params.rotvecs, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(overlapping.params.translations, whole.params.translations, rtol=0, atol=1e-15)
