@@ -427,3 +427,70 @@ fn frames_that_nothing_couples_are_solved_apart_and_the_batch_history_is_theirs(
     }
     assert_ne!(first.rotvecs[2], second.rotvecs[2], "frame 2 did not follow its own labels");
 }
+
+#[test]
+fn keypoint_normal_matrix_is_the_sum_over_observations_of_finite_difference_jacobians() {
+    // The naive reference: H = Σ_(k, c) 2ω Jᵀ J with J = ∂(pixel of keypoint k in camera c)/∂x
+    // by central differences, one observation at a time.
+    let model = BodyModel::default_mouse().expect("the built-in model loads");
+    let mut s = scene(model, 1, 4.0, 41, 0.3);
+    let mut r = rng(12);
+    let mut params = s.truth.clone();
+    for j in 0..s.model.n_joints() {
+        params.rotvecs[0][j] += random_vector(&mut r, 0.05);
+    }
+    params.keypoint_offsets = (0..s.model.n_keypoints()).map(|_| random_vector(&mut r, 0.005)).collect();
+    s.keypoints[0][5] = f64::NAN; // one observation missing
+    s.keypoints[0][3 * 7 + 2] = 0.4; // one with a lower confidence
+    s.keypoints[0][3 * 9] += 300.0; // and an outlier
+    let w = ObjectiveWeights { point_cloud: 0.0, ..ObjectiveWeights::default() };
+    let obj = objective(&s, w.clone());
+    let cache = obj.new_cache();
+    let k_count = s.model.n_keypoints();
+    for kinds in [&POSE[..], &SHAPE_2[..]] {
+        let columns = FrameColumns::new(&s.model, kinds);
+        let layout = Layout::new(&s.model, 1, kinds);
+        let n = columns.width();
+        let system = frame_system(&s.model, &s.cameras, obj.frame_data(0), &w, &params, 0, 1.0, &columns, &cache[0]).expect("builds");
+        let x = layout.pack(&params);
+        let keypoints_at = |c: usize, d: f64| {
+            let mut xs = x.clone();
+            xs[packed_index(&columns, c)] += d;
+            let mut p = params.clone();
+            layout.unpack(&xs, &mut p);
+            let tr = forward_kinematics(&s.model, &p.bone_scales, &p.rotvecs[0]);
+            let mut kp = vec![0.0; k_count * 3];
+            keypoint_positions(&s.model, &tr, p.scale, &p.translations[0], &p.keypoint_offsets, &mut kp);
+            kp
+        };
+        let h = 1e-6;
+        let shifted: Vec<(Vec<f64>, Vec<f64>)> = (0..n).map(|c| (keypoints_at(c, h), keypoints_at(c, -h))).collect();
+        let at = keypoints_at(0, 0.0);
+        let mut naive = vec![vec![0.0; n]; n];
+        for (ci, camera) in s.cameras.iter().enumerate() {
+            for k in 0..k_count {
+                let obs = &s.keypoints[0][(ci * k_count + k) * 3..(ci * k_count + k) * 3 + 3];
+                if !(obs[0].is_finite() && obs[1].is_finite() && obs[2] > 0.0) {
+                    continue;
+                }
+                let pixel = |kp: &[f64]| camera.project(&Vector3::new(kp[3 * k], kp[3 * k + 1], kp[3 * k + 2])).expect("in front");
+                let here = pixel(&at);
+                let q = (here.x - obs[0]).powi(2) + (here.y - obs[1]).powi(2);
+                let omega = w.keypoints * obs[2] * armo_core::objective::robust::geman_mcclure_derivative(q, w.geman_mcclure_scale_px);
+                let jac: Vec<nalgebra::Vector2<f64>> = shifted.iter().map(|(p, m)| (pixel(p) - pixel(m)) / (2.0 * h)).collect();
+                for a in 0..n {
+                    for b in 0..n {
+                        naive[a][b] += 2.0 * omega * jac[a].dot(&jac[b]);
+                    }
+                }
+            }
+        }
+        let largest = naive.iter().flatten().fold(0.0_f64, |m, v| m.max(v.abs()));
+        for a in 0..n {
+            for b in 0..n {
+                let (mine, want) = (system.hessian[(a, b)], naive[a][b]);
+                assert!((mine - want).abs() < 1e-6 * largest, "{kinds:?} H[{a}][{b}] = {mine}, the naive sum gives {want} (largest {largest})");
+            }
+        }
+    }
+}
