@@ -68,7 +68,7 @@
 
 pub mod arrowhead;
 pub mod block_tridiagonal;
-mod frame_by_frame;
+pub mod frame_by_frame;
 pub mod jacobians;
 pub mod normal_equations;
 
