@@ -1,9 +1,9 @@
 //! Levenberg–Marquardt frame by frame, where nothing couples the frames (no shared variables,
 //! no temporal term): each frame has its own μ, its own accept-or-reject decisions and its own
 //! stop, exactly as a batch of that frame alone. With one decision for the whole batch, a
-//! change in one frame steered which steps every other frame took: an ulp in the labels moved
-//! keypoints of unchanged frames by millimetres (bench/RESULTS.md, "How far the fit moves…").
-//! Frames that settle early also stop costing work.
+//! change in one frame's data steered which steps every other frame took (bench/RESULTS.md,
+//! "How far the fit moves…": with the shape held, an ulp in the labels moved keypoints by up to
+//! 5.1 mm that way, by 0.43 mm frame by frame). Frames that settle early also stop costing work.
 //!
 //! The batch's history is assembled from the frames': without the temporal term the batch's L
 //! is the mean of its frames' L ([`Objective::single_frame`]), and its gradient for frame t is
