@@ -261,6 +261,20 @@ fn data_gradient_of_the_normal_equations_is_the_objectives() {
     }
 }
 
+/// A start away from the truth of `s`: joint rotations halved, with noise, translations moved
+/// by a few millimetres (the root rotation kept).
+fn halfway_start(s: &Scene, seed: u64) -> Params {
+    let mut start = s.truth.clone();
+    let mut r = rng(seed);
+    for t in 0..start.n_frames() {
+        for j in 1..s.model.n_joints() {
+            start.rotvecs[t][j] = start.rotvecs[t][j] * 0.5 + random_vector(&mut r, 0.02);
+        }
+        start.translations[t] += random_vector(&mut r, 0.003);
+    }
+    start
+}
+
 fn limits(max_iterations: usize, relative_tolerance: f64) -> PhaseLimits {
     PhaseLimits { max_iterations, relative_tolerance, window: 20, nearest_refresh_every: 1 }
 }
@@ -271,14 +285,7 @@ fn converges_to_the_optimum_that_a_long_adam_run_approaches() {
     let s = scene(model, 2, 1.5, 21, 0.15);
     let w = ObjectiveWeights::default();
     let obj = objective(&s, w).skipping_zero_weight_terms();
-    let mut start = s.truth.clone();
-    let mut r = rng(4);
-    for t in 0..2 {
-        for j in 1..s.model.n_joints() {
-            start.rotvecs[t][j] = start.rotvecs[t][j] * 0.5 + random_vector(&mut r, 0.02);
-        }
-        start.translations[t] += random_vector(&mut r, 0.003);
-    }
+    let start = halfway_start(&s, 4);
     let no = AtomicBool::new(false);
     let mut lm = start.clone();
     let mut cache = obj.new_cache();
@@ -383,14 +390,7 @@ fn frames_that_nothing_couples_are_solved_apart_and_the_batch_history_is_theirs(
     let model = BodyModel::default_mouse().expect("the built-in model loads");
     let mut s = scene(model, 3, 1.5, 31, 0.15);
     let w = ObjectiveWeights { temporal: 0.0, ..ObjectiveWeights::default() };
-    let mut start = s.truth.clone();
-    let mut r = rng(6);
-    for t in 0..3 {
-        for j in 1..s.model.n_joints() {
-            start.rotvecs[t][j] = start.rotvecs[t][j] * 0.5 + random_vector(&mut r, 0.02);
-        }
-        start.translations[t] += random_vector(&mut r, 0.003);
-    }
+    let start = halfway_start(&s, 6);
     let no = AtomicBool::new(false);
     let solve = |s: &Scene| {
         let obj = objective(s, w.clone()).skipping_zero_weight_terms();
