@@ -86,11 +86,11 @@ class FitOptions:
             batch's frames, bounds held exactly), which stops when converged rather than at the
             iteration caps. Measured (bench/RESULTS.md): "lm" reaches a lower objective and lower
             errors, at about half of Adam's pose-stage speed on sessions with point clouds
-            (0.46–0.59×) and 0.65× on keypoints alone without the temporal term. Its steps are held to 0.5 rad per rotation
-            component, and with ``temporal_weight=0`` each frame is solved on its own (its own
-            damping and stop: another frame's labels do not change its result), yet which of
-            the objective's local optima it reaches can still follow rounding in a few frames
-            (bench/input_sensitivity.py).
+            (0.46–0.59×) and 0.65× on keypoints alone without the temporal term. Its steps are
+            held to 0.5 rad per rotation component, and with ``temporal_weight=0`` each frame
+            is solved on its own (its own damping and stop: another frame's labels do not
+            change its result), yet which of the objective's local optima it reaches can still
+            follow rounding in a few frames (bench/input_sensitivity.py).
         shape_solver: the shape stage's optimiser, "adam" or "lm" (its normal equations are an
             arrowhead: the frames share σ, the bone scales and the keypoint offsets). "lm" goes
             to the optimum of the shape objective; where the data hardly determine some bone

@@ -224,7 +224,8 @@ impl<'a> Objective<'a> {
         &self.frames[t]
     }
 
-    /// The objective of frame `t` alone, with the same weights and settings. Without the
+    /// The objective of frame `t` alone, with the same weights and settings (and the same rest
+    /// tree of the point-cloud term, built once for all frames). Without the
     /// temporal term a batch's L is the mean of its frames' (the per-frame terms are divided by
     /// T, the shape priors are not and are the same in every frame).
     pub fn single_frame(&self, t: usize) -> Self {
@@ -233,7 +234,7 @@ impl<'a> Objective<'a> {
             cameras: self.cameras,
             frames: vec![self.frames[t]],
             weights: self.weights.clone(),
-            point_cloud: PointCloudTerm::default(),
+            point_cloud: self.point_cloud.clone(),
             skip_zero_weight_terms: self.skip_zero_weight_terms,
         }
     }

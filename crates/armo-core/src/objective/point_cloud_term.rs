@@ -14,7 +14,7 @@ use crate::kinematics::JointTransforms;
 use crate::point_mesh::{closest_point_on_triangle, loss_and_vertex_pulls, MeshBvh, NearestPoint, NearestSearch};
 use crate::skinning::{skin_vertex_subset, SkinCotangentSums};
 use nalgebra::Vector3;
-use std::sync::OnceLock;
+use std::sync::{Arc, OnceLock};
 
 /// Per-frame state kept between evaluations.
 #[derive(Clone, Debug, Default)]
@@ -54,14 +54,14 @@ impl NearestTriangles {
 }
 
 /// The term, for one model: every call takes that model (its faces, its rest mesh); a new
-/// term is `PointCloudTerm::default()`.
+/// term is `PointCloudTerm::default()`. Its clones share one rest tree (built once for them all).
 #[derive(Clone, Debug, Default)]
 pub struct PointCloudTerm {
     /// A tree of the model's rest mesh, built at the first need: each frame's first tree is a
     /// copy of it refitted to the frame's pose, for a small part of a build's time (measured: a
     /// build took about as long as the rest of a frame's first evaluation). Queries stay exact;
     /// only their speed depends on how well the tree suits the pose.
-    rest_tree: OnceLock<MeshBvh>,
+    rest_tree: Arc<OnceLock<MeshBvh>>,
 }
 
 impl PointCloudTerm {
