@@ -15,7 +15,7 @@ import pytest
 import armo
 import armo.synth
 from armo import _native
-from armo.convergence import convergence_of
+from armo.convergence import convergence_of, warn_about_fit
 from armo.errors import FitConvergenceWarning
 from armo.fitting import HISTORY_COLUMNS, LossHistory
 
@@ -65,7 +65,7 @@ def test_the_native_options_refuse_an_unknown_solver(model, session, field) -> N
 
 
 # ---------------------------------------------------------------------------------- gradient norms
-def test_native_histories_have_eight_columns_and_one_gradient_norm_per_iteration(model, session, monkeypatch) -> None:
+def test_native_histories_have_ten_columns_and_one_gradient_norm_per_iteration(model, session, monkeypatch) -> None:
     raw_histories = []
     native_fit = _native.fit
 
@@ -79,9 +79,11 @@ def test_native_histories_have_eight_columns_and_one_gradient_norm_per_iteration
         warnings.simplefilter("ignore", FitConvergenceWarning)
         result = armo.fit(model, session.cameras, keypoints=session.keypoints, points=session.points, options=TINY)
     assert len(raw_histories) == len(result.history) > 0
-    assert len(HISTORY_COLUMNS) == 8 and HISTORY_COLUMNS[-1] == "gradient_norm"
+    assert len(HISTORY_COLUMNS) == 10 and HISTORY_COLUMNS[7:] == ("gradient_norm", "descent_left", "stalled_frames")
     for raw, h in zip(raw_histories, result.history):
-        assert raw["values"].shape == (len(h.total), 8)
+        assert raw["values"].shape == (len(h.total), 10)
+        # Adam's records carry no verdict.
+        assert np.all(np.isnan(h.descent_left)) and np.all(h.stalled_frames == 0)
         assert set(h.terms) == set(TERMS), "terms are the six term means only"
         assert h.gradient_norm.shape == h.total.shape
         assert np.all(np.isfinite(h.gradient_norm)) and np.all(h.gradient_norm >= 0)
@@ -98,7 +100,7 @@ def test_a_history_built_without_gradient_norms_holds_nan() -> None:
 def test_a_fresh_store_names_and_holds_the_gradient_norm(tiny_store) -> None:
     with h5py.File(tiny_store, "r") as f:
         assert tuple(json.loads(f.attrs["history_columns"])) == HISTORY_COLUMNS
-        assert f["pose/history"].shape[-1] == 8
+        assert f["pose/history"].shape[-1] == len(HISTORY_COLUMNS) == 10
     results = armo.load_results(tiny_store)
     assert results.options["solver"] == "adam"
     for h in results.history:
@@ -157,3 +159,56 @@ def test_with_lm_a_phase_converged_iff_it_stopped_before_its_cap() -> None:
     options.pop("solver")
     assert all(c.converged for c in convergence_of(history, options))
     assert all(c.converged for c in convergence_of(history, {**options, "solver": "adam"}))
+
+
+def test_an_lm_phase_that_stalled_in_some_frames_has_not_converged_and_warns_naming_its_batch(model) -> None:
+    options = asdict(armo.FitOptions(solver="lm", pose_iterations=(5, 8), early_stop_window=2, nearest_refresh_every=1))
+    n = 6  # below the cap of 8
+    stalled = np.zeros(n)
+    stalled[-1] = 3  # three of the batch's frames stalled, said on the last record
+    descent = np.full(n, np.nan)
+    descent[-1] = 0.7
+    history = [
+        LossHistory("pose", 0, 2, np.full(n, 5.0), {}, np.full(n, 0.5), descent, stalled),
+        LossHistory("pose", 1, 2, np.full(n, 5.0), {}, np.full(n, 0.5), np.zeros(n), np.zeros(n)),
+    ]
+    first, second = convergence_of(history, options)
+    assert not first.converged and first.stalled_frames == 3 and first.descent_left == 0.7
+    assert second.converged and second.stalled_frames == 0
+    j = model.n_joints
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        found = warn_about_fit(model, history, options, bone_scales=np.ones(j), rotvecs=np.zeros((20, j, 3)),
+                               batches=[(0, 10, 0, 12), (10, 20, 8, 20)], shape_frames=[0, 5], frame_indices=np.arange(100, 120))
+    stalls = [f for f in found if f.kind == "stall"]
+    assert len(stalls) == 1, [f.kind for f in found]
+    assert "3 of 12 frames" in stalls[0].message and "phase 2" in stalls[0].message
+    np.testing.assert_array_equal(stalls[0].frames, np.arange(100, 112))
+    assert not [f for f in found if f.kind == "iteration_cap"], "a stall below the cap is not a cap"
+    assert any("stopped short of an optimum" in str(w.message) for w in caught)
+
+
+def test_histories_from_before_the_verdict_read_as_unknown() -> None:
+    values = np.arange(24.0).reshape(3, 8)
+    h = LossHistory.from_columns("pose", 0, 1, values, HISTORY_COLUMNS[:8])
+    assert np.all(np.isnan(h.descent_left)) and np.all(np.isnan(h.stalled_frames))
+    (c,) = convergence_of([h], asdict(armo.FitOptions(solver="lm", pose_iterations=(5, 8))))
+    assert c.stalled_frames == 0 and c.converged
+
+
+def test_a_store_with_eight_history_columns_takes_new_histories_in_its_own_columns(tiny_store, tmp_path) -> None:
+    """Resuming a store from before the verdict: its (8-column) histories take the native
+    histories' columns of those names, and it reads back with the verdict unknown."""
+    from armo.results.store import _write_history
+
+    old = tmp_path / "old8.h5"
+    shutil.copy(tiny_store, old)
+    with h5py.File(old, "r+") as f:
+        values = f["pose/history"][...]
+        del f["pose/history"]
+        f.create_dataset("pose/history", data=np.full(values[..., :8].shape, np.nan))
+        f.attrs["history_columns"] = json.dumps(list(HISTORY_COLUMNS[:8]))
+        rows = np.arange(3 * 10, dtype=np.float64).reshape(3, 10)
+        _write_history(f["pose/history"], f["pose/history_lengths"], [{"phase": 2, "values": rows}], lambda h, i: (0, 1))
+        np.testing.assert_array_equal(f["pose/history"][0, 1, :3], rows[:, :8])
+        assert f["pose/history_lengths"][0, 1] == 3

@@ -44,7 +44,12 @@ def test_lm_shape_stage_reaches_a_lower_objective_on_the_same_frames(session, fi
     assert last["lm shape"] < last["adam"], last
     options, result = fits["lm shape"]
     shape = [c for c in convergence_of(result.history, asdict(options)) if c.stage == "shape"]
-    assert shape and all(c.converged and c.iterations < c.cap for c in shape), shape
+    assert shape and all(c.iterations < c.cap for c in shape), shape
+    # Below the cap, converged unless the verdict found a lower L (then every frame of the
+    # shape stage stalled: they are solved together); either way the verdict is recorded.
+    assert all(c.converged == (c.stalled_frames == 0) for c in shape), shape
+    assert all(c.stalled_frames in (0, options.shape_frames) for c in shape), shape
+    assert all(np.isfinite(c.descent_left) and c.descent_left >= 0 for c in shape), shape
     lower, upper = (np.asarray(b) for b in session.model.bone_scale_bounds)  # (J,) each
     assert np.all(result.params.bone_scales >= lower) and np.all(result.params.bone_scales <= upper)
 

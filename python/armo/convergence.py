@@ -5,8 +5,13 @@ last ``early_stop_window`` iterations, checked on the iterations that refresh th
 nearest triangles (every ``nearest_refresh_every``), as the core's ``fit::phase`` checks it;
 otherwise it runs to its cap (``shape_iterations`` / ``pose_iterations``). With
 ``solver = "lm"`` (the pose stage) or ``shape_solver = "lm"`` (the shape stage) a stage's phases
-stop by the Levenberg–Marquardt solver's own tests, so one has converged exactly when it stopped
-before its cap.
+stop by the Levenberg–Marquardt solver's own tests, and one has converged when it stopped
+before its cap and the solver's verdict there found no stall: LM stops both at an optimum and
+where its damped steps shrink to nothing at a kink of the rest-pose or temporal term or at a
+bound, so at its stop one line search along the kink-aware projected gradient tries to lower L
+(``LossHistory.descent_left``); where it lowers L by more than LM's stopping tolerance, the
+frames stalled (``LossHistory.stalled_frames``). The verdict is one-sided: a stall it reports
+is proven (a lower L was found), an optimum only not disproven.
 A phase at its cap has not settled: its frames may be under-fitted, and :func:`armo.fit` and
 :meth:`armo.Session.fit` say so with a :class:`~armo.errors.FitConvergenceWarning`, as they do
 for bone scales at their bounds and rotations at their bounds in many frames (the checks of
@@ -35,11 +40,16 @@ class PhaseConvergence:
     Attributes:
         stage: "shape" or "pose". batch: the pose batch (the round for the shape stage). phase: 1 or 2.
         iterations: iterations run. cap: the most it could run.
-        converged: it stopped because the loss settled (False: it ran to the cap).
+        converged: it stopped because the loss settled (False: it ran to the cap, or
+            Levenberg–Marquardt stalled in some of its frames).
         relative_change: the loss's fall over the last ``early_stop_window`` iterations,
             relative to the loss then (NaN when the phase ran fewer iterations than that).
         gradient_norm: the projected gradient norm of the loss at the last iteration (NaN when
             unknown: results stores written before it was recorded).
+        stalled_frames: frames in which Levenberg–Marquardt stopped short of an optimum before
+            its cap (0 for Adam and where unknown).
+        descent_left: the decrease of L that the solver's verdict found from the result (its
+            mean over frames solved apart); NaN for Adam and where unknown.
     """
 
     stage: str
@@ -50,6 +60,8 @@ class PhaseConvergence:
     converged: bool
     relative_change: float
     gradient_norm: float = float("nan")
+    stalled_frames: int = 0
+    descent_left: float = float("nan")
 
 
 def convergence_of(history: Sequence["LossHistory"], options: Mapping[str, Any]) -> tuple[PhaseConvergence, ...]:
@@ -74,10 +86,18 @@ def convergence_of(history: Sequence["LossHistory"], options: Mapping[str, Any])
             settled = (n - 1) % refresh_every == 0 and then - now <= tolerance * abs(then)
         if lm[h.stage]:
             settled = False  # LM's stopping tests are its own: only stopping before the cap says it converged
-        norms = getattr(h, "gradient_norm", None)
-        gradient_norm = float(norms[-1]) if norms is not None and len(norms) else float("nan")
-        out.append(PhaseConvergence(h.stage, int(h.batch), int(h.phase), n, cap, n < cap or settled, change, gradient_norm))
+        gradient_norm = _last(getattr(h, "gradient_norm", None))
+        stalled = _last(getattr(h, "stalled_frames", None))
+        stalled_frames = int(stalled) if np.isfinite(stalled) else 0
+        converged = (n < cap or settled) and stalled_frames == 0
+        out.append(PhaseConvergence(h.stage, int(h.batch), int(h.phase), n, cap, converged, change, gradient_norm,
+                                    stalled_frames, _last(getattr(h, "descent_left", None))))
     return tuple(out)
+
+
+def _last(values: Optional[np.ndarray]) -> float:
+    """The last value of a per-iteration column (NaN when there is none)."""
+    return float(values[-1]) if values is not None and len(values) else float("nan")
 
 
 def warn_about_fit(
@@ -107,11 +127,14 @@ def warn_about_fit(
         iteration_cap_warnings,
         keypoint_placement_warnings,
         rotation_bound_warnings,
+        stall_warnings,
     )
 
-    converged = {(c.stage, c.batch, c.phase) for c in convergence_of(history, options) if c.converged}
-    unsettled = [h for h in history if (h.stage, h.batch, h.phase) not in converged]
+    convergence = convergence_of(history, options)
+    settled = {(c.stage, c.batch, c.phase) for c in convergence if c.converged or c.stalled_frames > 0}
+    unsettled = [h for h in history if (h.stage, h.batch, h.phase) not in settled]
     found = iteration_cap_warnings(unsettled, options, batches=batches, shape_frames=shape_frames, frame_indices=frame_indices)
+    found += stall_warnings(convergence, batches=batches, shape_frames=shape_frames, frame_indices=frame_indices)
     frame_indices = np.asarray(frame_indices, dtype=np.int64)
     shape_frame_numbers = frame_indices[np.asarray(shape_frames, dtype=np.int64)]
     found += bone_scale_warnings(model, np.asarray(bone_scales), shape_frame_numbers=shape_frame_numbers)

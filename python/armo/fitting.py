@@ -408,8 +408,9 @@ class Objective:
 _HISTORY_TERMS = ("keypoints", "point_cloud", "rotvec_bounds", "rest_pose", "temporal", "bone_scale_bounds")
 
 #: Columns of a native history's ``values`` (and of a results store's histories): L, the
-#: unweighted term means, the projected gradient norm.
-HISTORY_COLUMNS = ("total",) + _HISTORY_TERMS + ("gradient_norm",)
+#: unweighted term means, the projected gradient norm, and Levenberg–Marquardt's verdict
+#: (the decrease its model still predicts, the frames that stalled; NaN and 0 for Adam).
+HISTORY_COLUMNS = ("total",) + _HISTORY_TERMS + ("gradient_norm", "descent_left", "stalled_frames")
 
 
 @dataclass(frozen=True)
@@ -425,6 +426,13 @@ class LossHistory:
             rotvec_bounds, rest_pose, temporal, bone_scale_bounds.
         gradient_norm: (I,) Euclidean norm of the projected gradient of L over the phase's
             variables (NaN where not recorded: results stores written before it was).
+        descent_left: (I,) Levenberg–Marquardt's verdict at each iteration: the decrease
+            of L its Gauss–Newton model predicts for a projected steepest-descent step that
+            respects the kinks of the rest-pose and temporal terms and the bounds; 0 at a
+            stationary point (NaN for Adam and where not recorded).
+        stalled_frames: (I,) frames whose Levenberg–Marquardt solve had stopped short of an
+            optimum by this iteration: stopped before its cap although ``descent_left``
+            exceeded its stopping tolerance (0 for Adam; NaN where not recorded).
     """
 
     stage: str
@@ -433,22 +441,25 @@ class LossHistory:
     total: np.ndarray
     terms: dict[str, np.ndarray]
     gradient_norm: np.ndarray = None  # type: ignore[assignment]  # None: NaN per iteration
+    descent_left: np.ndarray = None  # type: ignore[assignment]  # None: NaN per iteration
+    stalled_frames: np.ndarray = None  # type: ignore[assignment]  # None: NaN per iteration
 
     def __post_init__(self) -> None:
-        if self.gradient_norm is None:
-            object.__setattr__(self, "gradient_norm", np.full(len(self.total), np.nan))
+        for name in ("gradient_norm", "descent_left", "stalled_frames"):
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, np.full(len(self.total), np.nan))
 
     @classmethod
     def from_columns(cls, stage: str, batch: int, phase: int, values: np.ndarray, columns: Sequence[str]) -> "LossHistory":
         """The history of (I, len(columns)) ``values`` whose columns are named ``columns`` (e.g.
-        :data:`HISTORY_COLUMNS`); a term or ``gradient_norm`` that is not among them is NaN."""
+        :data:`HISTORY_COLUMNS`); a column that is not among them is NaN."""
         index = {name: c for c, name in enumerate(columns)}
 
         def column(name: str) -> np.ndarray:
             return values[:, index[name]].copy() if name in index else np.full(len(values), np.nan)
 
         return cls(stage, int(batch), int(phase), column("total"), {name: column(name) for name in _HISTORY_TERMS},
-                   column("gradient_norm"))
+                   column("gradient_norm"), column("descent_left"), column("stalled_frames"))
 
 
 @dataclass(frozen=True)

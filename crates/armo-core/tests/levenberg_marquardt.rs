@@ -8,9 +8,10 @@ use armo_core::camera::Camera;
 use armo_core::fit::layout::{LearningRates, Layout, VariableKind};
 use armo_core::fit::levenberg_marquardt::jacobians::{FrameColumns, PoseJacobian};
 use armo_core::fit::levenberg_marquardt::normal_equations::frame_system;
-use armo_core::fit::levenberg_marquardt::run_lm_phase;
+use armo_core::fit::levenberg_marquardt::stationarity::{stationarity, KinkWeights, KINK};
+use armo_core::fit::levenberg_marquardt::{descent_left_at, run_lm_phase};
 use armo_core::fit::phase::{projected_gradient_norm, run_phase, PhaseLimits};
-use armo_core::kinematics::forward_kinematics;
+use armo_core::kinematics::{forward_kinematics, masked_rotvec};
 use armo_core::objective::{FrameData, Objective, ObjectiveWeights};
 use armo_core::pose::{pose, PoseRequest};
 use armo_core::skinning::{keypoint_positions, skin_vertices};
@@ -306,6 +307,16 @@ fn converges_to_the_optimum_that_a_long_adam_run_approaches() {
     let posed = |p: &Params| pose(&s.model, p, PoseRequest::ALL).expect("valid").keypoints;
     let worst = posed(&lm).iter().zip(posed(&adam)).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
     assert!(worst < 2e-4, "keypoints of the LM and Adam optima differ by {worst} m");
+    // The verdict: at LM's result a line search lowers L by a sliver of the phase's decrease
+    // (still above this tight tolerance: LM says it stalled, and the verdict goes by it); at
+    // the start one lowers it by a good share of the way.
+    let tolerance = 1e-8 / 20.0 * v_lm.abs();
+    eprintln!("descent left {:.3e} (tolerance {tolerance:.3e}), stalled frames {}", last.descent_left, last.stalled_frames);
+    assert!(last.descent_left.is_finite() && last.descent_left < 1e-5 * (v_start - v_lm), "descent left at LM's result {}", last.descent_left);
+    assert_eq!(last.stalled_frames, if last.descent_left > tolerance { 2 } else { 0 });
+    assert!(lm_history[..lm_history.len() - 1].iter().all(|r| r.descent_left.is_nan() && r.stalled_frames == 0));
+    let from_start = descent_left_at(&s.model, &obj, &start, &POSE, &obj.new_cache()).expect("judges");
+    assert!(from_start > 0.01 * (v_start - v_lm), "a line search from the start lowers L by only {from_start} of {}", v_start - v_lm);
 }
 
 #[test]
@@ -493,4 +504,148 @@ fn keypoint_normal_matrix_is_the_sum_over_observations_of_finite_difference_jaco
             }
         }
     }
+}
+
+/// The least-norm subgradient of [`stationarity`] against a naive reference: the subdifferential
+/// built from the smooth terms' gradient (an objective without the rest-pose and temporal
+/// terms) and the kinked terms' slopes and sets, its least element found by projected gradient
+/// descent over the sets' variables.
+#[test]
+fn stationarity_is_the_least_norm_subgradient_at_kinks_and_bounds() {
+    let s = scene(random_model(5), 4, 2.0, 31, 0.3);
+    let mut r = rng(32);
+    let mut params = s.truth.clone();
+    for t in 0..4 {
+        for j in 0..s.model.n_joints() {
+            params.rotvecs[t][j] += random_vector(&mut r, 0.05);
+        }
+        params.translations[t] += random_vector(&mut r, 0.002);
+    }
+    let columns = FrameColumns::new(&s.model, &POSE);
+    // Kinks: two rotation components at 0 in frames 0 and 1; frame 2 turned as frame 1 (a
+    // rotation kink of transition 1); frame 3 where frame 2 is (a translation kink of 2); one
+    // component of frame 3 on its upper bound, one 1e-4 rad from 0 (within KINK).
+    let (j0, a0) = columns.rotations[0];
+    let (j1, a1) = columns.rotations[columns.rotations.len() - 1];
+    params.rotvecs[0][j0][a0] = 0.0;
+    params.rotvecs[1][j1][a1] = 0.0;
+    params.rotvecs[2] = params.rotvecs[1].clone();
+    params.translations[3] = params.translations[2];
+    let (jb, ab) = columns.rotations[2];
+    params.rotvecs[3][jb][ab] = s.model.parts().rotvec_bounds[jb].1[ab];
+    let (jk, ak) = columns.rotations[3];
+    params.rotvecs[3][jk][ak] = 1e-4;
+    // Data weak enough that the kinked terms' slopes are of the gradient's size.
+    let w = ObjectiveWeights {
+        keypoints: 1e-3,
+        point_cloud: 30.0,
+        temporal: 5.0,
+        bone_scale_bounds: 0.0,
+        rotvec_bounds: 0.0,
+        rest_pose: 2.0,
+        geman_mcclure_scale_px: 20.0,
+        keypoint_offsets: 0.0,
+        bone_scale_prior: 0.0,
+    };
+    let smooth_w = ObjectiveWeights { temporal: 0.0, rest_pose: 0.0, ..w.clone() };
+    let layout = Layout::new(&s.model, 4, &POSE);
+    let bounds = layout.bounds(&s.model);
+    let x = layout.pack(&params);
+    let full = objective(&s, w.clone()).evaluate(&params).expect("evaluates");
+    let g = layout.pack(&full.gradient);
+    let g_smooth = layout.pack(&objective(&s, smooth_w).evaluate(&params).expect("evaluates").gradient);
+    let weights = KinkWeights { rest_pose: w.rest_pose / 4.0, temporal: w.temporal / 3.0 };
+    let mine = stationarity(&s.model, &params, &columns, &x, &g, &bounds, weights);
+
+    // The reference: base = smooth gradient + the slopes of the terms away from their kinks.
+    let (n, n_t) = (columns.len(), columns.n_translations());
+    let mut base = g_smooth.clone();
+    let mut rest_sets = Vec::new(); // packed indices with v ∈ [−w, w]
+    for t in 0..4 {
+        for c in 0..columns.rotations.len() {
+            let i = t * n + n_t + c;
+            if x[i].abs() <= KINK {
+                rest_sets.push(i);
+            } else {
+                base[i] += weights.rest_pose * x[i].signum();
+            }
+        }
+    }
+    let mut ball_sets = Vec::new(); // (t, packed columns within a frame) with ‖u‖ ≤ λ_time/(T−1)
+    for t in 0..3 {
+        let d_rot: Vec<f64> = (0..s.model.n_joints())
+            .flat_map(|j| {
+                let d = masked_rotvec(&s.model, j, &params.rotvecs[t + 1][j]) - masked_rotvec(&s.model, j, &params.rotvecs[t][j]);
+                [d.x, d.y, d.z]
+            })
+            .collect();
+        let rot_norm = d_rot.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let d_trans = params.translations[t + 1] - params.translations[t];
+        let rot_cols: Vec<usize> = (n_t..n).collect();
+        let rot_d: Vec<f64> = columns.rotations.iter().map(|&(j, a)| d_rot[3 * j + a]).collect();
+        for (cols, d, norm) in [(rot_cols, rot_d, rot_norm), ((0..n_t).collect(), d_trans.as_slice().to_vec(), d_trans.norm())] {
+            if norm <= KINK {
+                ball_sets.push((t, cols));
+            } else {
+                for (k, &c) in cols.iter().enumerate() {
+                    base[(t + 1) * n + c] += weights.temporal * d[k] / norm;
+                    base[t * n + c] -= weights.temporal * d[k] / norm;
+                }
+            }
+        }
+    }
+    assert!(rest_sets.len() >= 3 && ball_sets.len() == 2, "the kinks set up: {} rest, {} temporal", rest_sets.len(), ball_sets.len());
+    let on_bound: Vec<usize> = (0..x.len()).filter(|&i| x[i] >= bounds[i].1 || x[i] <= bounds[i].0).collect();
+    assert_eq!(on_bound.len(), 1);
+    // Projected gradient descent on ½‖base + A z‖² over the sets' variables z.
+    let mut v = vec![0.0; rest_sets.len()];
+    let mut u: Vec<Vec<f64>> = ball_sets.iter().map(|(_, cols)| vec![0.0; cols.len()]).collect();
+    let mut nb = vec![0.0; on_bound.len()];
+    let total = |v: &[f64], u: &[Vec<f64>], nb: &[f64]| {
+        let mut out = base.clone();
+        for (&i, vi) in rest_sets.iter().zip(v) {
+            out[i] += vi;
+        }
+        for ((t, cols), ui) in ball_sets.iter().zip(u) {
+            for (&c, uc) in cols.iter().zip(ui) {
+                out[(t + 1) * n + c] += uc;
+                out[t * n + c] -= uc;
+            }
+        }
+        for (&i, ni) in on_bound.iter().zip(nb) {
+            out[i] += ni;
+        }
+        out
+    };
+    let rate = 0.2;
+    for _ in 0..20_000 {
+        let out = total(&v, &u, &nb);
+        for (&i, vi) in rest_sets.iter().zip(v.iter_mut()) {
+            *vi = (*vi - rate * out[i]).clamp(-weights.rest_pose, weights.rest_pose);
+        }
+        for ((t, cols), ui) in ball_sets.iter().zip(u.iter_mut()) {
+            for (&c, uc) in cols.iter().zip(ui.iter_mut()) {
+                *uc -= rate * (out[(t + 1) * n + c] - out[t * n + c]);
+            }
+            let norm = ui.iter().map(|a| a * a).sum::<f64>().sqrt();
+            if norm > weights.temporal {
+                ui.iter_mut().for_each(|a| *a *= weights.temporal / norm);
+            }
+        }
+        for (&i, ni) in on_bound.iter().zip(nb.iter_mut()) {
+            let upper = x[i] >= bounds[i].1;
+            *ni -= rate * out[i];
+            *ni = if upper { ni.max(0.0) } else { ni.min(0.0) };
+        }
+    }
+    let reference = total(&v, &u, &nb);
+    let norm = |a: &[f64]| a.iter().map(|b| b * b).sum::<f64>().sqrt();
+    let scale = norm(&g);
+    for (i, (a, b)) in mine.iter().zip(&reference).enumerate() {
+        assert!((a - b).abs() < 1e-6 * scale, "component {i}: {a} vs the reference's {b} (|g| {scale})");
+    }
+    // The kinks matter: the plain projected gradient is larger than the least subgradient.
+    let plain = projected_gradient_norm(&x, &g, &bounds);
+    eprintln!("least subgradient {:.4e}, projected gradient {plain:.4e}", norm(&mine));
+    assert!(norm(&mine) < 0.97 * plain, "least {} vs projected {plain}", norm(&mine));
 }

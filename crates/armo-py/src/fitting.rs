@@ -160,9 +160,10 @@ pub(crate) fn clouds_from(points: &Bound<'_, PyList>) -> PyResult<Vec<Vec<Vector
     Ok(clouds)
 }
 
-/// Loss histories as a list of dicts: `stage`, `batch`, `phase`, `values` (I, 8): L then the
+/// Loss histories as a list of dicts: `stage`, `batch`, `phase`, `values` (I, 10): L then the
 /// unweighted term means (keypoints, point cloud, rotvec bounds, rest pose, temporal, bone-scale bounds),
-/// then the projected gradient norm.
+/// then the projected gradient norm, LM's predicted decrease and its stalled frames (the columns
+/// of `armo.fitting.HISTORY_COLUMNS`).
 pub(crate) fn history_list<'py>(py: Python<'py>, histories: &[armo_core::fit::StageHistory]) -> PyResult<Bound<'py, PyList>> {
     let history = PyList::empty(py);
     for h in histories {
@@ -171,11 +172,11 @@ pub(crate) fn history_list<'py>(py: Python<'py>, histories: &[armo_core::fit::St
         entry.set_item("batch", h.batch)?;
         entry.set_item("phase", h.phase)?;
         let n = h.iterations.len();
-        let mut terms = Vec::with_capacity(n * 7);
+        let mut terms = Vec::with_capacity(n * 10);
         for r in &h.iterations {
-            terms.extend_from_slice(&[r.value, r.frame_term_means[0], r.frame_term_means[1], r.frame_term_means[2], r.frame_term_means[3], r.temporal, r.bone_scale_bounds, r.gradient_norm]);
+            terms.extend_from_slice(&[r.value, r.frame_term_means[0], r.frame_term_means[1], r.frame_term_means[2], r.frame_term_means[3], r.temporal, r.bone_scale_bounds, r.gradient_norm, r.descent_left, r.stalled_frames as f64]);
         }
-        entry.set_item("values", to_numpy(py, terms, &[n, 8])?)?;
+        entry.set_item("values", to_numpy(py, terms, &[n, 10])?)?;
         history.append(entry)?;
     }
     Ok(history)

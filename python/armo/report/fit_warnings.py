@@ -25,6 +25,7 @@ import numpy as np
 
 if TYPE_CHECKING:
     from armo.body_model import BodyModel
+    from armo.convergence import PhaseConvergence
     from armo.fitting import LossHistory
 
 __all__ = [
@@ -40,6 +41,7 @@ __all__ = [
     "keypoint_placement_warnings",
     "loss_outlier_warnings",
     "rotation_bound_warnings",
+    "stall_warnings",
     "unfinished_warning",
 ]
 
@@ -63,7 +65,7 @@ class FitWarning:
 
     Attributes:
         kind: "iteration_cap", "bone_scale_bound", "rotation_bound", "keypoint_placement",
-            "keypoint_loss", "point_cloud_loss" or "unfinished".
+            "keypoint_loss", "point_cloud_loss", "stall" or "unfinished".
         message: what was found and what it may mean.
         frames: (n,) int64 recording frame numbers it concerns.
     """
@@ -128,6 +130,43 @@ def iteration_cap_warnings(
                 "iteration_cap",
                 f"{stage} stage, phase {phase}: {what} ran to the iteration cap of {cap} ({setting}) before the loss "
                 f"settled; raise {setting} or check these frames for under-fitting",
+                np.asarray(frames, dtype=np.int64),
+            ))
+    return warnings
+
+
+def stall_warnings(
+    convergence: Sequence["PhaseConvergence"],
+    *,
+    batches: Sequence[tuple[int, int, int, int]],
+    shape_frames: Sequence[int],
+    frame_indices: np.ndarray,
+) -> list[FitWarning]:
+    """One warning per stage and phase in which Levenberg–Marquardt stalled in some frames: it
+    stopped before its cap, yet one line search from its result lowered the loss by more than
+    its stopping tolerance (``PhaseConvergence.stalled_frames``). The frames named are the
+    batches' (or the shape stage's) that hold them."""
+    warnings = []
+    for stage in ("shape", "pose"):
+        for phase in (1, 2):
+            phases = [c for c in convergence if c.stage == stage and c.phase == phase]
+            stalled = [c for c in phases if c.stalled_frames > 0]
+            if not stalled:
+                continue
+            n_stalled = sum(c.stalled_frames for c in stalled)
+            if stage == "shape":
+                frames = frame_indices[np.asarray(shape_frames, dtype=np.int64)]
+                n_frames = len(frames) * len(stalled)
+            else:
+                positions = [np.arange(batches[c.batch][2], batches[c.batch][3]) for c in stalled if c.batch < len(batches)]
+                frames = frame_indices[np.concatenate(positions)] if positions else np.zeros(0, dtype=np.int64)
+                n_frames = len(frames)
+            warnings.append(FitWarning(
+                "stall",
+                f"{stage} stage, phase {phase}: Levenberg–Marquardt stopped short of an optimum in {n_stalled} of "
+                f"{n_frames} frames ({len(stalled)} of {len(phases)} batch(es) or round(s)): its damped steps shrank to nothing "
+                f"(at a kink of the rest-pose or temporal term, or at a bound, or where the robust weights change fast) while a "
+                f"line search from its result still lowered the loss by more than its stopping tolerance; those frames may be under-fitted",
                 np.asarray(frames, dtype=np.int64),
             ))
     return warnings

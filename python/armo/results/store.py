@@ -32,8 +32,9 @@ import numpy as np
 
 from armo.errors import ArmoError
 # Stored loss histories have the columns of the native ones: L, the unweighted term means, the
-# projected gradient norm, named in the file's ``history_columns`` attribute, which readers go by
-# (stores written before ``gradient_norm`` have 7 columns).
+# projected gradient norm, LM's verdict (descent left, stalled frames), named in the file's
+# ``history_columns`` attribute, which readers go by (stores written before ``gradient_norm``
+# have 7 columns, before the verdict 8).
 from armo.fitting import HISTORY_COLUMNS
 
 if TYPE_CHECKING:
@@ -403,8 +404,14 @@ def _check_room(path: Path, needed: int) -> None:
 
 
 def _write_history(dataset: Any, lengths: Any, history: Sequence[Mapping[str, Any]], slot: Any) -> None:
+    # A store made by an older armo (resumed now) has fewer columns: write those it names.
+    attrs = dataset.file.attrs
+    stored = json.loads(attrs["history_columns"]) if "history_columns" in attrs else HISTORY_COLUMNS[: dataset.shape[-1]]
+    kept = [HISTORY_COLUMNS.index(name) for name in stored if name in HISTORY_COLUMNS]
     for i, h in enumerate(history):
         values = np.asarray(h["values"])
+        if len(kept) != values.shape[1] or kept != list(range(len(kept))):
+            values = values[:, kept]
         where = slot(h, i)
         n = min(values.shape[0], dataset.shape[-2])
         dataset[where + (slice(0, n),) if isinstance(where, tuple) else (where, slice(0, n))] = values[:n]

@@ -10,7 +10,9 @@
 //! frame t's divided by T, so the projected gradient norm is `√(Σ_t ‖g_t‖²) / T`. A frame that
 //! has stopped keeps its last record; the batch's history is as long as its longest frame's, so
 //! the phase reads as stopped at its cap when any frame did. The temporal term (reported
-//! unweighted, as a batch's) is recomputed from the frames' poses at each record.
+//! unweighted, as a batch's) is recomputed from the frames' poses at each record. The
+//! predicted decrease is the mean of the frames' (it is a decrease of L), and the stalled
+//! frames are counted from each frame's verdict on its last record on.
 
 use super::{run_lm_batch, Trajectory};
 use crate::body_model::BodyModel;
@@ -91,6 +93,8 @@ fn batch_history(runs: &[(Params, Vec<IterationRecord>, Trajectory)]) -> Vec<Ite
                 temporal: 0.0,
                 bone_scale_bounds: runs[0].1[i.min(runs[0].1.len() - 1)].bone_scale_bounds,
                 gradient_norm: 0.0,
+                descent_left: 0.0,
+                stalled_frames: 0,
             };
             let mut squared_norm = 0.0;
             let mut rotvecs = Vec::with_capacity(t_frames);
@@ -102,6 +106,9 @@ fn batch_history(runs: &[(Params, Vec<IterationRecord>, Trajectory)]) -> Vec<Ite
                     *mean += v * inv_t;
                 }
                 squared_norm += frame.gradient_norm * frame.gradient_norm;
+                record.descent_left += frame.descent_left * inv_t;
+                // A frame's verdict is on its last record, which it keeps from then on.
+                record.stalled_frames += frame.stalled_frames;
                 let (translation, masked) = &trajectory[i.min(trajectory.len() - 1)];
                 translations.push(*translation);
                 rotvecs.push(masked.clone());

@@ -65,12 +65,19 @@
 //! lowers L any more (L is then stationary to working precision), or at `max_iterations`. Each
 //! iteration is one Gauss–Newton system and one or a few evaluations; records are written before
 //! each step, as Adam's are.
+//!
+//! Stopping before the cap is not yet convergence: damped steps also shrink to nothing at a
+//! kink of `|θ|` or `‖d‖` or at a bound while L could still fall. At the stop, one line search
+//! along the kink-aware projected gradient ([`mod@stationarity`]) gives the verdict: the phase's
+//! last record holds the decrease it found, and, where that exceeds the stopping tolerance, the
+//! number of frames that stalled (all of the batch's, or, solved apart, each frame's own).
 
 pub mod arrowhead;
 pub mod block_tridiagonal;
 pub mod frame_by_frame;
 pub mod jacobians;
 pub mod normal_equations;
+pub mod stationarity;
 
 use super::layout::{Layout, VariableKind};
 use super::phase::{held_at_bound, project, projected_gradient_norm, IterationRecord, PhaseLimits};
@@ -84,6 +91,7 @@ use arrowhead::solve_arrowhead;
 use block_tridiagonal::solve_block_tridiagonal;
 use jacobians::FrameColumns;
 use normal_equations::frame_system;
+use stationarity::{descent_left, stationarity, KinkWeights};
 use rayon::prelude::*;
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -195,6 +203,8 @@ pub(crate) fn run_lm_batch(
     let mut growth = 2.0; // μ's factor at the next rejection (doubles with each one)
     let mut stop = false;
     let mut small_steps = 0; // accepted steps in a row that lowered L by less than the tolerance
+    // The last Gauss–Newton system and the point it was built at (reused for the verdict).
+    let mut system_at: Option<(Vec<f64>, System)> = None;
     for iteration in 0..limits.max_iterations {
         if cancelled.load(Ordering::Relaxed) {
             return Err(ArmoError::Cancelled(format!("the fit was stopped in {label} at iteration {iteration}")));
@@ -274,13 +284,88 @@ pub(crate) fn run_lm_batch(
             }
         }
         if !accepted {
+            system_at = Some((x.clone(), system));
             // Stationary with these nearest triangles: stop if they were exact, else search again.
             stop = exact;
             evaluation = evaluate(params, cache, iteration + 1, true)?;
             exact = true;
         }
     }
+    // The verdict at the last record: an optimum, or a stall (see [`mod@stationarity`]).
+    let below_cap = history.len() < limits.max_iterations;
+    if let Some(last) = history.last_mut() {
+        let system = match system_at.take() {
+            Some((at, system)) if at == x => Some(system),
+            _ => None,
+        };
+        last.descent_left = judge(model, objective, params, kinds, cache, &evaluation, system, label)?;
+        if below_cap && last.descent_left > tolerance * last.value.abs() {
+            last.stalled_frames = t_frames;
+        }
+    }
     Ok(history)
+}
+
+/// The decrease of L that one kink-aware projected steepest-descent line search from
+/// `params` finds over the variables of `kinds` ([`mod@stationarity`]): 0 at a stationary point,
+/// above LM's tolerance where it stopped short of one. `cache` holds the nearest triangles at
+/// `params` (it is left as it is).
+pub fn descent_left_at(
+    model: &BodyModel,
+    objective: &Objective<'_>,
+    params: &Params,
+    kinds: &[VariableKind],
+    cache: &[NearestTriangles],
+) -> Result<f64> {
+    let mut scratch = cache.to_vec();
+    let evaluation = objective.evaluate_cached(params, &mut scratch, true)?;
+    judge(model, objective, params, kinds, &scratch, &evaluation, None, "the check of a stationary point")
+}
+
+/// [`descent_left_at`] with `params`' evaluation, and its Gauss–Newton system when one was built there.
+#[allow(clippy::too_many_arguments)] // the point and what is known at it
+fn judge(
+    model: &BodyModel,
+    objective: &Objective<'_>,
+    params: &Params,
+    kinds: &[VariableKind],
+    cache: &[NearestTriangles],
+    evaluation: &crate::objective::Evaluation,
+    system: Option<System>,
+    label: &str,
+) -> Result<f64> {
+    let t_frames = params.n_frames();
+    let layout = Layout::new(model, t_frames, kinds);
+    let columns = FrameColumns::new(model, kinds);
+    let (n, n_shared) = (columns.len(), columns.shared.len());
+    let system = match system {
+        Some(system) => system,
+        None => gauss_newton_system(model, objective, params, &columns, cache)?,
+    };
+    let bounds = layout.bounds(model);
+    let x = layout.pack(params);
+    let gradient = layout.pack(&evaluation.gradient);
+    let weights = objective.weights();
+    let kink_weights = KinkWeights {
+        rest_pose: weights.rest_pose / t_frames as f64,
+        temporal: if t_frames > 1 { weights.temporal / (t_frames - 1) as f64 } else { 0.0 },
+    };
+    let rotation: Vec<bool> = (0..x.len()).map(|i| i >= n_shared && (i - n_shared) % n.max(1) >= columns.n_translations()).collect();
+    let s = stationarity(model, params, &columns, &x, &gradient, &bounds, kink_weights);
+    let mut scratch = cache.to_vec(); // the phase's nearest triangles stay those of its result
+    let mut trial = params.clone();
+    descent_left(&system, &x, &s, &bounds, &rotation, evaluation.value, |point| {
+        layout.unpack(point, &mut trial);
+        match objective.evaluate_cached(&trial, &mut scratch, true) {
+            Ok(e) => Ok(e.value),
+            Err(ArmoError::Value(_)) => Ok(f64::INFINITY), // not finite there: no decrease
+            Err(other) => Err(other),
+        }
+    })
+    .map_err(|e| match e {
+        ArmoError::Value(m) => ArmoError::Value(format!("{label}: {m}")),
+        other => other,
+    })
 }
 
 /// Shortens each frame's share of `step` (packed: `n_shared` shared variables, then `n` per

@@ -1,0 +1,280 @@
+//! Telling an optimum from a stall, where Levenberg–Marquardt stops before its cap.
+//!
+//! LM stops when its accepted steps lower L by less than its tolerance, or when no damped step
+//! lowers L at all. Both happen at an optimum, and both happen at a stall: where the damped
+//! steps cross a kink (the rest-pose pull `|θ|` at θ = 0, the temporal term `‖d‖` at d = 0) or
+//! press on a bound, they are rejected, μ grows and the steps shrink to nothing while L could
+//! still fall (measured on DANNCE: 24 of 91 frames stopped with μ above 1e-2 of the diagonal).
+//! The reported gradient is no judge either: at a kink it holds `±λ` even at the optimum.
+//!
+//! The judge here is first-order and kink-aware. With `g̃` the gradient of L without the terms
+//! whose kinks are within [`KINK`] of the point (the rest-pose pull of a component with
+//! `|θ| ≤ KINK`, the temporal term of a transition with `‖d‖ ≤ KINK`), the stationarity
+//! vector is the element of least norm of the subdifferential, bounds included:
+//!
+//! ```text
+//! s = argmin ‖g̃ + Σ_i v_i e_i + Σ_t (E_{t+1} − E_t) u_t + Σ_b n_b‖
+//!     v_i ∈ [−λ_θ2/T, λ_θ2/T]     (a rotation component at the rest-pose kink)
+//!     ‖u_t‖ ≤ λ_time/(T−1)         (a transition at the temporal kink; E_t selects frame t's block)
+//!     n_b in the normal cone of the box (a variable on its bound: n ≥ 0 at the upper, ≤ 0 at the lower)
+//! ```
+//!
+//! solved by block coordinate descent (each block's optimum given the others has a closed
+//! form: a clamp, a projection onto a ball; the problem is convex with separable constraints,
+//! so the sweeps converge; a stopped sweep leaves a valid element of the subdifferential, whose
+//! norm bounds the least one from above). s = 0 at a (kink-aware) stationary point.
+//!
+//! The verdict is then one line search on L itself along `−D⁻¹s` (D = diag(H), LM's damping
+//! metric, so that the direction does not depend on the variables' units), from the step the
+//! Gauss–Newton model `m(Δ) = gᵀΔ + ½ΔᵀHΔ` puts its minimum at along that line (variables that
+//! would reach their bounds first are dropped from the direction, a few rounds), backtracking
+//! by 4 until L falls and then doubling while it falls more; each trial point is clamped to the
+//! box and a rotation component that would cross its kink stops on it. `δ`, the largest
+//! decrease found, is 0 when no trial lowers L. A phase that stopped before its cap **stalled**
+//! when `δ > tolerance · |L|`, the stop's own per-step tolerance: a single step lowers L by more
+//! than LM's stopping test takes for nothing.
+//!
+//! The verdict is one-sided. A stall it reports is a proven one (a point with a lower L was
+//! evaluated); an optimum it reports is only a point that this one search cannot improve on.
+//! Measured on DANNCE (bench/RESULTS.md), every frame it called stalled was one that Adam,
+//! started from LM's result, lowered by more than the tolerance; Adam also lowered others that
+//! it did not call stalled, after 100 small steps (by a longer path than one line).
+
+use super::jacobians::FrameColumns;
+use super::System;
+use crate::body_model::BodyModel;
+use crate::error::Result;
+use crate::fit::phase::held_at_bound;
+use crate::kinematics::masked_rotvec;
+use crate::params::Params;
+
+/// Distance from a kink (radians for |θ| and rotation changes, metres for translation changes)
+/// within which a point counts as on it: LM's IRLS weights are floored at 0.05 rad (rest pose)
+/// and 1e-6 (temporal), and its damped steps leave components this close to the kink when the
+/// optimum is there.
+pub const KINK: f64 = 1e-3;
+/// Block coordinate descent sweeps of the least-norm problem.
+const SWEEPS: usize = 30;
+/// Rounds that drop variables reaching a bound or kink before the model's step.
+const CAUCHY_ROUNDS: usize = 4;
+/// Most evaluations of L while backtracking, and while lengthening, in [`descent_left`].
+const SEARCH_STEPS: usize = 6;
+
+/// The weights of the terms with kinks, as the objective applies them to one batch.
+#[derive(Clone, Copy, Debug)]
+pub struct KinkWeights {
+    /// `λ_θ2 / T`: the rest-pose pull's slope per rotation component.
+    pub rest_pose: f64,
+    /// `λ_time / (T − 1)`: the radius of a temporal kink's subdifferential (0 without the term).
+    pub temporal: f64,
+}
+
+/// The least-norm element `s` of the subdifferential of L at `x` (packed as [`super::Layout`]
+/// packs it: `n_shared` shared variables, then the frames' columns), given the objective's
+/// `gradient` there (with its `sign(0) = 0`, `d/‖d‖` convention) and the `params` that `x`
+/// unpacks to; see the module doc.
+pub fn stationarity(
+    model: &BodyModel,
+    params: &Params,
+    columns: &FrameColumns,
+    x: &[f64],
+    gradient: &[f64],
+    bounds: &[(f64, f64)],
+    weights: KinkWeights,
+) -> Vec<f64> {
+    let n_shared = columns.shared.len();
+    let n = columns.len();
+    let n_t = columns.n_translations();
+    let t_frames = params.n_frames();
+    let mut s = gradient.to_vec();
+    // The rest-pose kinks: remove λ sign(θ), leave an interval block.
+    let mut rest_blocks: Vec<(usize, f64)> = Vec::new(); // (packed index, v)
+    for t in 0..t_frames {
+        for c in 0..columns.rotations.len() {
+            let i = n_shared + t * n + n_t + c;
+            if x[i].abs() <= KINK && weights.rest_pose > 0.0 {
+                let sign = if x[i] > 0.0 { 1.0 } else if x[i] < 0.0 { -1.0 } else { 0.0 }; // the objective's
+                s[i] -= weights.rest_pose * sign;
+                rest_blocks.push((i, 0.0));
+            }
+        }
+    }
+    // The temporal kinks: remove scale d/‖d‖ from both frames, leave a ball block; translations
+    // and rotations are separate norms.
+    let mut temporal_blocks: Vec<(usize, std::ops::Range<usize>, Vec<f64>)> = Vec::new(); // (t, columns within a frame, u)
+    if weights.temporal > 0.0 && t_frames > 1 {
+        for t in 0..t_frames - 1 {
+            let rotation_change: Vec<f64> = (0..model.n_joints())
+                .flat_map(|j| {
+                    let d = masked_rotvec(model, j, &params.rotvecs[t + 1][j]) - masked_rotvec(model, j, &params.rotvecs[t][j]);
+                    [d.x, d.y, d.z]
+                })
+                .collect();
+            let translation_change = params.translations[t + 1] - params.translations[t];
+            let rotation_norm = rotation_change.iter().map(|v| v * v).sum::<f64>().sqrt();
+            // The packed rotation columns' share of d/‖d‖.
+            let rotation_direction: Vec<f64> = columns
+                .rotations
+                .iter()
+                .map(|&(j, a)| if rotation_norm > 0.0 { rotation_change[3 * j + a] / rotation_norm } else { 0.0 })
+                .collect();
+            let translation_direction: Vec<f64> = (0..n_t)
+                .map(|a| if translation_change.norm() > 0.0 { translation_change[a] / translation_change.norm() } else { 0.0 })
+                .collect();
+            for (range, norm, direction) in
+                [(n_t..n, rotation_norm, rotation_direction), (0..n_t, translation_change.norm(), translation_direction)]
+            {
+                if range.is_empty() || norm > KINK {
+                    continue;
+                }
+                for (k, i) in range.clone().enumerate() {
+                    s[n_shared + (t + 1) * n + i] -= weights.temporal * direction[k];
+                    s[n_shared + t * n + i] += weights.temporal * direction[k];
+                }
+                let width = range.len();
+                temporal_blocks.push((t, range, vec![0.0; width]));
+            }
+        }
+    }
+    // The box: a normal-cone block per variable on a bound (sign fixed by which bound).
+    let mut bound_blocks: Vec<(usize, f64, bool)> = (0..x.len())
+        .filter_map(|i| {
+            let (lo, hi) = bounds[i];
+            if x[i] >= hi {
+                Some((i, 0.0, true))
+            } else if x[i] <= lo {
+                Some((i, 0.0, false))
+            } else {
+                None
+            }
+        })
+        .collect();
+    if rest_blocks.is_empty() && temporal_blocks.is_empty() {
+        // Bounds alone: the projected gradient, in closed form.
+        for &(i, _, _) in &bound_blocks {
+            if held_at_bound(x[i], s[i], bounds[i]) {
+                s[i] = 0.0;
+            }
+        }
+        return s;
+    }
+    for _ in 0..SWEEPS {
+        for (i, v) in rest_blocks.iter_mut() {
+            let without = s[*i] - *v;
+            *v = (-without).clamp(-weights.rest_pose, weights.rest_pose);
+            s[*i] = without + *v;
+        }
+        for (t, range, u) in temporal_blocks.iter_mut() {
+            // s_t = a − u, s_{t+1} = b + u: the least ‖·‖² has u = (a − b)/2, held in the ball.
+            let (first, second) = (n_shared + *t * n, n_shared + (*t + 1) * n);
+            let mut best: Vec<f64> =
+                range.clone().enumerate().map(|(k, i)| ((s[first + i] + u[k]) - (s[second + i] - u[k])) / 2.0).collect();
+            let norm = best.iter().map(|v| v * v).sum::<f64>().sqrt();
+            if norm > weights.temporal {
+                best.iter_mut().for_each(|v| *v *= weights.temporal / norm);
+            }
+            for (k, i) in range.clone().enumerate() {
+                s[first + i] += u[k] - best[k];
+                s[second + i] += best[k] - u[k];
+            }
+            *u = best;
+        }
+        for (i, v, upper) in bound_blocks.iter_mut() {
+            let without = s[*i] - *v;
+            *v = if *upper { (-without).max(0.0) } else { (-without).min(0.0) };
+            s[*i] = without + *v;
+        }
+    }
+    s
+}
+
+/// The largest decrease of L that one line search along `−D⁻¹s` from `x` finds (D = diag(H),
+/// LM's damping metric, so that the direction does not depend on the variables' units), the
+/// trial points kept inside the box, a rotation component that would cross its kink stopping
+/// on it (see the module doc); 0 when none lowers L. `rotation` tells which packed variables are rotation components;
+/// `value_at` is L at a packed point.
+pub(super) fn descent_left(
+    system: &System,
+    x: &[f64],
+    s: &[f64],
+    bounds: &[(f64, f64)],
+    rotation: &[bool],
+    value: f64,
+    mut value_at: impl FnMut(&[f64]) -> Result<f64>,
+) -> Result<f64> {
+    let scaling = system.damping_diagonal();
+    let mut direction: Vec<f64> = s.iter().zip(&scaling).map(|(g, d)| g / d).collect();
+    // The step τ at which variable i reaches its bound.
+    let limit = |i: usize, d: f64| -> f64 {
+        let (lo, hi) = bounds[i];
+        if d == 0.0 {
+            f64::INFINITY
+        } else if d > 0.0 {
+            (x[i] - lo) / d
+        } else {
+            (hi - x[i]) / -d
+        }
+    };
+    // The model's step τ (Gauss–Newton curvature along the direction), then the variables that
+    // reach a limit before it are dropped (a few rounds) and τ is held at the nearest limit.
+    let mut tau = 0.0;
+    for round in 0..=CAUCHY_ROUNDS {
+        let slope: f64 = direction.iter().zip(s).map(|(d, g)| d * g).sum();
+        if slope <= 0.0 {
+            return Ok(0.0);
+        }
+        let curvature = system.quadratic_form(&direction);
+        let free = if curvature > 0.0 { slope / curvature } else { f64::INFINITY };
+        let limits: Vec<f64> = direction.iter().enumerate().map(|(i, &d)| limit(i, d)).collect();
+        let nearest = limits.iter().copied().fold(f64::INFINITY, f64::min);
+        if nearest >= free || round == CAUCHY_ROUNDS {
+            tau = free.min(nearest);
+            break;
+        }
+        for (d, &l) in direction.iter_mut().zip(&limits) {
+            if l < free {
+                *d = 0.0;
+            }
+        }
+    }
+    if !tau.is_finite() || tau <= 0.0 {
+        return Ok(0.0);
+    }
+    let longest = direction.iter().enumerate().map(|(i, &d)| limit(i, d)).fold(f64::INFINITY, f64::min);
+    let mut at = |tau: f64| -> Result<f64> {
+        // Inside the box, and a rotation component that would cross its kink stops on it (a
+        // projected path: every point of it is a point L is defined at).
+        let trial: Vec<f64> = (0..x.len())
+            .map(|i| {
+                let to = (x[i] - tau * direction[i]).clamp(bounds[i].0, bounds[i].1);
+                if rotation[i] && x[i].abs() > KINK && to * x[i] < 0.0 { 0.0 } else { to }
+            })
+            .collect();
+        Ok(value - value_at(&trial)?)
+    };
+    // Backtrack from the model's step until L falls; then lengthen while it falls more.
+    let mut best = 0.0_f64;
+    let mut step = tau;
+    for _ in 0..SEARCH_STEPS {
+        let gain = at(step)?;
+        if gain > 0.0 {
+            best = gain;
+            break;
+        }
+        step /= 4.0;
+    }
+    if best > 0.0 {
+        for _ in 0..SEARCH_STEPS {
+            let longer = (step * 2.0).min(longest);
+            if longer <= step {
+                break;
+            }
+            let gain = at(longer)?;
+            if gain <= best {
+                break;
+            }
+            (best, step) = (gain, longer);
+        }
+    }
+    Ok(best)
+}
