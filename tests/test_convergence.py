@@ -18,6 +18,7 @@ from armo import _native
 from armo.convergence import convergence_of, warn_about_fit
 from armo.errors import FitConvergenceWarning
 from armo.fitting import HISTORY_COLUMNS, LossHistory
+from armo.report.fit_warnings import stall_warnings
 
 #: A tiny fit: 12 frames, one pose batch, a few iterations per phase (well under a second).
 TINY = armo.FitOptions(shape_frames=6, shape_iterations=(4, 5), pose_iterations=(3, 4), batch_size=12, n_threads=2)
@@ -169,8 +170,8 @@ def test_an_lm_phase_that_stalled_in_some_frames_has_not_converged_and_warns_nam
     descent = np.full(n, np.nan)
     descent[-1] = 0.7
     history = [
-        LossHistory("pose", 0, 2, np.full(n, 5.0), {}, np.full(n, 0.5), descent, stalled),
-        LossHistory("pose", 1, 2, np.full(n, 5.0), {}, np.full(n, 0.5), np.zeros(n), np.zeros(n)),
+        LossHistory("pose", 0, 2, np.full(n, 5.0), {}, np.full(n, 0.5), descent, stalled, np.array([1, 4, 11])),
+        LossHistory("pose", 1, 2, np.full(n, 5.0), {}, np.full(n, 0.5), np.zeros(n), np.zeros(n), np.zeros(0, np.int64)),
     ]
     first, second = convergence_of(history, options)
     assert not first.converged and first.stalled_frames == 3 and first.descent_left == 0.7
@@ -183,7 +184,11 @@ def test_an_lm_phase_that_stalled_in_some_frames_has_not_converged_and_warns_nam
     stalls = [f for f in found if f.kind == "stall"]
     assert len(stalls) == 1, [f.kind for f in found]
     assert "3 of 12 frames" in stalls[0].message and "phase 2" in stalls[0].message
-    np.testing.assert_array_equal(stalls[0].frames, np.arange(100, 112))
+    np.testing.assert_array_equal(stalls[0].frames, [101, 104, 111])  # the stalled positions of batch 0's range 0..12
+    # Without the positions (a store from before them), the batch's frames are named.
+    unknown = [LossHistory("pose", 0, 2, np.full(n, 5.0), {}, np.full(n, 0.5), descent, stalled)]
+    (stall,) = stall_warnings(unknown, batches=[(0, 10, 0, 12)], shape_frames=[0], frame_indices=np.arange(100, 120))
+    np.testing.assert_array_equal(stall.frames, np.arange(100, 112))
     assert not [f for f in found if f.kind == "iteration_cap"], "a stall below the cap is not a cap"
     assert any("stopped short of an optimum" in str(w.message) for w in caught)
 

@@ -50,6 +50,8 @@ def test_lm_shape_stage_reaches_a_lower_objective_on_the_same_frames(session, fi
     assert all(c.converged == (c.stalled_frames == 0) for c in shape), shape
     assert all(c.stalled_frames in (0, options.shape_frames) for c in shape), shape
     assert all(np.isfinite(c.descent_left) and c.descent_left >= 0 for c in shape), shape
+    for h in (h for h in result.history if h.stage == "shape"):
+        np.testing.assert_array_equal(h.stalled_positions, np.arange(int(h.stalled_frames[-1])))
     lower, upper = (np.asarray(b) for b in session.model.bone_scale_bounds)  # (J,) each
     assert np.all(result.params.bone_scales >= lower) and np.all(result.params.bone_scales <= upper)
 

@@ -124,3 +124,50 @@ def test_the_fit_on_real_labels_predicts_a_left_out_camera_as_measured(dannce) -
     error_mm = np.nanmean(np.linalg.norm(fitted - labels.points_3d_m, axis=-1)[:, body] * 1000)
     error_px = np.nanmedian(bench.errors_px(armo.CameraGroup([cameras[0]]), fitted, labels.points_2d[:, 0])[:, body])
     assert error_mm < 0.85 * measured[None][0] and error_px < 0.85 * measured[None][1], ((error_mm, error_px), measured)
+
+
+def test_lm_on_real_labels_names_the_frames_it_stalled_in_and_a_store_keeps_them(dannce, tmp_path: Path) -> None:
+    # Measured (bench/RESULTS.md, "LM's verdict at its stop"): with the default caps, LM's pose
+    # stage stalls in 1–3 of the 91 frames per phase on these labels, each a frame where a line
+    # search from its result lowers L by more than LM's tolerance.
+    import importlib.util
+    import warnings
+
+    from armo.errors import FitConvergenceWarning
+    from armo.results import ArrayObservations, fit_to_store
+
+    spec = importlib.util.spec_from_file_location("real_labels", Path(__file__).parents[1] / "bench" / "real_labels.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    cameras, labels = dannce
+    names = list(labels.names)
+    model, keymap = bench.model_and_map(names)
+    kept = [1, 2, 3, 4, 5]
+    group = armo.CameraGroup([cameras[c] for c in kept])
+    on_model, keypoints, _ = bench.on_model(model, keymap, names, labels.points_2d[:, kept], labels.frame_indices)
+    options = armo.FitOptions(temporal_weight=0.0, n_threads=2, solver="lm")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", FitConvergenceWarning)
+        result = armo.fit(on_model, group, keypoints=keypoints, options=options)
+    pose = [h for h in result.history if h.stage == "pose"]
+    stalled = {h.phase: h.stalled_positions for h in pose}
+    for h in pose:
+        assert len(h.stalled_positions) == h.stalled_frames[-1], (h.phase, h.stalled_positions, h.stalled_frames[-1])
+        assert np.all(np.diff(h.stalled_positions) > 0) and np.all(h.stalled_positions < len(labels.frame_indices))
+        assert np.isfinite(h.descent_left[-1]) and np.all(np.isnan(h.descent_left[:-1]))
+    assert 0 < sum(len(p) for p in stalled.values()) < 20, stalled
+    said = [str(w.message) for w in caught if "stopped short of an optimum" in str(w.message)]
+    assert len(said) == sum(1 for p in stalled.values() if len(p)), said
+    for phase, positions in stalled.items():
+        if len(positions):
+            (message,) = [m for m in said if f"phase {phase}:" in m]
+            assert f"in {len(positions)} of 91 frames" in message, message
+    # The results store keeps the positions.
+    path = tmp_path / "dannce_lm.h5"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FitConvergenceWarning)
+        fit_to_store(on_model, group, ArrayObservations(keypoints, None), path, options=options)
+    stored = {h.phase: h.stalled_positions for h in armo.load_results(path).history if h.stage == "pose"}
+    assert set(stored) == set(stalled)
+    for phase in stalled:
+        np.testing.assert_array_equal(stored[phase], stalled[phase])

@@ -134,7 +134,7 @@ def warn_about_fit(
     settled = {(c.stage, c.batch, c.phase) for c in convergence if c.converged or c.stalled_frames > 0}
     unsettled = [h for h in history if (h.stage, h.batch, h.phase) not in settled]
     found = iteration_cap_warnings(unsettled, options, batches=batches, shape_frames=shape_frames, frame_indices=frame_indices)
-    found += stall_warnings(convergence, batches=batches, shape_frames=shape_frames, frame_indices=frame_indices)
+    found += stall_warnings(history, batches=batches, shape_frames=shape_frames, frame_indices=frame_indices)
     frame_indices = np.asarray(frame_indices, dtype=np.int64)
     shape_frame_numbers = frame_indices[np.asarray(shape_frames, dtype=np.int64)]
     found += bone_scale_warnings(model, np.asarray(bone_scales), shape_frame_numbers=shape_frame_numbers)

@@ -433,6 +433,9 @@ class LossHistory:
         stalled_frames: (I,) frames whose Levenberg–Marquardt solve had stopped short of an
             optimum by this iteration: stopped before its cap although ``descent_left``
             exceeded its stopping tolerance (0 for Adam; NaN where not recorded).
+        stalled_positions: (n,) int64 positions of those frames at the phase's end, in the
+            pose batch's (extended) range or among the shape stage's frames; None where not
+            recorded (results stores written before it was).
     """
 
     stage: str
@@ -443,6 +446,7 @@ class LossHistory:
     gradient_norm: np.ndarray = None  # type: ignore[assignment]  # None: NaN per iteration
     descent_left: np.ndarray = None  # type: ignore[assignment]  # None: NaN per iteration
     stalled_frames: np.ndarray = None  # type: ignore[assignment]  # None: NaN per iteration
+    stalled_positions: Optional[np.ndarray] = None
 
     def __post_init__(self) -> None:
         for name in ("gradient_norm", "descent_left", "stalled_frames"):
@@ -450,7 +454,8 @@ class LossHistory:
                 object.__setattr__(self, name, np.full(len(self.total), np.nan))
 
     @classmethod
-    def from_columns(cls, stage: str, batch: int, phase: int, values: np.ndarray, columns: Sequence[str]) -> "LossHistory":
+    def from_columns(cls, stage: str, batch: int, phase: int, values: np.ndarray, columns: Sequence[str],
+                     stalled_positions: Optional[Sequence[int]] = None) -> "LossHistory":
         """The history of (I, len(columns)) ``values`` whose columns are named ``columns`` (e.g.
         :data:`HISTORY_COLUMNS`); a column that is not among them is NaN."""
         index = {name: c for c, name in enumerate(columns)}
@@ -459,7 +464,8 @@ class LossHistory:
             return values[:, index[name]].copy() if name in index else np.full(len(values), np.nan)
 
         return cls(stage, int(batch), int(phase), column("total"), {name: column(name) for name in _HISTORY_TERMS},
-                   column("gradient_norm"), column("descent_left"), column("stalled_frames"))
+                   column("gradient_norm"), column("descent_left"), column("stalled_frames"),
+                   None if stalled_positions is None else np.asarray(stalled_positions, dtype=np.int64))
 
 
 @dataclass(frozen=True)
@@ -559,7 +565,8 @@ def fit(
         offsets = np.zeros((model.n_keypoints, 3))
     posed = model.pose(params, vertices=False, n_threads=options.n_threads)
     assert posed.joints is not None and posed.keypoints is not None
-    history = tuple(LossHistory.from_columns(h["stage"], h["batch"], h["phase"], h["values"], HISTORY_COLUMNS) for h in raw["history"])
+    history = tuple(LossHistory.from_columns(h["stage"], h["batch"], h["phase"], h["values"], HISTORY_COLUMNS,
+                                             h.get("stalled_positions")) for h in raw["history"])
     result = FitResult(
         params=params,
         joints=posed.joints,

@@ -311,10 +311,10 @@ fn converges_to_the_optimum_that_a_long_adam_run_approaches() {
     // (still above this tight tolerance: LM says it stalled, and the verdict goes by it); at
     // the start one lowers it by a good share of the way.
     let tolerance = 1e-8 / 20.0 * v_lm.abs();
-    eprintln!("descent left {:.3e} (tolerance {tolerance:.3e}), stalled frames {}", last.descent_left, last.stalled_frames);
+    eprintln!("descent left {:.3e} (tolerance {tolerance:.3e}), stalled frames {:?}", last.descent_left, last.stalled_frames);
     assert!(last.descent_left.is_finite() && last.descent_left < 1e-5 * (v_start - v_lm), "descent left at LM's result {}", last.descent_left);
-    assert_eq!(last.stalled_frames, if last.descent_left > tolerance { 2 } else { 0 });
-    assert!(lm_history[..lm_history.len() - 1].iter().all(|r| r.descent_left.is_nan() && r.stalled_frames == 0));
+    assert_eq!(last.stalled_frames, if last.descent_left > tolerance { vec![0, 1] } else { vec![] });
+    assert!(lm_history[..lm_history.len() - 1].iter().all(|r| r.descent_left.is_nan() && r.stalled_frames.is_empty()));
     let from_start = descent_left_at(&s.model, &obj, &start, &POSE, &obj.new_cache()).expect("judges");
     assert!(from_start > 0.01 * (v_start - v_lm), "a line search from the start lowers L by only {from_start} of {}", v_start - v_lm);
 }

@@ -162,8 +162,9 @@ pub(crate) fn clouds_from(points: &Bound<'_, PyList>) -> PyResult<Vec<Vec<Vector
 
 /// Loss histories as a list of dicts: `stage`, `batch`, `phase`, `values` (I, 10): L then the
 /// unweighted term means (keypoints, point cloud, rotvec bounds, rest pose, temporal, bone-scale bounds),
-/// then the projected gradient norm, LM's predicted decrease and its stalled frames (the columns
-/// of `armo.fitting.HISTORY_COLUMNS`).
+/// then the projected gradient norm, LM's descent left and its number of stalled frames (the
+/// columns of `armo.fitting.HISTORY_COLUMNS`); `stalled_positions`: the stalled frames'
+/// positions in the phase's batch (or the shape stage's frames), at the phase's end.
 pub(crate) fn history_list<'py>(py: Python<'py>, histories: &[armo_core::fit::StageHistory]) -> PyResult<Bound<'py, PyList>> {
     let history = PyList::empty(py);
     for h in histories {
@@ -174,9 +175,11 @@ pub(crate) fn history_list<'py>(py: Python<'py>, histories: &[armo_core::fit::St
         let n = h.iterations.len();
         let mut terms = Vec::with_capacity(n * 10);
         for r in &h.iterations {
-            terms.extend_from_slice(&[r.value, r.frame_term_means[0], r.frame_term_means[1], r.frame_term_means[2], r.frame_term_means[3], r.temporal, r.bone_scale_bounds, r.gradient_norm, r.descent_left, r.stalled_frames as f64]);
+            terms.extend_from_slice(&[r.value, r.frame_term_means[0], r.frame_term_means[1], r.frame_term_means[2], r.frame_term_means[3], r.temporal, r.bone_scale_bounds, r.gradient_norm, r.descent_left, r.stalled_frames.len() as f64]);
         }
         entry.set_item("values", to_numpy(py, terms, &[n, 10])?)?;
+        let stalled: Vec<i64> = h.iterations.last().map_or_else(Vec::new, |r| r.stalled_frames.iter().map(|&t| t as i64).collect());
+        entry.set_item("stalled_positions", stalled)?;
         history.append(entry)?;
     }
     Ok(history)

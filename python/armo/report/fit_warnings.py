@@ -25,7 +25,6 @@ import numpy as np
 
 if TYPE_CHECKING:
     from armo.body_model import BodyModel
-    from armo.convergence import PhaseConvergence
     from armo.fitting import LossHistory
 
 __all__ = [
@@ -136,7 +135,7 @@ def iteration_cap_warnings(
 
 
 def stall_warnings(
-    convergence: Sequence["PhaseConvergence"],
+    history: Sequence["LossHistory"],
     *,
     batches: Sequence[tuple[int, int, int, int]],
     shape_frames: Sequence[int],
@@ -144,30 +143,45 @@ def stall_warnings(
 ) -> list[FitWarning]:
     """One warning per stage and phase in which Levenberg–Marquardt stalled in some frames: it
     stopped before its cap, yet one line search from its result lowered the loss by more than
-    its stopping tolerance (``PhaseConvergence.stalled_frames``). The frames named are the
-    batches' (or the shape stage's) that hold them."""
+    its stopping tolerance (``LossHistory.stalled_frames``). The frames named are the stalled
+    ones where the history knows them (``stalled_positions``), else all of their batch's (or
+    the shape stage's).
+
+    Args:
+        history: the fit's loss histories.
+        batches: the pose batches (core start, core end, extended start, extended end), positions.
+        shape_frames: positions of the shape stage's frames.
+        frame_indices: (T,) recording frame number of each position.
+    """
     warnings = []
+    shape_positions = np.asarray(shape_frames, dtype=np.int64)
     for stage in ("shape", "pose"):
         for phase in (1, 2):
-            phases = [c for c in convergence if c.stage == stage and c.phase == phase]
-            stalled = [c for c in phases if c.stalled_frames > 0]
+            phases = [h for h in history if h.stage == stage and h.phase == phase]
+            stalled = [h for h in phases if len(h.stalled_frames) and np.nan_to_num(h.stalled_frames[-1]) > 0]
             if not stalled:
                 continue
-            n_stalled = sum(c.stalled_frames for c in stalled)
-            if stage == "shape":
-                frames = frame_indices[np.asarray(shape_frames, dtype=np.int64)]
-                n_frames = len(frames) * len(stalled)
-            else:
-                positions = [np.arange(batches[c.batch][2], batches[c.batch][3]) for c in stalled if c.batch < len(batches)]
-                frames = frame_indices[np.concatenate(positions)] if positions else np.zeros(0, dtype=np.int64)
-                n_frames = len(frames)
+            named, n_frames = [], 0
+            for h in stalled:
+                if stage == "shape":
+                    among = shape_positions
+                elif h.batch < len(batches):
+                    among = np.arange(batches[h.batch][2], batches[h.batch][3])
+                else:
+                    continue
+                n_frames += len(among)
+                known = h.stalled_positions is not None and len(h.stalled_positions)
+                named.append(among[h.stalled_positions[h.stalled_positions < len(among)]] if known else among)
+            positions = np.unique(np.concatenate(named)) if named else np.zeros(0, dtype=np.int64)
+            n_stalled = int(sum(np.nan_to_num(h.stalled_frames[-1]) for h in stalled))
             warnings.append(FitWarning(
                 "stall",
                 f"{stage} stage, phase {phase}: Levenberg–Marquardt stopped short of an optimum in {n_stalled} of "
                 f"{n_frames} frames ({len(stalled)} of {len(phases)} batch(es) or round(s)): its damped steps shrank to nothing "
                 f"(at a kink of the rest-pose or temporal term, or at a bound, or where the robust weights change fast) while a "
-                f"line search from its result still lowered the loss by more than its stopping tolerance; those frames may be under-fitted",
-                np.asarray(frames, dtype=np.int64),
+                f"line search from its result still lowered the loss by more than its stopping tolerance; those frames may be "
+                f"under-fitted",
+                frame_indices[positions],
             ))
     return warnings
 

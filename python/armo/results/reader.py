@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Any, Union
+from typing import Any, Optional, Union
 
 import numpy as np
 
@@ -49,16 +49,22 @@ def _history(f: Any) -> tuple[Any, ...]:
     for stage, data, lengths in (("shape", "shape/history", "shape/history_lengths"), ("pose", "pose/history", "pose/history_lengths")):
         values, counts = f[data][...], f[lengths][...]
         named = columns[: values.shape[-1]]
+        # Stores from before the verdict have no stalled frames' masks: positions unknown (None).
+        masks = f[f"{stage}/history_stalled"][...] if f"{stage}/history_stalled" in f else None
+
+        def positions(where: Any) -> Optional[np.ndarray]:
+            return None if masks is None else np.flatnonzero(masks[where]).astype(np.int64)
+
         if stage == "shape":
             for i, n in enumerate(counts):
                 if n:
-                    out.append(LossHistory.from_columns("shape", i // 2, i % 2 + 1, values[i, :n], named))
+                    out.append(LossHistory.from_columns("shape", i // 2, i % 2 + 1, values[i, :n], named, positions(i)))
         else:
             for b in range(counts.shape[0]):
                 for p in range(2):
                     n = counts[b, p]
                     if n:
-                        out.append(LossHistory.from_columns("pose", b, p + 1, values[b, p, :n], named))
+                        out.append(LossHistory.from_columns("pose", b, p + 1, values[b, p, :n], named, positions((b, p))))
     return tuple(out)
 
 

@@ -202,6 +202,8 @@ class ResultsStore:
         empty("shape/initial_scale", ())
         empty("shape/history", (layout.shape_phases, layout.max_shape_iterations, len(HISTORY_COLUMNS)))
         empty("shape/history_lengths", (layout.shape_phases,), np.int64, 0)
+        # 1 where LM stalled in a frame (LossHistory.stalled_positions), per phase.
+        empty("shape/history_stalled", (layout.shape_phases, max(layout.n_shape_frames, 1)), np.uint8, 0)
         empty("shape/seconds", (2,))
         # The pose batches, as fitted (their overlaps included).
         f.create_dataset("pose/batches", data=np.asarray(layout.batches, dtype=np.int64).reshape(n_batches, 4))
@@ -210,6 +212,7 @@ class ResultsStore:
         empty("pose/translations", (n_batches, layout.longest_batch, 3))
         empty("pose/history", (n_batches, 2, layout.max_pose_iterations, len(HISTORY_COLUMNS)))
         empty("pose/history_lengths", (n_batches, 2), np.int64, 0)
+        empty("pose/history_stalled", (n_batches, 2, max(layout.longest_batch, 1)), np.uint8, 0)
         empty("pose/seconds", (n_batches,))
         # The final values per frame.
         empty("frames/done", (t,), np.uint8, 0)
@@ -284,7 +287,7 @@ class ResultsStore:
         f["shape/initial_translations"][...] = stage["initial"]["translations"]
         f["shape/initial_scale"][()] = stage["initial"]["scale"]
         f["shape/seconds"][...] = stage["seconds"]
-        _write_history(f["shape/history"], f["shape/history_lengths"], history, lambda h, i: i)
+        _write_history(f["shape/history"], f["shape/history_lengths"], history, lambda h, i: i, f.get("shape/history_stalled"))
         self._commit("shape/done")
 
     def read_shape(self) -> dict[str, Any]:
@@ -312,7 +315,8 @@ class ResultsStore:
         f["pose/rotvecs"][b, :n] = rotvecs
         f["pose/translations"][b, :n] = translations
         f["pose/seconds"][b] = seconds
-        _write_history(f["pose/history"], f["pose/history_lengths"], history, lambda h, i: (b, int(h["phase"]) - 1))
+        _write_history(f["pose/history"], f["pose/history_lengths"], history, lambda h, i: (b, int(h["phase"]) - 1),
+                       f.get("pose/history_stalled"))
         self._commit("pose/committed", b)
 
     def read_batch(self, b: int) -> tuple[np.ndarray, np.ndarray]:
@@ -403,7 +407,9 @@ def _check_room(path: Path, needed: int) -> None:
         )
 
 
-def _write_history(dataset: Any, lengths: Any, history: Sequence[Mapping[str, Any]], slot: Any) -> None:
+def _write_history(dataset: Any, lengths: Any, history: Sequence[Mapping[str, Any]], slot: Any, stalled: Any = None) -> None:
+    """Writes each phase's history into its ``slot`` of ``dataset`` (and its length), and the
+    positions of its stalled frames as 1s into ``stalled`` (absent from older stores)."""
     # A store made by an older armo (resumed now) has fewer columns: write those it names.
     attrs = dataset.file.attrs
     stored = json.loads(attrs["history_columns"]) if "history_columns" in attrs else HISTORY_COLUMNS[: dataset.shape[-1]]
@@ -416,6 +422,11 @@ def _write_history(dataset: Any, lengths: Any, history: Sequence[Mapping[str, An
         n = min(values.shape[0], dataset.shape[-2])
         dataset[where + (slice(0, n),) if isinstance(where, tuple) else (where, slice(0, n))] = values[:n]
         lengths[where] = n
+        positions = np.asarray(h.get("stalled_positions", ()), dtype=np.int64)
+        if stalled is not None and positions.size:
+            mask = np.zeros(stalled.shape[-1], dtype=np.uint8)
+            mask[positions[positions < mask.size]] = 1
+            stalled[where] = mask
 
 
 def _fsync(path: Path) -> None:

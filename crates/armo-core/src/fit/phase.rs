@@ -44,10 +44,11 @@ pub struct IterationRecord {
     /// ([`crate::fit::levenberg_marquardt::stationarity`]): 0 at a stationary point. NaN for
     /// Adam's records.
     pub descent_left: f64,
-    /// Frames whose solve had stopped short of an optimum, before its cap, by this record (a
-    /// stall; see [`crate::fit::levenberg_marquardt::stationarity`]): for a batch solved at
-    /// once, all of its frames or none, on its last record. 0 for Adam's records.
-    pub stalled_frames: usize,
+    /// The frames (positions in the phase's batch) whose solve had stopped short of an
+    /// optimum, before its cap, by this record (a stall; see
+    /// [`crate::fit::levenberg_marquardt::stationarity`]): for a batch solved at once, all of
+    /// its frames or none, on its last record. Empty for Adam's records.
+    pub stalled_frames: Vec<usize>,
 }
 
 impl IterationRecord {
@@ -63,7 +64,7 @@ impl IterationRecord {
             means[3] += f.rest_pose / t;
         }
         let temporal = if e.temporal.is_empty() { 0.0 } else { e.temporal.iter().sum::<f64>() / e.temporal.len() as f64 };
-        Self { iteration, value: e.value, frame_term_means: means, temporal, bone_scale_bounds: e.bone_scale_bounds, gradient_norm, descent_left: f64::NAN, stalled_frames: 0 }
+        Self { iteration, value: e.value, frame_term_means: means, temporal, bone_scale_bounds: e.bone_scale_bounds, gradient_norm, descent_left: f64::NAN, stalled_frames: Vec::new() }
     }
 }
 

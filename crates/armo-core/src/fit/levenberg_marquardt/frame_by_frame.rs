@@ -94,12 +94,12 @@ fn batch_history(runs: &[(Params, Vec<IterationRecord>, Trajectory)]) -> Vec<Ite
                 bone_scale_bounds: runs[0].1[i.min(runs[0].1.len() - 1)].bone_scale_bounds,
                 gradient_norm: 0.0,
                 descent_left: 0.0,
-                stalled_frames: 0,
+                stalled_frames: Vec::new(),
             };
             let mut squared_norm = 0.0;
             let mut rotvecs = Vec::with_capacity(t_frames);
             let mut translations = Vec::with_capacity(t_frames);
-            for (_, history, trajectory) in runs {
+            for (t, (_, history, trajectory)) in runs.iter().enumerate() {
                 let frame = &history[i.min(history.len() - 1)];
                 record.value += frame.value * inv_t;
                 for (mean, v) in record.frame_term_means.iter_mut().zip(frame.frame_term_means) {
@@ -108,7 +108,9 @@ fn batch_history(runs: &[(Params, Vec<IterationRecord>, Trajectory)]) -> Vec<Ite
                 squared_norm += frame.gradient_norm * frame.gradient_norm;
                 record.descent_left += frame.descent_left * inv_t;
                 // A frame's verdict is on its last record, which it keeps from then on.
-                record.stalled_frames += frame.stalled_frames;
+                if !frame.stalled_frames.is_empty() {
+                    record.stalled_frames.push(t);
+                }
                 let (translation, masked) = &trajectory[i.min(trajectory.len() - 1)];
                 translations.push(*translation);
                 rotvecs.push(masked.clone());

@@ -300,7 +300,7 @@ pub(crate) fn run_lm_batch(
         };
         last.descent_left = judge(model, objective, params, kinds, cache, &evaluation, system, label)?;
         if below_cap && last.descent_left > tolerance * last.value.abs() {
-            last.stalled_frames = t_frames;
+            last.stalled_frames = (0..t_frames).collect();
         }
     }
     Ok(history)
