@@ -90,7 +90,11 @@ class FitOptions:
             held to 0.5 rad per rotation component, and with ``temporal_weight=0`` each frame
             is solved on its own (its own damping and stop: another frame's labels do not
             change its result), yet which of the objective's local optima it reaches can still
-            follow rounding in a few frames (bench/input_sensitivity.py).
+            follow rounding in a few frames (bench/input_sensitivity.py). Where it stops
+            before the cap but one line search from its result still lowers the loss by more
+            than its tolerance, the frames are reported as stalled, not converged
+            (:class:`~armo.convergence.PhaseConvergence`, a ``FitConvergenceWarning`` naming
+            them): on the DANNCE labels 1–3 of 91 frames per phase.
         shape_solver: the shape stage's optimiser, "adam" or "lm" (its normal equations are an
             arrowhead: the frames share σ, the bone scales and the keypoint offsets). "lm" goes
             to the optimum of the shape objective; where the data hardly determine some bone

@@ -278,3 +278,40 @@ pub(super) fn descent_left(
     }
     Ok(best)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// One frame of three variables, `L = ½‖x − c‖²` (H = I): the first variable's bound stops
+    /// it, the second (a rotation) would cross its kink at 0.
+    #[test]
+    fn the_line_search_drops_variables_at_their_bounds_and_stops_rotations_at_their_kink() {
+        let system = System {
+            diagonal: vec![faer::Mat::<f64>::identity(3, 3)],
+            coupling: Vec::new(),
+            cross: vec![faer::Mat::zeros(3, 0)],
+            shared: faer::Mat::zeros(0, 0),
+        };
+        let target = [1.0, -0.5, 0.0];
+        let value = |x: &[f64]| 0.5 * x.iter().zip(&target).map(|(a, b)| (a - b) * (a - b)).sum::<f64>();
+        let x = [0.5, 0.3, 0.0];
+        let s: Vec<f64> = x.iter().zip(&target).map(|(a, b)| a - b).collect();
+        let bounds = [(-1.0, 0.6), (-2.0, 2.0), (-2.0, 2.0)];
+        let rotation = [false, true, false];
+        let mut evaluated = Vec::new();
+        let gain = descent_left(&system, &x, &s, &bounds, &rotation, value(&x), |p| {
+            evaluated.push(p.to_vec());
+            Ok(value(p))
+        })
+        .expect("no evaluation fails");
+        // The first variable would reach its bound at a fifth of the model's step, so it is
+        // dropped; the rotation stops at 0 instead of going to −0.5.
+        assert_eq!(evaluated.first(), Some(&vec![0.5, 0.0, 0.0]));
+        assert!((gain - 0.5 * (0.8 * 0.8 - 0.5 * 0.5)).abs() < 1e-12, "gain {gain}");
+        assert!(evaluated.iter().all(|p| p[0] == 0.5 && p[1] >= 0.0), "{evaluated:?}");
+        // At the optimum nothing is found.
+        let gain = descent_left(&system, &target, &[0.0; 3], &bounds, &rotation, 0.0, |p| Ok(value(p))).expect("runs");
+        assert_eq!(gain, 0.0);
+    }
+}
