@@ -203,8 +203,9 @@ pub(crate) fn run_lm_batch(
     let mut growth = 2.0; // μ's factor at the next rejection (doubles with each one)
     let mut stop = false;
     let mut small_steps = 0; // accepted steps in a row that lowered L by less than the tolerance
-    // The last Gauss–Newton system and the point it was built at (reused for the verdict).
-    let mut system_at: Option<(Vec<f64>, System)> = None;
+    // The last Gauss–Newton system (at the result, or one accepted step before it): the
+    // verdict takes its metric and first trial step from it, which need not be exact there.
+    let mut last_system: Option<System> = None;
     for iteration in 0..limits.max_iterations {
         if cancelled.load(Ordering::Relaxed) {
             return Err(ArmoError::Cancelled(format!("the fit was stopped in {label} at iteration {iteration}")));
@@ -283,8 +284,8 @@ pub(crate) fn run_lm_batch(
                 Err(other) => return Err(other),
             }
         }
+        last_system = Some(system);
         if !accepted {
-            system_at = Some((x.clone(), system));
             // Stationary with these nearest triangles: stop if they were exact, else search again.
             stop = exact;
             evaluation = evaluate(params, cache, iteration + 1, true)?;
@@ -294,11 +295,8 @@ pub(crate) fn run_lm_batch(
     // The verdict at the last record: an optimum, or a stall (see [`mod@stationarity`]).
     let below_cap = history.len() < limits.max_iterations;
     if let Some(last) = history.last_mut() {
-        let system = match system_at.take() {
-            Some((at, system)) if at == x => Some(system),
-            _ => None,
-        };
-        last.descent_left = judge(model, objective, params, kinds, cache, &evaluation, system, label)?;
+        let threshold = tolerance * evaluation.value.abs();
+        last.descent_left = judge(model, objective, params, kinds, cache, &evaluation, last_system.take(), threshold, label)?;
         if below_cap && last.descent_left > tolerance * last.value.abs() {
             last.stalled_frames = (0..t_frames).collect();
         }
@@ -319,10 +317,11 @@ pub fn descent_left_at(
 ) -> Result<f64> {
     let mut scratch = cache.to_vec();
     let evaluation = objective.evaluate_cached(params, &mut scratch, true)?;
-    judge(model, objective, params, kinds, &scratch, &evaluation, None, "the check of a stationary point")
+    judge(model, objective, params, kinds, &scratch, &evaluation, None, 0.0, "the check of a stationary point")
 }
 
-/// [`descent_left_at`] with `params`' evaluation, and its Gauss–Newton system when one was built there.
+/// [`descent_left_at`] with `params`' evaluation, a Gauss–Newton system built there or nearby
+/// (one is built when `None`) and the decrease below which a shorter step is not tried.
 #[allow(clippy::too_many_arguments)] // the point and what is known at it
 fn judge(
     model: &BodyModel,
@@ -332,6 +331,7 @@ fn judge(
     cache: &[NearestTriangles],
     evaluation: &crate::objective::Evaluation,
     system: Option<System>,
+    threshold: f64,
     label: &str,
 ) -> Result<f64> {
     let t_frames = params.n_frames();
@@ -354,7 +354,7 @@ fn judge(
     let s = stationarity(model, params, &columns, &x, &gradient, &bounds, kink_weights);
     let mut scratch = cache.to_vec(); // the phase's nearest triangles stay those of its result
     let mut trial = params.clone();
-    descent_left(&system, &x, &s, &bounds, &rotation, evaluation.value, |point| {
+    descent_left(&system, &x, &s, &bounds, &rotation, evaluation.value, threshold, |point| {
         layout.unpack(point, &mut trial);
         match objective.evaluate_cached(&trial, &mut scratch, true) {
             Ok(e) => Ok(e.value),

@@ -191,8 +191,12 @@ pub fn stationarity(
 /// The largest decrease of L that one line search along `−D⁻¹s` from `x` finds (D = diag(H),
 /// LM's damping metric, so that the direction does not depend on the variables' units), the
 /// trial points kept inside the box, a rotation component that would cross its kink stopping
-/// on it (see the module doc); 0 when none lowers L. `rotation` tells which packed variables are rotation components;
-/// `value_at` is L at a packed point.
+/// on it (see the module doc); 0 when none lowers L. `rotation` tells which packed variables
+/// are rotation components; `value_at` is L at a packed point. Backtracking stops once the
+/// first-order decrease `slope · τ` of a shorter step is at most `threshold` (the verdict's
+/// tolerance: such a step cannot show a stall; 0 searches all [`SEARCH_STEPS`]), which keeps
+/// the search at one or two evaluations at an optimum.
+#[allow(clippy::too_many_arguments)] // the point, its direction and limits, and how L is evaluated
 pub(super) fn descent_left(
     system: &System,
     x: &[f64],
@@ -200,6 +204,7 @@ pub(super) fn descent_left(
     bounds: &[(f64, f64)],
     rotation: &[bool],
     value: f64,
+    threshold: f64,
     mut value_at: impl FnMut(&[f64]) -> Result<f64>,
 ) -> Result<f64> {
     let scaling = system.damping_diagonal();
@@ -217,9 +222,9 @@ pub(super) fn descent_left(
     };
     // The model's step τ (Gauss–Newton curvature along the direction), then the variables that
     // reach a limit before it are dropped (a few rounds) and τ is held at the nearest limit.
-    let mut tau = 0.0;
+    let (mut tau, mut slope) = (0.0, 0.0);
     for round in 0..=CAUCHY_ROUNDS {
-        let slope: f64 = direction.iter().zip(s).map(|(d, g)| d * g).sum();
+        slope = direction.iter().zip(s).map(|(d, g)| d * g).sum();
         if slope <= 0.0 {
             return Ok(0.0);
         }
@@ -262,6 +267,9 @@ pub(super) fn descent_left(
             break;
         }
         step /= 4.0;
+        if slope * step <= threshold {
+            break;
+        }
     }
     if best > 0.0 {
         for _ in 0..SEARCH_STEPS {
@@ -300,7 +308,7 @@ mod tests {
         let bounds = [(-1.0, 0.6), (-2.0, 2.0), (-2.0, 2.0)];
         let rotation = [false, true, false];
         let mut evaluated = Vec::new();
-        let gain = descent_left(&system, &x, &s, &bounds, &rotation, value(&x), |p| {
+        let gain = descent_left(&system, &x, &s, &bounds, &rotation, value(&x), 0.0, |p| {
             evaluated.push(p.to_vec());
             Ok(value(p))
         })
@@ -311,7 +319,7 @@ mod tests {
         assert!((gain - 0.5 * (0.8 * 0.8 - 0.5 * 0.5)).abs() < 1e-12, "gain {gain}");
         assert!(evaluated.iter().all(|p| p[0] == 0.5 && p[1] >= 0.0), "{evaluated:?}");
         // At the optimum nothing is found.
-        let gain = descent_left(&system, &target, &[0.0; 3], &bounds, &rotation, 0.0, |p| Ok(value(p))).expect("runs");
+        let gain = descent_left(&system, &target, &[0.0; 3], &bounds, &rotation, 0.0, 0.0, |p| Ok(value(p))).expect("runs");
         assert_eq!(gain, 0.0);
     }
 }
