@@ -6,7 +6,7 @@ both, with the same seed, so the shapes are identical); and LM in both stages
 (``shape_solver="lm"`` too). Reported per fit: the pose stage's wall time and
 frames per second (the core's own clock), joint errors against the truth, keypoint reprojection
 errors, the objective at the result, iterations per phase and how many phases converged before
-their cap, and the final projected gradient norms; the shape stage's time, iterations, final
+their cap, the final projected gradient norms and the frames LM's verdict found stalled; the shape stage's time, iterations, final
 objective and bone scales at their bounds. Prints a Markdown table and writes
 ``bench/results/pose_solver.json``.
 
@@ -52,8 +52,11 @@ def evaluate(session: CachedSession, options: armo.FitOptions) -> dict[str, floa
         row[f"pose_phase{p}_iterations_mean"] = float(np.mean([c.iterations for c in mine]))
         row[f"pose_phase{p}_converged_fraction"] = float(np.mean([c.converged for c in mine]))
         row[f"pose_phase{p}_final_gradient_norm_median"] = float(np.median([c.gradient_norm for c in mine]))
+        row[f"pose_phase{p}_stalled_frames"] = float(sum(c.stalled_frames for c in mine))
     row["convergence_warnings"] = float(sum("cap" in str(w.message) for w in caught))
     shape = [h for h in result.history if h.stage == "shape"]
+    row["shape_stalled_frames"] = float(sum(c.stalled_frames for c in convergence_of(result.history, asdict(options))
+                                            if c.stage == "shape"))
     row["shape_stage_s"] = float(result.stage_seconds["shape"])
     row["shape_phase2_iterations"] = float(len(shape[-1].total))
     row["shape_objective"] = float(shape[-1].total[-1])
@@ -75,9 +78,12 @@ ROWS = (
     ("pose_phase2_iterations_mean", "phase 2 iterations, mean per batch", "{:.1f}"),
     ("pose_phase2_converged_fraction", "phase 2 converged before the cap", "{:.2f}"),
     ("pose_phase2_final_gradient_norm_median", "phase 2 final gradient norm, median", "{:.3g}"),
+    ("pose_phase1_stalled_frames", "pose phase 1 frames stalled (LM's verdict)", "{:.0f}"),
+    ("pose_phase2_stalled_frames", "pose phase 2 frames stalled (LM's verdict)", "{:.0f}"),
     ("shape_stage_s", "shape stage (s)", "{:.2f}"),
     ("shape_phase2_iterations", "shape phase 2 iterations", "{:.0f}"),
     ("shape_objective", "shape stage objective at its end", "{:.3f}"),
+    ("shape_stalled_frames", "shape stage frames stalled (LM's verdict)", "{:.0f}"),
     ("bone_scales_at_bounds", "joints whose bone scale is at a bound", "{:.0f}"),
 )
 
