@@ -224,6 +224,22 @@ def test_a_fit_that_settles_early_raises_no_iteration_cap_warning(model, session
     assert settled.clouds is None and any("no point clouds" in n for n in settled.notes)
 
 
+def test_lm_stalls_are_in_the_report_naming_the_frames_the_fit_named(model, session) -> None:
+    # LM's shape stage on this session stops where a line search still lowers the loss (measured:
+    # every shape frame stalls, as in bench/pose_solver.py); the report says so as the fit did.
+    lm = CAPPED.replace(shape_solver="lm", shape_iterations=(40, 40))
+    report = collect_report_data(_results(model, session, lm), clouds=session.points, n_threads=1)
+    stalled = [h for h in report.results.history if h.stalled_frames[-1] > 0]
+    assert stalled, "the LM shape stage of this session stalls (measured); the test needs a stall"
+    stalls = [w for w in report.warnings if w.kind == "stall"]
+    assert len(stalls) == len({(h.stage, h.phase) for h in stalled})
+    shape_frames = np.asarray(report.results.shape_frames, dtype=np.int64)
+    named = np.unique(np.concatenate([shape_frames[h.stalled_positions] for h in stalled if h.stage == "shape"]))
+    shape_stalls = [w for w in stalls if w.message.startswith("shape stage")]
+    assert shape_stalls and np.array_equal(np.unique(np.concatenate([w.frames for w in shape_stalls])),
+                                           report.results.frame_indices[named])
+
+
 def test_bone_scales_at_a_bound_warn_naming_the_group(model, results) -> None:
     scales = results.bone_scales.copy()
     upper = model.bone_scale_bounds[1]

@@ -27,6 +27,7 @@ from armo.report.fit_warnings import (
     keypoint_placement_warnings,
     loss_outlier_warnings,
     rotation_bound_warnings,
+    stall_warnings,
     unfinished_warning,
 )
 from armo.report.inputs import (
@@ -191,6 +192,7 @@ def _warnings(
         warnings += iteration_cap_warnings(
             results.history, options, batches=batches, shape_frames=results.shape_frames, frame_indices=frame_indices
         )
+        warnings += stall_warnings(results.history, batches=batches, shape_frames=results.shape_frames, frame_indices=frame_indices)
     else:
         notes.append("the fit options were not recorded with these results: iteration caps were not checked")
     shape_frames = frame_indices[np.asarray(results.shape_frames, dtype=np.int64)]
