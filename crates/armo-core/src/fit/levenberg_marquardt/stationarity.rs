@@ -28,7 +28,9 @@
 //! metric, so that the direction does not depend on the variables' units), from the step the
 //! Gauss–Newton model `m(Δ) = gᵀΔ + ½ΔᵀHΔ` puts its minimum at along that line (variables that
 //! would reach their bounds first are dropped from the direction, a few rounds), backtracking
-//! by 4 until L falls and then doubling while it falls more; each trial point is clamped to the
+//! by 4 until L falls (or until a shorter step's first-order decrease `slope · τ` could no
+//! longer exceed the tolerance) and then doubling while it falls more; each trial point is
+//! clamped to the
 //! box and a rotation component that would cross its kink stops on it. `δ`, the largest
 //! decrease found, is 0 when no trial lowers L. A phase that stopped before its cap **stalled**
 //! when `δ > tolerance · |L|`, the stop's own per-step tolerance: a single step lowers L by more
