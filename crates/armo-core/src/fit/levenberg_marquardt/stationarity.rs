@@ -30,8 +30,7 @@
 //! would reach their bounds first are dropped from the direction, a few rounds), backtracking
 //! by 4 until L falls (or until a shorter step's first-order decrease `slope · τ` could no
 //! longer exceed the tolerance) and then doubling while it falls more; each trial point is
-//! clamped to the
-//! box and a rotation component that would cross its kink stops on it. `δ`, the largest
+//! clamped to the box and a rotation component that would cross its kink stops on it. `δ`, the largest
 //! decrease found, is 0 when no trial lowers L. A phase that stopped before its cap **stalled**
 //! when `δ > tolerance · |L|`, the stop's own per-step tolerance: a single step lowers L by more
 //! than LM's stopping test takes for nothing.
