@@ -90,11 +90,10 @@ def test_bad_label_files_name_what_is_wrong(tmp_path: Path) -> None:
         read_label3d_labels(tmp_path / "text.mat")
 
 
-def test_the_fit_on_real_labels_predicts_a_left_out_camera_as_measured(dannce) -> None:
-    # Today's accuracy (bench/RESULTS.md, with these small caps): keypoints placed from the data
-    # (the default for this mapped set) 2.5 mm mean 3D error on the body points and 4.8 px median
-    # in the left-out camera; held at their definitions 4.3 mm and 7.7 px. A change that makes
-    # either worse fails.
+@pytest.fixture(scope="module")
+def held_out_camera0(dannce):
+    """bench/real_labels.py (as a module), and its fold that leaves camera 0 out: the five other
+    cameras, their labels on the mapped model, and each DANNCE point's keypoint index."""
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("real_labels", Path(__file__).parents[1] / "bench" / "real_labels.py")
@@ -106,6 +105,17 @@ def test_the_fit_on_real_labels_predicts_a_left_out_camera_as_measured(dannce) -
     kept = [1, 2, 3, 4, 5]
     group = armo.CameraGroup([cameras[c] for c in kept])
     on_model, keypoints, index = bench.on_model(model, keymap, names, labels.points_2d[:, kept], labels.frame_indices)
+    return bench, group, on_model, keypoints, index
+
+
+def test_the_fit_on_real_labels_predicts_a_left_out_camera_as_measured(dannce, held_out_camera0) -> None:
+    # Today's accuracy (bench/RESULTS.md, with these small caps): keypoints placed from the data
+    # (the default for this mapped set) 2.5 mm mean 3D error on the body points and 4.8 px median
+    # in the left-out camera; held at their definitions 4.3 mm and 7.7 px. A change that makes
+    # either worse fails.
+    cameras, labels = dannce
+    names = list(labels.names)
+    bench, group, on_model, keypoints, index = held_out_camera0
     assert on_model.keypoints_replaced, "a mapped set is the lab's, so its keypoints are placed by default"
     options = armo.FitOptions(temporal_weight=0.0, n_threads=2, shape_iterations=(40, 60), pose_iterations=(10, 40))
     body = np.array([n not in bench.TAIL_POINTS for n in names])
@@ -126,25 +136,17 @@ def test_the_fit_on_real_labels_predicts_a_left_out_camera_as_measured(dannce) -
     assert error_mm < 0.85 * measured[None][0] and error_px < 0.85 * measured[None][1], ((error_mm, error_px), measured)
 
 
-def test_lm_on_real_labels_names_the_frames_it_stalled_in_and_a_store_keeps_them(dannce, tmp_path: Path) -> None:
+def test_lm_on_real_labels_names_the_frames_it_stalled_in_and_a_store_keeps_them(dannce, held_out_camera0, tmp_path: Path) -> None:
     # Measured (bench/RESULTS.md, "LM's verdict at its stop"): with the default caps, LM's pose
     # stage stalls in 1–3 of the 91 frames per phase on these labels, each a frame where a line
     # search from its result lowers L by more than LM's tolerance.
-    import importlib.util
     import warnings
 
     from armo.errors import FitConvergenceWarning
     from armo.results import ArrayObservations, fit_to_store
 
-    spec = importlib.util.spec_from_file_location("real_labels", Path(__file__).parents[1] / "bench" / "real_labels.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
-    cameras, labels = dannce
-    names = list(labels.names)
-    model, keymap = bench.model_and_map(names)
-    kept = [1, 2, 3, 4, 5]
-    group = armo.CameraGroup([cameras[c] for c in kept])
-    on_model, keypoints, _ = bench.on_model(model, keymap, names, labels.points_2d[:, kept], labels.frame_indices)
+    _, labels = dannce
+    _, group, on_model, keypoints, _ = held_out_camera0
     options = armo.FitOptions(temporal_weight=0.0, n_threads=2, solver="lm")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", FitConvergenceWarning)

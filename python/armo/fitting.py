@@ -413,7 +413,8 @@ _HISTORY_TERMS = ("keypoints", "point_cloud", "rotvec_bounds", "rest_pose", "tem
 
 #: Columns of a native history's ``values`` (and of a results store's histories): L, the
 #: unweighted term means, the projected gradient norm, and Levenberg–Marquardt's verdict
-#: (the decrease its model still predicts, the frames that stalled; NaN and 0 for Adam).
+#: (the decrease its line search still found, the number of frames that stalled; NaN and 0
+#: for Adam).
 HISTORY_COLUMNS = ("total",) + _HISTORY_TERMS + ("gradient_norm", "descent_left", "stalled_frames")
 
 
@@ -430,10 +431,11 @@ class LossHistory:
             rotvec_bounds, rest_pose, temporal, bone_scale_bounds.
         gradient_norm: (I,) Euclidean norm of the projected gradient of L over the phase's
             variables (NaN where not recorded: results stores written before it was).
-        descent_left: (I,) Levenberg–Marquardt's verdict at each iteration: the decrease
-            of L its Gauss–Newton model predicts for a projected steepest-descent step that
-            respects the kinks of the rest-pose and temporal terms and the bounds; 0 at a
-            stationary point (NaN for Adam and where not recorded).
+        descent_left: (I,) Levenberg–Marquardt's verdict, on the phase's last iteration: the
+            decrease of L that one projected steepest-descent line search from its result
+            found, respecting the kinks of the rest-pose and temporal terms and the bounds; 0
+            where nothing lowered L (NaN on the other iterations, for Adam and where not
+            recorded).
         stalled_frames: (I,) frames whose Levenberg–Marquardt solve had stopped short of an
             optimum by this iteration: stopped before its cap although ``descent_left``
             exceeded its stopping tolerance (0 for Adam; NaN where not recorded).

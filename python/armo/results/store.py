@@ -416,7 +416,7 @@ def _write_history(dataset: Any, lengths: Any, history: Sequence[Mapping[str, An
     kept = [HISTORY_COLUMNS.index(name) for name in stored if name in HISTORY_COLUMNS]
     for i, h in enumerate(history):
         values = np.asarray(h["values"])
-        if len(kept) != values.shape[1] or kept != list(range(len(kept))):
+        if kept != list(range(values.shape[1])):
             values = values[:, kept]
         where = slot(h, i)
         n = min(values.shape[0], dataset.shape[-2])

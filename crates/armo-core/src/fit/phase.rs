@@ -39,10 +39,10 @@ pub struct IterationRecord {
     /// iteration (components that push a variable at its bound further out read 0): 0 at a
     /// constrained optimum.
     pub gradient_norm: f64,
-    /// The decrease of L that Levenberg–Marquardt's Gauss–Newton model predicts for a
-    /// kink-aware projected steepest-descent step from here
-    /// ([`crate::fit::levenberg_marquardt::stationarity`]): 0 at a stationary point. NaN for
-    /// Adam's records.
+    /// The decrease of L that Levenberg–Marquardt's verdict, one kink-aware projected
+    /// steepest-descent line search from here, found
+    /// ([`crate::fit::levenberg_marquardt::stationarity`]): 0 where no trial lowered L. Set on
+    /// an LM phase's last record only; NaN on its others and on Adam's.
     pub descent_left: f64,
     /// The frames (positions in the phase's batch) whose solve had stopped short of an
     /// optimum, before its cap, by this record (a stall; see

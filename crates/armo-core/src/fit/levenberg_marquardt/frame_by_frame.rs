@@ -10,9 +10,9 @@
 //! frame t's divided by T, so the projected gradient norm is `√(Σ_t ‖g_t‖²) / T`. A frame that
 //! has stopped keeps its last record; the batch's history is as long as its longest frame's, so
 //! the phase reads as stopped at its cap when any frame did. The temporal term (reported
-//! unweighted, as a batch's) is recomputed from the frames' poses at each record. The
-//! predicted decrease is the mean of the frames' (it is a decrease of L), and the stalled
-//! frames are counted from each frame's verdict on its last record on.
+//! unweighted, as a batch's) is recomputed from the frames' poses at each record. The descent
+//! left is the mean of the frames' (it is a decrease of L), and a frame is listed as stalled
+//! from its verdict, on its last record, on.
 
 use super::{run_lm_batch, Trajectory};
 use crate::body_model::BodyModel;

@@ -70,7 +70,7 @@
 //! kink of `|θ|` or `‖d‖` or at a bound while L could still fall. At the stop, one line search
 //! along the kink-aware projected gradient ([`mod@stationarity`]) gives the verdict: the phase's
 //! last record holds the decrease it found, and, where that exceeds the stopping tolerance, the
-//! number of frames that stalled (all of the batch's, or, solved apart, each frame's own).
+//! frames that stalled (all of the batch's, or, solved apart, each frame's own).
 
 pub mod arrowhead;
 pub mod block_tridiagonal;
@@ -295,9 +295,10 @@ pub(crate) fn run_lm_batch(
     // The verdict at the last record: an optimum, or a stall (see [`mod@stationarity`]).
     let below_cap = history.len() < limits.max_iterations;
     if let Some(last) = history.last_mut() {
+        // The last record's L is the evaluation's: the stop's tolerance, in units of L.
         let threshold = tolerance * evaluation.value.abs();
-        last.descent_left = judge(model, objective, params, kinds, cache, &evaluation, last_system.take(), threshold, label)?;
-        if below_cap && last.descent_left > tolerance * last.value.abs() {
+        last.descent_left = judge(model, objective, params, kinds, cache, &evaluation, last_system.take(), threshold)?;
+        if below_cap && last.descent_left > threshold {
             last.stalled_frames = (0..t_frames).collect();
         }
     }
@@ -317,11 +318,12 @@ pub fn descent_left_at(
 ) -> Result<f64> {
     let mut scratch = cache.to_vec();
     let evaluation = objective.evaluate_cached(params, &mut scratch, true)?;
-    judge(model, objective, params, kinds, &scratch, &evaluation, None, 0.0, "the check of a stationary point")
+    judge(model, objective, params, kinds, &scratch, &evaluation, None, 0.0)
 }
 
 /// [`descent_left_at`] with `params`' evaluation, a Gauss–Newton system built there or nearby
-/// (one is built when `None`) and the decrease below which a shorter step is not tried.
+/// (one is built when `None`) and the decrease below which a shorter step is not tried. A trial
+/// point where L is not finite counts as no decrease.
 #[allow(clippy::too_many_arguments)] // the point and what is known at it
 fn judge(
     model: &BodyModel,
@@ -332,7 +334,6 @@ fn judge(
     evaluation: &crate::objective::Evaluation,
     system: Option<System>,
     threshold: f64,
-    label: &str,
 ) -> Result<f64> {
     let t_frames = params.n_frames();
     let layout = Layout::new(model, t_frames, kinds);
@@ -362,10 +363,14 @@ fn judge(
             Err(other) => Err(other),
         }
     })
-    .map_err(|e| match e {
-        ArmoError::Value(m) => ArmoError::Value(format!("{label}: {m}")),
-        other => other,
-    })
+}
+
+/// The temporal term's rotation change `θ^{t+1} − θ^t` from frame t to t+1, per joint (masked
+/// rotation vectors, as the objective takes them; radians).
+fn rotation_change(model: &BodyModel, params: &Params, t: usize) -> Vec<nalgebra::Vector3<f64>> {
+    (0..model.n_joints())
+        .map(|j| masked_rotvec(model, j, &params.rotvecs[t + 1][j]) - masked_rotvec(model, j, &params.rotvecs[t][j]))
+        .collect()
 }
 
 /// Shortens each frame's share of `step` (packed: `n_shared` shared variables, then `n` per
@@ -458,12 +463,7 @@ fn gauss_newton_system(
     if w.temporal > 0.0 && t_frames > 1 {
         let scale = w.temporal / (t_frames - 1) as f64;
         for t in 0..t_frames - 1 {
-            let rot_norm = (0..model.n_joints())
-                .map(|j| {
-                    (masked_rotvec(model, j, &params.rotvecs[t + 1][j]) - masked_rotvec(model, j, &params.rotvecs[t][j])).norm_squared()
-                })
-                .sum::<f64>()
-                .sqrt();
+            let rot_norm = rotation_change(model, params, t).iter().map(|d| d.norm_squared()).sum::<f64>().sqrt();
             let trans_norm = (params.translations[t + 1] - params.translations[t]).norm();
             let c_rot = scale / rot_norm.max(TEMPORAL_FLOOR);
             let c_trans = scale / trans_norm.max(TEMPORAL_FLOOR);

@@ -42,11 +42,10 @@
 //! it did not call stalled, after 100 small steps (by a longer path than one line).
 
 use super::jacobians::FrameColumns;
-use super::System;
+use super::{rotation_change, System};
 use crate::body_model::BodyModel;
 use crate::error::Result;
 use crate::fit::phase::held_at_bound;
-use crate::kinematics::masked_rotvec;
 use crate::params::Params;
 
 /// Distance from a kink (radians for |θ| and rotation changes, metres for translation changes)
@@ -105,25 +104,17 @@ pub fn stationarity(
     let mut temporal_blocks: Vec<(usize, std::ops::Range<usize>, Vec<f64>)> = Vec::new(); // (t, columns within a frame, u)
     if weights.temporal > 0.0 && t_frames > 1 {
         for t in 0..t_frames - 1 {
-            let rotation_change: Vec<f64> = (0..model.n_joints())
-                .flat_map(|j| {
-                    let d = masked_rotvec(model, j, &params.rotvecs[t + 1][j]) - masked_rotvec(model, j, &params.rotvecs[t][j]);
-                    [d.x, d.y, d.z]
-                })
-                .collect();
+            let rotation_change = rotation_change(model, params, t);
+            let rotation_norm = rotation_change.iter().map(|d| d.norm_squared()).sum::<f64>().sqrt();
             let translation_change = params.translations[t + 1] - params.translations[t];
-            let rotation_norm = rotation_change.iter().map(|v| v * v).sum::<f64>().sqrt();
-            // The packed rotation columns' share of d/‖d‖.
-            let rotation_direction: Vec<f64> = columns
-                .rotations
-                .iter()
-                .map(|&(j, a)| if rotation_norm > 0.0 { rotation_change[3 * j + a] / rotation_norm } else { 0.0 })
-                .collect();
-            let translation_direction: Vec<f64> = (0..n_t)
-                .map(|a| if translation_change.norm() > 0.0 { translation_change[a] / translation_change.norm() } else { 0.0 })
-                .collect();
+            let translation_norm = translation_change.norm();
+            // The packed columns' share of d/‖d‖ (0 at d = 0, as the objective's).
+            let share = |v: f64, norm: f64| if norm > 0.0 { v / norm } else { 0.0 };
+            let rotation_direction: Vec<f64> =
+                columns.rotations.iter().map(|&(j, a)| share(rotation_change[j][a], rotation_norm)).collect();
+            let translation_direction: Vec<f64> = (0..n_t).map(|a| share(translation_change[a], translation_norm)).collect();
             for (range, norm, direction) in
-                [(n_t..n, rotation_norm, rotation_direction), (0..n_t, translation_change.norm(), translation_direction)]
+                [(n_t..n, rotation_norm, rotation_direction), (0..n_t, translation_norm, translation_direction)]
             {
                 if range.is_empty() || norm > KINK {
                     continue;
