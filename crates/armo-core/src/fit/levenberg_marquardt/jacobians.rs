@@ -141,6 +141,11 @@ impl FrameColumns {
     pub fn width(&self) -> usize {
         self.len() + self.shared.len()
     }
+
+    /// The keypoint offsets' columns in the frame's Jacobian (the last `3 K` of them).
+    pub(crate) fn shared_offsets(&self) -> super::normal_equations::OffsetColumns {
+        super::normal_equations::OffsetColumns { first: self.len() + self.shared.offset_column(0), count: self.shared.n_offsets }
+    }
 }
 
 /// `J_l(θ)`, the left Jacobian of SO(3) at `θ` (radians).

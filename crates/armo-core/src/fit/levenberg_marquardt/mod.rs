@@ -87,7 +87,7 @@ use crate::kinematics::masked_rotvec;
 use crate::objective::point_cloud_term::NearestTriangles;
 use crate::objective::Objective;
 use crate::params::Params;
-use arrowhead::solve_arrowhead;
+use arrowhead::ArrowheadFactor;
 use block_tridiagonal::solve_block_tridiagonal;
 use jacobians::FrameColumns;
 use normal_equations::frame_system;
@@ -486,10 +486,11 @@ impl System {
         let s = self.shared.nrows();
         let n = self.diagonal.first().map_or(0, |h| h.nrows());
         let (shared, frames) = v.split_at(s);
+        // Column by column (faer stores columns contiguously), each entry summed in column order.
         let times = |h: &faer::Mat<f64>, a: &[f64], out: &mut [f64]| {
-            for j in 0..h.ncols() {
-                for (i, o) in out.iter_mut().enumerate() {
-                    *o += h[(i, j)] * a[j];
+            for (j, &aj) in a.iter().enumerate().take(h.ncols()) {
+                for (o, &hij) in out.iter_mut().zip(h.col_as_slice(j)) {
+                    *o += hij * aj;
                 }
             }
         };
@@ -502,7 +503,7 @@ impl System {
             times(h, frame, o);
             times(b, shared, o);
             for (j, os) in out_shared.iter_mut().enumerate() {
-                *os += (0..n).map(|i| b[(i, j)] * frame[i]).sum::<f64>();
+                *os += b.col_as_slice(j).iter().zip(frame).map(|(bij, fi)| bij * fi).sum::<f64>();
             }
         }
         for (t, c) in self.coupling.iter().enumerate() {
@@ -546,12 +547,13 @@ fn damped_step(
     let mut held = held.to_vec();
     let mut fixed = vec![0.0; x.len()]; // the steps of variables fixed on a bound
     let mut step = Vec::new();
+    let mut kept = None; // the factorisation, refactored only where a round holds more
     for _ in 0..BOUND_ROUNDS {
         // rhs = −g − (H + μD) Δ_fixed, the free variables' share once the fixed ones have moved.
         // (H + μD)·0 in the first round, before anything is fixed: no product needed.
         let moved = if fixed.iter().any(|&f| f != 0.0) { system.apply(&fixed) } else { vec![0.0; x.len()] };
         let rhs: Vec<f64> = (0..x.len()).map(|i| -gradient[i] - moved[i] - damping * scaling[i] * fixed[i]).collect();
-        let free = solve_damped(system, &rhs, &held, &scaling, damping)?;
+        let free = solve_damped(system, &rhs, &held, &scaling, damping, &mut kept)?;
         step = free.iter().zip(&fixed).map(|(a, b)| a + b).collect();
         let mut crossed = false;
         for i in 0..x.len() {
@@ -570,49 +572,79 @@ fn damped_step(
     Some(step)
 }
 
+/// An arrowhead factorisation kept across the bound rounds of one damped step (same H and μ),
+/// with the held variables it was made with: a round that holds a few more frame variables
+/// refactors only their frames.
+struct KeptFactor {
+    held: Vec<bool>,
+    factor: ArrowheadFactor,
+}
+
 /// Solves `(H + μ diag(scaling)) Δ = rhs` with the `held` variables at Δ = 0 (packed as
-/// [`damped_step`]'s); `None` when not positive definite.
-fn solve_damped(system: &System, rhs: &[f64], held: &[bool], scaling: &[f64], damping: f64) -> Option<Vec<f64>> {
+/// [`damped_step`]'s); `None` when not positive definite. `kept` carries the factorisation from
+/// one call to the next within a damped step (start it at `None`).
+fn solve_damped(
+    system: &System,
+    rhs: &[f64],
+    held: &[bool],
+    scaling: &[f64],
+    damping: f64,
+    kept: &mut Option<KeptFactor>,
+) -> Option<Vec<f64>> {
     let s = system.shared.nrows();
     let n = system.diagonal.first().map_or(0, |h| h.nrows());
+    let t_frames = system.diagonal.len();
     // Damps block `h` whose variables start at `first` in the packing; holds the held ones.
-    let damp = |h: &faer::Mat<f64>, first: usize| -> (faer::Mat<f64>, Vec<f64>) {
+    let damp = |h: &faer::Mat<f64>, first: usize| -> faer::Mat<f64> {
         let size = h.nrows();
         let mut d = h.clone();
         for i in 0..size {
             d[(i, i)] += damping * scaling[first + i];
         }
-        let mut r = rhs[first..first + size].to_vec();
         for i in (0..size).filter(|&i| held[first + i]) {
             for j in 0..size {
                 d[(i, j)] = 0.0;
                 d[(j, i)] = 0.0;
             }
             d[(i, i)] = 1.0;
-            r[i] = 0.0;
         }
-        (d, r)
+        d
     };
-    let (shared, rhs_shared) = damp(&system.shared, 0);
-    let (blocks, rhs): (Vec<_>, Vec<_>) = system.diagonal.iter().enumerate().map(|(t, h)| damp(h, s + t * n)).unzip();
+    // The right-hand side of the variables from `first` on, 0 where held.
+    let held_rhs = |first: usize, size: usize| -> Vec<f64> {
+        (first..first + size).map(|i| if held[i] { 0.0 } else { rhs[i] }).collect()
+    };
+    let rhs_shared = held_rhs(0, s);
+    let rhs_frames: Vec<Vec<f64>> = (0..t_frames).map(|t| held_rhs(s + t * n, n)).collect();
     let step: Vec<f64> = if s == 0 {
+        let blocks: Vec<faer::Mat<f64>> = system.diagonal.iter().enumerate().map(|(t, h)| damp(h, t * n)).collect();
         let coupling: Vec<Vec<f64>> = system
             .coupling
             .iter()
             .enumerate()
             .map(|(t, c)| c.iter().enumerate().map(|(i, &ci)| if held[t * n + i] || held[(t + 1) * n + i] { 0.0 } else { ci }).collect())
             .collect();
-        solve_block_tridiagonal(&blocks, &coupling, &rhs).ok()?.into_iter().flatten().collect()
+        solve_block_tridiagonal(&blocks, &coupling, &rhs_frames).ok()?.into_iter().flatten().collect()
     } else {
-        let cross: Vec<faer::Mat<f64>> = system
-            .cross
-            .iter()
-            .enumerate()
-            .map(|(t, b)| {
-                faer::Mat::from_fn(n, s, |i, j| if held[s + t * n + i] || held[j] { 0.0 } else { b[(i, j)] })
-            })
-            .collect();
-        let (frames, y) = solve_arrowhead(&blocks, &cross, &shared, &rhs, &rhs_shared).ok()?;
+        let shared = damp(&system.shared, 0);
+        let blocks = |t: usize| -> arrowhead::Blocks {
+            let first = s + t * n;
+            let b = &system.cross[t];
+            (damp(&system.diagonal[t], first), faer::Mat::from_fn(n, s, |i, j| if held[first + i] || held[j] { 0.0 } else { b[(i, j)] }))
+        };
+        let frame_held = |pattern: &[bool], t: usize| pattern[s + t * n..s + (t + 1) * n].to_vec();
+        match kept.as_mut().filter(|k| k.held[..s] == held[..s]) {
+            // The shared variables held as before: refactor the frames that hold more.
+            Some(k) => {
+                let changed: Vec<usize> = (0..t_frames).filter(|&t| frame_held(&k.held, t) != frame_held(held, t)).collect();
+                if !changed.is_empty() {
+                    k.factor.refactor(&changed, blocks, &shared).ok()?;
+                }
+                k.held = held.to_vec();
+            }
+            None => *kept = Some(KeptFactor { held: held.to_vec(), factor: ArrowheadFactor::new(t_frames, blocks, &shared).ok()? }),
+        }
+        let (frames, y) = kept.as_ref()?.factor.solve(&rhs_frames, &rhs_shared);
         y.into_iter().chain(frames.into_iter().flatten()).collect()
     };
     if !step.iter().all(|v| v.is_finite()) {

@@ -53,6 +53,8 @@ pub fn frame_system(
     // Rows of √(2ω) J and the matching √(2ω) r, one per scalar residual.
     let mut rows: Vec<f64> = Vec::new();
     let mut residuals: Vec<f64> = Vec::new();
+    // Per row, the keypoint whose offset columns it touches (NO_KEYPOINT for cloud rows).
+    let mut row_keypoints: Vec<usize> = Vec::new();
 
     let k_count = model.n_keypoints();
     if weights.keypoints > 0.0 && k_count > 0 {
@@ -80,6 +82,7 @@ pub fn frame_system(
                     let row = projection.row(axis);
                     rows.extend(column.iter().map(|col| root * row.dot(&col.transpose())));
                     residuals.push(root * ra);
+                    row_keypoints.push(k);
                 }
             }
         }
@@ -116,37 +119,19 @@ pub fn frame_system(
                     for axis in 0..3 {
                         rows.extend(column.iter().map(|col| -root * col[axis]));
                         residuals.push(root * e[axis]);
+                        row_keypoints.push(NO_KEYPOINT);
                     }
                 } else {
                     // r = n·(x − p): ∂r = −n·∂p.
                     jacobian.surface_point_along(face, projection.barycentric, &(normal * -root), &mut along);
                     rows.extend_from_slice(&along);
                     residuals.push(root * distance);
+                    row_keypoints.push(NO_KEYPOINT);
                 }
             }
         }
     }
-    let m = residuals.len();
-    // rows is (m, n) row-major; as a faer matrix (n, m) column-major it is Jᵀ.
-    let jt = faer::MatRef::from_column_major_slice(&rows, n, m);
-    // JᵀJ is symmetric: its lower half by a triangular product, mirrored.
-    let mut hessian = Mat::<f64>::zeros(n, n);
-    triangular::matmul(
-        hessian.as_mut(),
-        BlockStructure::TriangularLower,
-        Accum::Replace,
-        jt,
-        BlockStructure::Rectangular,
-        jt.transpose(),
-        BlockStructure::Rectangular,
-        1.0,
-        Par::Seq,
-    );
-    for j in 0..n {
-        for i in j + 1..n {
-            hessian[(j, i)] = hessian[(i, j)];
-        }
-    }
+    let hessian = gram_of_rows(&rows, n, columns.shared_offsets(), &row_keypoints);
     let mut gradient = vec![0.0; n];
     for (i, &r) in residuals.iter().enumerate() {
         for (g, &jv) in gradient.iter_mut().zip(&rows[i * n..(i + 1) * n]) {
@@ -154,4 +139,105 @@ pub fn frame_system(
         }
     }
     Ok(FrameSystem { hessian, gradient })
+}
+
+/// [`frame_system`]'s row tag of a residual that no keypoint offset moves.
+const NO_KEYPOINT: usize = usize::MAX;
+
+/// `JᵀJ`, `(w, w)`, of the residual rows `rows` (`(m, w)` row-major). The keypoint offsets' 3K
+/// columns, the last ones (from `offsets.first`), are zero in every row but those of their own
+/// keypoint (`row_keypoints`, one per row): the dense columns' block is one triangular product,
+/// and each keypoint row adds its three offset entries' products alone, instead of a dense
+/// product over all 3K columns, which most of the shape stage's time went into.
+pub(crate) fn gram_of_rows(rows: &[f64], w: usize, offsets: OffsetColumns, row_keypoints: &[usize]) -> Mat<f64> {
+    let m = rows.len() / w.max(1);
+    let dense = offsets.first.min(w);
+    // rows is (m, w) row-major; as a faer matrix (w, m) column-major it is Jᵀ.
+    let jt = faer::MatRef::from_column_major_slice(rows, w, m);
+    let jt_dense = jt.subrows(0, dense);
+    let mut hessian = Mat::<f64>::zeros(w, w);
+    // JᵀJ is symmetric: its lower half by a triangular product, mirrored below.
+    triangular::matmul(
+        hessian.as_mut().submatrix_mut(0, 0, dense, dense),
+        BlockStructure::TriangularLower,
+        Accum::Replace,
+        jt_dense,
+        BlockStructure::Rectangular,
+        jt_dense.transpose(),
+        BlockStructure::Rectangular,
+        1.0,
+        Par::Seq,
+    );
+    if offsets.count > 0 {
+        // The offset rows of H against the dense columns, row-major (contiguous per row here),
+        // copied into the column-major H after.
+        let mut cross = vec![0.0; 3 * offsets.count * dense];
+        for (row, &k) in rows.chunks_exact(w).zip(row_keypoints) {
+            if k >= offsets.count {
+                continue;
+            }
+            let first = offsets.first + 3 * k;
+            for a in 0..3 {
+                let va = row[first + a];
+                let out = &mut cross[(3 * k + a) * dense..(3 * k + a + 1) * dense];
+                for (o, &vj) in out.iter_mut().zip(&row[..dense]) {
+                    *o += va * vj;
+                }
+                for b in 0..=a {
+                    hessian[(first + a, first + b)] += va * row[first + b];
+                }
+            }
+        }
+        for (r, values) in cross.chunks_exact(dense.max(1)).enumerate() {
+            for (j, &v) in values.iter().enumerate() {
+                hessian[(offsets.first + r, j)] = v;
+            }
+        }
+    }
+    for j in 0..w {
+        for i in j + 1..w {
+            hessian[(j, i)] = hessian[(i, j)];
+        }
+    }
+    hessian
+}
+
+/// Where the keypoint offsets' columns start in a frame's Jacobian, and how many keypoints have
+/// them (three columns each, the last ones).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct OffsetColumns {
+    pub first: usize,
+    pub count: usize,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_gram_matrix_of_rows_with_offset_columns_is_the_dense_product() {
+        let mut state = 3_u64;
+        let mut next = move || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((state >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+        };
+        let (dense, keypoints) = (7, 4);
+        let w = dense + 3 * keypoints;
+        // Keypoint rows touch their own keypoint's three offset columns; cloud rows none.
+        let tags: Vec<usize> = vec![0, 0, 3, NO_KEYPOINT, 1, 3, NO_KEYPOINT, 2, 2, 0];
+        let mut rows = Vec::new();
+        for &k in &tags {
+            for c in 0..w {
+                let own = c < dense || (k != NO_KEYPOINT && (c - dense) / 3 == k);
+                rows.push(if own { next() } else { 0.0 });
+            }
+        }
+        let got = gram_of_rows(&rows, w, OffsetColumns { first: dense, count: keypoints }, &tags);
+        for a in 0..w {
+            for b in 0..w {
+                let want: f64 = rows.chunks_exact(w).map(|r| r[a] * r[b]).sum();
+                assert!((got[(a, b)] - want).abs() < 1e-14, "H[{a}][{b}] = {}, the dense product gives {want}", got[(a, b)]);
+            }
+        }
+    }
 }
