@@ -196,11 +196,7 @@ mod tests {
 
     #[test]
     fn matches_a_dense_cholesky_solve() {
-        let mut state = 17_u64;
-        let mut next = move || {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            ((state >> 11) as f64 / (1u64 << 53) as f64) - 0.5
-        };
+        let mut next = crate::fit::levenberg_marquardt::uniform_numbers(17);
         for (t_blocks, n, s) in [(1, 3, 2), (5, 4, 3), (12, 2, 5)] {
             let size = t_blocks * n + s;
             // JᵀJ + I/2 with each row of J touching one frame and the shared variables: SPD
@@ -233,11 +229,7 @@ mod tests {
 
     #[test]
     fn the_solution_is_the_same_bits_on_any_number_of_threads() {
-        let mut state = 5_u64;
-        let mut next = move || {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            ((state >> 11) as f64 / (1u64 << 53) as f64) - 0.5
-        };
+        let mut next = crate::fit::levenberg_marquardt::uniform_numbers(5);
         let (t_blocks, n, s) = (23, 6, 9); // several chunks of FRAMES_PER_TASK, the last one short
         let diagonal: Vec<Mat<f64>> = (0..t_blocks)
             .map(|_| {
@@ -259,11 +251,7 @@ mod tests {
 
     #[test]
     fn refactoring_changed_frames_gives_the_bits_of_a_fresh_factorisation() {
-        let mut state = 9_u64;
-        let mut next = move || {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            ((state >> 11) as f64 / (1u64 << 53) as f64) - 0.5
-        };
+        let mut next = crate::fit::levenberg_marquardt::uniform_numbers(9);
         let (t_blocks, n, s) = (11, 5, 4);
         let mut spd = |size: usize| {
             let a = Mat::from_fn(size, size, |_, _| next());

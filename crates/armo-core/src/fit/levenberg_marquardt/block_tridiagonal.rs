@@ -99,11 +99,7 @@ mod tests {
 
     /// A random SPD block-tridiagonal system.
     fn system(t_blocks: usize, n: usize, seed: u64) -> System {
-        let mut state = seed;
-        let mut next = move || {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            ((state >> 11) as f64 / (1u64 << 53) as f64) - 0.5
-        };
+        let mut next = crate::fit::levenberg_marquardt::uniform_numbers(seed);
         let coupling: Vec<Vec<f64>> = (0..t_blocks.saturating_sub(1)).map(|_| (0..n).map(|_| next().abs() * 3.0).collect()).collect();
         let diagonal: Vec<Mat<f64>> = (0..t_blocks)
             .map(|t| {

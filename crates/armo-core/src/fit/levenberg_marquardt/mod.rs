@@ -632,11 +632,11 @@ fn solve_damped(
             let b = &system.cross[t];
             (damp(&system.diagonal[t], first), faer::Mat::from_fn(n, s, |i, j| if held[first + i] || held[j] { 0.0 } else { b[(i, j)] }))
         };
-        let frame_held = |pattern: &[bool], t: usize| pattern[s + t * n..s + (t + 1) * n].to_vec();
+        let frame = |t: usize| s + t * n..s + (t + 1) * n;
         match kept.as_mut().filter(|k| k.held[..s] == held[..s]) {
             // The shared variables held as before: refactor the frames that hold more.
             Some(k) => {
-                let changed: Vec<usize> = (0..t_frames).filter(|&t| frame_held(&k.held, t) != frame_held(held, t)).collect();
+                let changed: Vec<usize> = (0..t_frames).filter(|&t| k.held[frame(t)] != held[frame(t)]).collect();
                 if !changed.is_empty() {
                     k.factor.refactor(&changed, blocks, &shared).ok()?;
                 }
@@ -651,6 +651,17 @@ fn solve_damped(
         return None;
     }
     Some(step)
+}
+
+/// For the tests: a reproducible sequence of numbers in [−0.5, 0.5) (a 64-bit linear
+/// congruential generator) from `seed`.
+#[cfg(test)]
+pub(crate) fn uniform_numbers(seed: u64) -> impl FnMut() -> f64 {
+    let mut state = seed;
+    move || {
+        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        ((state >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+    }
 }
 
 #[cfg(test)]
@@ -690,11 +701,7 @@ mod tests {
     #[test]
     fn system_products_match_the_dense_matrix() {
         let (t_frames, n, s) = (4, 3, 2);
-        let mut state = 5_u64;
-        let mut next = move || {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            ((state >> 11) as f64 / (1u64 << 53) as f64) - 0.5
-        };
+        let mut next = super::uniform_numbers(5);
         let shared = faer::Mat::from_fn(s, s, |_, _| next());
         let shared = &shared + shared.transpose();
         let diagonal: Vec<faer::Mat<f64>> = (0..t_frames)

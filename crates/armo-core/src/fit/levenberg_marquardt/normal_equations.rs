@@ -216,11 +216,7 @@ mod tests {
 
     #[test]
     fn the_gram_matrix_of_rows_with_offset_columns_is_the_dense_product() {
-        let mut state = 3_u64;
-        let mut next = move || {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            ((state >> 11) as f64 / (1u64 << 53) as f64) - 0.5
-        };
+        let mut next = crate::fit::levenberg_marquardt::uniform_numbers(3);
         let (dense, keypoints) = (7, 4);
         let w = dense + 3 * keypoints;
         // Keypoint rows touch their own keypoint's three offset columns; cloud rows none.
