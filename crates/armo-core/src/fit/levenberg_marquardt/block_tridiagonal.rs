@@ -148,9 +148,56 @@ mod tests {
     }
 
     #[test]
+    fn couplings_held_in_part_or_whole_match_a_dense_cholesky_solve() {
+        // Held changes zero some couplings' entries, or every entry of one (the two halves'
+        // sweeps then meet a block with nothing to eliminate); even and odd T put the middle
+        // block on either side of it.
+        for (t_blocks, n, cut) in [(8, 6, 3), (9, 6, 4), (9, 6, 5), (2, 5, 0), (3, 5, 1)] {
+            let (_, diagonal, mut coupling, rhs) = system(t_blocks, n, 40 + t_blocks as u64 + cut as u64);
+            coupling[cut].iter_mut().for_each(|c| *c = 0.0);
+            for (t, c) in coupling.iter_mut().enumerate() {
+                c[(t + 1) % n] = 0.0;
+            }
+            let dense = Mat::from_fn(t_blocks * n, t_blocks * n, |i, j| {
+                let (ti, tj) = (i / n, j / n);
+                if ti == tj {
+                    diagonal[ti][(i % n, j % n)]
+                } else if ti.abs_diff(tj) == 1 && i % n == j % n {
+                    -coupling[ti.min(tj)][i % n]
+                } else {
+                    0.0
+                }
+            });
+            let x = solve_block_tridiagonal(&diagonal, &coupling, &rhs).expect("the system is SPD");
+            let b = Mat::from_fn(t_blocks * n, 1, |i, _| rhs[i / n][i % n]);
+            let reference = dense.llt(Side::Lower).expect("the system is SPD").solve(&b);
+            for i in 0..t_blocks * n {
+                let (got, want) = (x[i / n][i % n], reference[(i, 0)]);
+                assert!((got - want).abs() < 1e-9 * (1.0 + want.abs()), "T={t_blocks} n={n} cut={cut} i={i}: {got} vs {want}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_same_bits_on_any_number_of_threads() {
+        let (_, diagonal, coupling, rhs) = system(41, 72, 3); // the pose stage's block size
+        let on = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("a thread pool");
+            pool.install(|| solve_block_tridiagonal(&diagonal, &coupling, &rhs).expect("the system is SPD"))
+        };
+        let one = on(1);
+        assert_eq!(one, on(2));
+        assert_eq!(one, on(3));
+    }
+
+    #[test]
     fn an_indefinite_system_is_refused_not_solved() {
         let (_, mut diagonal, coupling, rhs) = system(3, 2, 1);
         diagonal[2][(0, 0)] = -10.0;
+        assert_eq!(solve_block_tridiagonal(&diagonal, &coupling, &rhs), Err(NotPositiveDefinite { block: 2 }));
+        // The middle block, which takes both sides' Schur terms.
+        let (_, mut diagonal, coupling, rhs) = system(5, 2, 1);
+        diagonal[2][(1, 1)] = -10.0;
         assert_eq!(solve_block_tridiagonal(&diagonal, &coupling, &rhs), Err(NotPositiveDefinite { block: 2 }));
     }
 }
