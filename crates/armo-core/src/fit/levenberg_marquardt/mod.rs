@@ -35,6 +35,8 @@
 //!
 //! The Jacobians ([`jacobians`]) are hand-derived and checked against finite differences; the
 //! gradient `Σ 2ω Jᵀr` of the data terms is checked against the objective's.
+//! `system.rs` assembles a batch's `H` from the frames' normal equations ([`normal_equations`]),
+//! and `damped_step.rs` solves the damped, projected step on it.
 //!
 //! Bounds are held exactly (projected Newton): a variable at a bound whose gradient pushes it
 //! out is held fixed for the iteration, the others are solved for and the step is clamped to
@@ -74,10 +76,12 @@
 
 pub mod arrowhead;
 pub mod block_tridiagonal;
+mod damped_step;
 pub mod frame_by_frame;
 pub mod jacobians;
 pub mod normal_equations;
 pub mod stationarity;
+mod system;
 
 use super::layout::{Layout, VariableKind};
 use super::phase::{held_at_bound, project, projected_gradient_norm, IterationRecord, PhaseLimits};
@@ -87,28 +91,18 @@ use crate::kinematics::masked_rotvec;
 use crate::objective::point_cloud_term::NearestTriangles;
 use crate::objective::Objective;
 use crate::params::Params;
-use arrowhead::ArrowheadFactor;
-use block_tridiagonal::solve_block_tridiagonal;
+use damped_step::{damped_step, limit_rotation_steps};
 use jacobians::FrameColumns;
-use normal_equations::frame_system;
 use stationarity::{descent_left, stationarity, KinkWeights};
-use rayon::prelude::*;
+use system::{gauss_newton_system, System};
 use std::sync::atomic::{AtomicBool, Ordering};
 
-/// Smallest |θ| (radians) in the rest-pose pull's IRLS weight: below it the majoriser's
-/// curvature would pin components near 0, which then leave it only geometrically slowly
-/// (measured: 1e-3 rad took half as many more iterations in the shape stage and stopped higher).
-const REST_POSE_FLOOR_RAD: f64 = 5e-2;
-/// Smallest frame-to-frame change (radians or metres) in the temporal term's IRLS weight.
-const TEMPORAL_FLOOR: f64 = 1e-6;
 /// Initial damping μ, relative to the diagonal of H.
 const INITIAL_DAMPING: f64 = 1e-4;
 /// Tries per iteration before the phase is declared stationary.
 const MAX_TRIES: usize = 12;
 /// Iterations between exact nearest-triangle searches at the current point.
 const REFRESH_EVERY: usize = 4;
-/// Rounds of a damped step that fix the variables it carries across their bounds.
-const BOUND_ROUNDS: usize = 4;
 /// The largest change of one rotation component (radians) in one step, per frame. Measured on
 /// the DANNCE labels (bench/RESULTS.md, "How far the fit moves…"): without it an ulp in the
 /// labels moved LM's keypoints by up to 92 mm (the shape held), with 0.5 rad by 5 mm, and the
@@ -365,294 +359,6 @@ fn judge(
     })
 }
 
-/// The temporal term's rotation change `θ^{t+1} − θ^t` from frame t to t+1, per joint (masked
-/// rotation vectors, as the objective takes them; radians).
-fn rotation_change(model: &BodyModel, params: &Params, t: usize) -> Vec<nalgebra::Vector3<f64>> {
-    (0..model.n_joints())
-        .map(|j| masked_rotvec(model, j, &params.rotvecs[t + 1][j]) - masked_rotvec(model, j, &params.rotvecs[t][j]))
-        .collect()
-}
-
-/// Shortens each frame's share of `step` (packed: `n_shared` shared variables, then `n` per
-/// frame, the first `n_translations` of them translations) so that none of its rotation
-/// components moves by more than `radius`; the shared variables shrink with the frame that
-/// shrinks most. Each frame keeps its direction, and the box is kept: every point between a
-/// point and its projected step is inside it.
-fn limit_rotation_steps(step: &mut [f64], n_shared: usize, n: usize, n_translations: usize, radius: f64) {
-    let mut smallest = 1.0_f64;
-    for block in step[n_shared..].chunks_mut(n.max(1)) {
-        let largest = block[n_translations.min(block.len())..].iter().fold(0.0_f64, |m, d| m.max(d.abs()));
-        if largest > radius {
-            let shrink = radius / largest;
-            smallest = smallest.min(shrink);
-            block.iter_mut().for_each(|d| *d *= shrink);
-        }
-    }
-    step[..n_shared].iter_mut().for_each(|d| *d *= smallest);
-}
-
-/// The Gauss–Newton matrix of a batch, in blocks (n variables per frame, s shared):
-///
-/// ```text
-/// [ H_0  C_0            B_0 ]      C_t = −diag(c_t), the temporal term's coupling of t and t+1
-/// [ C_0  H_1  ...       B_1 ]      B_t = ∂²/∂(frame t)∂(shared), H_s = ∂²/∂(shared)²
-/// [      ...  ...       ... ]
-/// [ B_0ᵀ B_1ᵀ ...       H_s ]      (the couplings are all 0 whenever s > 0)
-/// ```
-struct System {
-    /// `H_t`, `(T,)` of `(n, n)`.
-    diagonal: Vec<faer::Mat<f64>>,
-    /// `c_t`, `(T−1,)` of `(n,)`.
-    coupling: Vec<Vec<f64>>,
-    /// `B_t`, `(T,)` of `(n, s)`.
-    cross: Vec<faer::Mat<f64>>,
-    /// `H_s`, `(s, s)`.
-    shared: faer::Mat<f64>,
-}
-
-/// The Gauss–Newton [`System`] at `params`: data terms, rest-pose pull, the keypoint-offset and
-/// bone-scale priors and the temporal term.
-fn gauss_newton_system(
-    model: &BodyModel,
-    objective: &Objective<'_>,
-    params: &Params,
-    columns: &FrameColumns,
-    cache: &[NearestTriangles],
-) -> Result<System> {
-    let t_frames = params.n_frames();
-    let inv_t = 1.0 / t_frames as f64;
-    let w = objective.weights();
-    let (n, s) = (columns.len(), columns.shared.len());
-    let full: Vec<faer::Mat<f64>> = (0..t_frames)
-        .into_par_iter()
-        .map(|t| {
-            frame_system(model, objective.cameras(), objective.frame_data(t), w, params, t, inv_t, columns, &cache[t])
-                .map(|s| s.hessian)
-        })
-        .collect::<Result<_>>()?;
-    let mut shared = faer::Mat::<f64>::zeros(s, s);
-    let mut cross = Vec::with_capacity(t_frames);
-    let mut diagonal = Vec::with_capacity(t_frames);
-    for h in full {
-        if s == 0 {
-            diagonal.push(h);
-            cross.push(faer::Mat::zeros(n, 0));
-            continue;
-        }
-        shared += h.submatrix(n, n, s, s);
-        cross.push(h.submatrix(0, n, n, s).to_owned());
-        diagonal.push(h.submatrix(0, 0, n, n).to_owned());
-    }
-    // The priors λ_δ Σ‖δ‖² and λ_α2 Σ (α − 1)² (not divided by T), exactly quadratic.
-    let first_offset = s - 3 * columns.shared.n_offsets;
-    for i in first_offset..s {
-        shared[(i, i)] += 2.0 * w.keypoint_offsets;
-    }
-    let first_group = usize::from(columns.shared.scale);
-    for i in first_group..first_group + columns.shared.groups.len() {
-        shared[(i, i)] += 2.0 * w.bone_scale_prior;
-    }
-    let n_t = columns.n_translations();
-    for (t, h) in diagonal.iter_mut().enumerate() {
-        for (c, &(joint, axis)) in columns.rotations.iter().enumerate() {
-            let theta = params.rotvecs[t][joint][axis].abs().max(REST_POSE_FLOOR_RAD);
-            h[(n_t + c, n_t + c)] += w.rest_pose * inv_t / theta;
-        }
-    }
-    let mut coupling = Vec::with_capacity(t_frames.saturating_sub(1));
-    if w.temporal > 0.0 && t_frames > 1 {
-        let scale = w.temporal / (t_frames - 1) as f64;
-        for t in 0..t_frames - 1 {
-            let rot_norm = rotation_change(model, params, t).iter().map(|d| d.norm_squared()).sum::<f64>().sqrt();
-            let trans_norm = (params.translations[t + 1] - params.translations[t]).norm();
-            let c_rot = scale / rot_norm.max(TEMPORAL_FLOOR);
-            let c_trans = scale / trans_norm.max(TEMPORAL_FLOOR);
-            let c: Vec<f64> = (0..n).map(|i| if i < n_t { c_trans } else { c_rot }).collect();
-            for (i, &ci) in c.iter().enumerate() {
-                diagonal[t][(i, i)] += ci;
-                diagonal[t + 1][(i, i)] += ci;
-            }
-            coupling.push(c);
-        }
-    } else {
-        coupling = vec![vec![0.0; n]; t_frames.saturating_sub(1)];
-    }
-    Ok(System { diagonal, coupling, cross, shared })
-}
-
-impl System {
-    /// `H v`, v packed as [`Layout`] packs it (the s shared variables, then frame by frame).
-    fn apply(&self, v: &[f64]) -> Vec<f64> {
-        let s = self.shared.nrows();
-        let n = self.diagonal.first().map_or(0, |h| h.nrows());
-        let (shared, frames) = v.split_at(s);
-        // Column by column (faer stores columns contiguously), each entry summed in column order.
-        let times = |h: &faer::Mat<f64>, a: &[f64], out: &mut [f64]| {
-            for (j, &aj) in a.iter().enumerate().take(h.ncols()) {
-                for (o, &hij) in out.iter_mut().zip(h.col_as_slice(j)) {
-                    *o += hij * aj;
-                }
-            }
-        };
-        let mut out = vec![0.0; v.len()];
-        let (out_shared, out_frames) = out.split_at_mut(s);
-        times(&self.shared, shared, out_shared);
-        for (t, (h, b)) in self.diagonal.iter().zip(&self.cross).enumerate() {
-            let frame = &frames[t * n..(t + 1) * n];
-            let o = &mut out_frames[t * n..(t + 1) * n];
-            times(h, frame, o);
-            times(b, shared, o);
-            for (j, os) in out_shared.iter_mut().enumerate() {
-                *os += b.col_as_slice(j).iter().zip(frame).map(|(bij, fi)| bij * fi).sum::<f64>();
-            }
-        }
-        for (t, c) in self.coupling.iter().enumerate() {
-            for (i, ci) in c.iter().enumerate() {
-                out_frames[t * n + i] -= ci * frames[(t + 1) * n + i];
-                out_frames[(t + 1) * n + i] -= ci * frames[t * n + i];
-            }
-        }
-        out
-    }
-
-    /// `ΔᵀHΔ`.
-    fn quadratic_form(&self, step: &[f64]) -> f64 {
-        step.iter().zip(self.apply(step)).map(|(a, b)| a * b).sum()
-    }
-
-    /// The damping's scaling D: diag(H), floored at 1e-9 of its largest entry; packed.
-    fn damping_diagonal(&self) -> Vec<f64> {
-        let diagonal = || std::iter::once(&self.shared).chain(&self.diagonal).flat_map(|h| (0..h.nrows()).map(move |i| h[(i, i)]));
-        let floor = 1e-9 * diagonal().fold(0.0_f64, f64::max).max(1e-300);
-        diagonal().map(|d| d + floor).collect()
-    }
-}
-
-/// The damped step: `(H + μ D) Δ = −g` (D = diag(H), floored) with the `held` variables fixed
-/// at Δ = 0, then, as long as the step carries free variables across their bounds (at most a
-/// few rounds), those are moved onto the bound and fixed there and the others solved for again
-/// (a projected Newton step whose free part is a Newton step: merely clamping it is often no
-/// descent direction where variables interact). `None` when the damped system is not positive
-/// definite. `x`, `gradient`, `held`, `bounds` and Δ are packed as [`Layout`] packs them: the
-/// s shared variables, then frame by frame.
-fn damped_step(
-    system: &System,
-    x: &[f64],
-    gradient: &[f64],
-    held: &[bool],
-    bounds: &[(f64, f64)],
-    damping: f64,
-) -> Option<Vec<f64>> {
-    let scaling = system.damping_diagonal();
-    let mut held = held.to_vec();
-    let mut fixed = vec![0.0; x.len()]; // the steps of variables fixed on a bound
-    let mut step = Vec::new();
-    let mut kept = None; // the factorisation, refactored only where a round holds more
-    for _ in 0..BOUND_ROUNDS {
-        // rhs = −g − (H + μD) Δ_fixed, the free variables' share once the fixed ones have moved.
-        // (H + μD)·0 in the first round, before anything is fixed: no product needed.
-        let moved = if fixed.iter().any(|&f| f != 0.0) { system.apply(&fixed) } else { vec![0.0; x.len()] };
-        let rhs: Vec<f64> = (0..x.len()).map(|i| -gradient[i] - moved[i] - damping * scaling[i] * fixed[i]).collect();
-        let free = solve_damped(system, &rhs, &held, &scaling, damping, &mut kept)?;
-        step = free.iter().zip(&fixed).map(|(a, b)| a + b).collect();
-        let mut crossed = false;
-        for i in 0..x.len() {
-            let (lo, hi) = bounds[i];
-            let to = x[i] + step[i];
-            if !held[i] && (to < lo || to > hi) {
-                held[i] = true;
-                fixed[i] = to.clamp(lo, hi) - x[i];
-                crossed = true;
-            }
-        }
-        if !crossed {
-            break;
-        }
-    }
-    Some(step)
-}
-
-/// An arrowhead factorisation kept across the bound rounds of one damped step (same H and μ),
-/// with the held variables it was made with: a round that holds a few more frame variables
-/// refactors only their frames.
-struct KeptFactor {
-    held: Vec<bool>,
-    factor: ArrowheadFactor,
-}
-
-/// Solves `(H + μ diag(scaling)) Δ = rhs` with the `held` variables at Δ = 0 (packed as
-/// [`damped_step`]'s); `None` when not positive definite. `kept` carries the factorisation from
-/// one call to the next within a damped step (start it at `None`).
-fn solve_damped(
-    system: &System,
-    rhs: &[f64],
-    held: &[bool],
-    scaling: &[f64],
-    damping: f64,
-    kept: &mut Option<KeptFactor>,
-) -> Option<Vec<f64>> {
-    let s = system.shared.nrows();
-    let n = system.diagonal.first().map_or(0, |h| h.nrows());
-    let t_frames = system.diagonal.len();
-    // Damps block `h` whose variables start at `first` in the packing; holds the held ones.
-    let damp = |h: &faer::Mat<f64>, first: usize| -> faer::Mat<f64> {
-        let size = h.nrows();
-        let mut d = h.clone();
-        for i in 0..size {
-            d[(i, i)] += damping * scaling[first + i];
-        }
-        for i in (0..size).filter(|&i| held[first + i]) {
-            for j in 0..size {
-                d[(i, j)] = 0.0;
-                d[(j, i)] = 0.0;
-            }
-            d[(i, i)] = 1.0;
-        }
-        d
-    };
-    // The right-hand side of the variables from `first` on, 0 where held.
-    let held_rhs = |first: usize, size: usize| -> Vec<f64> {
-        (first..first + size).map(|i| if held[i] { 0.0 } else { rhs[i] }).collect()
-    };
-    let rhs_shared = held_rhs(0, s);
-    let rhs_frames: Vec<Vec<f64>> = (0..t_frames).map(|t| held_rhs(s + t * n, n)).collect();
-    let step: Vec<f64> = if s == 0 {
-        let blocks: Vec<faer::Mat<f64>> = system.diagonal.iter().enumerate().map(|(t, h)| damp(h, t * n)).collect();
-        let coupling: Vec<Vec<f64>> = system
-            .coupling
-            .iter()
-            .enumerate()
-            .map(|(t, c)| c.iter().enumerate().map(|(i, &ci)| if held[t * n + i] || held[(t + 1) * n + i] { 0.0 } else { ci }).collect())
-            .collect();
-        solve_block_tridiagonal(&blocks, &coupling, &rhs_frames).ok()?.into_iter().flatten().collect()
-    } else {
-        let shared = damp(&system.shared, 0);
-        let blocks = |t: usize| -> arrowhead::Blocks {
-            let first = s + t * n;
-            let b = &system.cross[t];
-            (damp(&system.diagonal[t], first), faer::Mat::from_fn(n, s, |i, j| if held[first + i] || held[j] { 0.0 } else { b[(i, j)] }))
-        };
-        let frame = |t: usize| s + t * n..s + (t + 1) * n;
-        match kept.as_mut().filter(|k| k.held[..s] == held[..s]) {
-            // The shared variables held as before: refactor the frames that hold more.
-            Some(k) => {
-                let changed: Vec<usize> = (0..t_frames).filter(|&t| k.held[frame(t)] != held[frame(t)]).collect();
-                if !changed.is_empty() {
-                    k.factor.refactor(&changed, blocks, &shared).ok()?;
-                }
-                k.held = held.to_vec();
-            }
-            None => *kept = Some(KeptFactor { held: held.to_vec(), factor: ArrowheadFactor::new(t_frames, blocks, &shared).ok()? }),
-        }
-        let (frames, y) = kept.as_ref()?.factor.solve(&rhs_frames, &rhs_shared);
-        y.into_iter().chain(frames.into_iter().flatten()).collect()
-    };
-    if !step.iter().all(|v| v.is_finite()) {
-        return None;
-    }
-    Some(step)
-}
-
 /// For the tests: a reproducible sequence of numbers in [−0.5, 0.5) (a 64-bit linear
 /// congruential generator) from `seed`.
 #[cfg(test)]
@@ -661,82 +367,5 @@ pub(crate) fn uniform_numbers(seed: u64) -> impl FnMut() -> f64 {
     move || {
         state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
         ((state >> 11) as f64 / (1u64 << 53) as f64) - 0.5
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn rotation_steps_are_limited_frame_by_frame_and_shared_ones_with_the_most_shortened_frame() {
-        // 2 shared, then 3 frames of 2 translations + 3 rotations.
-        let (n_shared, n, n_t, radius) = (2, 5, 2, 0.5);
-        #[rustfmt::skip]
-        let original = vec![
-            1.0, -2.0,
-            0.3, 0.1, 0.2, -0.4, 0.5,   // frame 0: within the radius, kept
-            0.2, 0.4, 2.0, -1.0, 0.5,   // frame 1: largest rotation 2.0, shortened by 4
-            5.0, 0.0, 0.1, -1.0, 0.25,  // frame 2: a long translation alone is not limited; rotation 1.0, by 2
-        ];
-        let mut step = original.clone();
-        limit_rotation_steps(&mut step, n_shared, n, n_t, radius);
-        let expected_factors = [1.0, 0.25, 0.5];
-        for (t, factor) in expected_factors.iter().enumerate() {
-            for i in 0..n {
-                let k = n_shared + t * n + i;
-                assert!((step[k] - factor * original[k]).abs() < 1e-15, "frame {t}, variable {i}: {} vs {}", step[k], original[k]);
-            }
-            let largest = (n_t..n).map(|i| step[n_shared + t * n + i].abs()).fold(0.0, f64::max);
-            assert!(largest <= radius + 1e-15);
-        }
-        assert_eq!(&step[..n_shared], &[0.25, -0.5]);
-        // Nothing to shorten: the step is untouched, bit for bit.
-        let mut small: Vec<f64> = original.iter().map(|v| v * 0.1).collect();
-        let before = small.clone();
-        limit_rotation_steps(&mut small, n_shared, n, n_t, radius);
-        assert_eq!(small, before);
-    }
-
-    #[test]
-    fn system_products_match_the_dense_matrix() {
-        let (t_frames, n, s) = (4, 3, 2);
-        let mut next = super::uniform_numbers(5);
-        let shared = faer::Mat::from_fn(s, s, |_, _| next());
-        let shared = &shared + shared.transpose();
-        let diagonal: Vec<faer::Mat<f64>> = (0..t_frames)
-            .map(|_| {
-                let h = faer::Mat::from_fn(n, n, |_, _| next());
-                &h + h.transpose()
-            })
-            .collect();
-        let cross: Vec<faer::Mat<f64>> = (0..t_frames).map(|_| faer::Mat::from_fn(n, s, |_, _| next())).collect();
-        let coupling: Vec<Vec<f64>> = (0..t_frames - 1).map(|_| (0..n).map(|_| next()).collect()).collect();
-        let size = s + t_frames * n;
-        // Dense, packed shared first: H[t][t] = H_t, H[t][t+1] = −diag(c_t), H[t][s] = B_t.
-        let dense = faer::Mat::from_fn(size, size, |i, j| match (i < s, j < s) {
-            (true, true) => shared[(i, j)],
-            (false, true) => cross[(i - s) / n][((i - s) % n, j)],
-            (true, false) => cross[(j - s) / n][((j - s) % n, i)],
-            (false, false) => {
-                let (ti, tj, a, b) = ((i - s) / n, (j - s) / n, (i - s) % n, (j - s) % n);
-                if ti == tj {
-                    diagonal[ti][(a, b)]
-                } else if ti.abs_diff(tj) == 1 && a == b {
-                    -coupling[ti.min(tj)][a]
-                } else {
-                    0.0
-                }
-            }
-        });
-        let system = System { diagonal, coupling, cross, shared };
-        let v: Vec<f64> = (0..size).map(|_| next()).collect();
-        let product = system.apply(&v);
-        for (i, p) in product.iter().enumerate() {
-            let want: f64 = (0..size).map(|j| dense[(i, j)] * v[j]).sum();
-            assert!((p - want).abs() < 1e-12, "row {i}: {p} vs {want}");
-        }
-        let form: f64 = (0..size).map(|i| v[i] * (0..size).map(|j| dense[(i, j)] * v[j]).sum::<f64>()).sum();
-        assert!((system.quadratic_form(&v) - form).abs() < 1e-12);
     }
 }

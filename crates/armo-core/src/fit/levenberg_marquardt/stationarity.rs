@@ -42,7 +42,7 @@
 //! it did not call stalled, after 100 small steps (by a longer path than one line).
 
 use super::jacobians::FrameColumns;
-use super::{rotation_change, System};
+use super::system::{rotation_change, System};
 use crate::body_model::BodyModel;
 use crate::error::Result;
 use crate::fit::phase::held_at_bound;
