@@ -476,3 +476,32 @@ fn a_frames_first_tree_refitted_from_the_rest_mesh_finds_the_exact_nearest_point
         / points.len() as f64;
     assert!((value - brute).abs() <= 1e-12 * brute, "{value} vs brute force {brute}");
 }
+
+#[test]
+fn a_tree_borrowed_after_another_frames_search_gives_the_bits_of_a_fresh_one() {
+    use armo_core::objective::point_cloud_term::{NearestTriangles, PointCloudTerm};
+
+    // The term's spare trees carry the pose of whichever frame used them last; a refit must
+    // leave nothing of it. One term searches at pose A and then at pose B; a fresh term at pose
+    // B alone; exact and cached evaluations must agree bit for bit.
+    let model = BodyModel::default_mouse().expect("built-in model");
+    let mut r = rng(29);
+    let (_, at_a) = posed_mesh(&model, &random_mouse_pose(&model, &mut r, 0.5));
+    let (_, at_b) = posed_mesh(&model, &random_mouse_pose(&model, &mut r, 0.3));
+    let points: Vec<Vector3<f64>> = (0..200).map(|_| random_vector(&mut r, 0.04)).collect();
+    let used = PointCloudTerm::default();
+    used.value_and_vjp(&model, &at_a, &points, &mut NearestTriangles::default(), true, 1.0).expect("exact at A");
+    let fresh = PointCloudTerm::default();
+    let (mut state_used, mut state_fresh) = (NearestTriangles::default(), NearestTriangles::default());
+    let (value_used, d_used) = used.value_and_vjp(&model, &at_b, &points, &mut state_used, true, 1.0).expect("exact at B");
+    let (value_fresh, d_fresh) = fresh.value_and_vjp(&model, &at_b, &points, &mut state_fresh, true, 1.0).expect("exact at B");
+    assert_eq!(value_used.to_bits(), value_fresh.to_bits());
+    assert_eq!(d_used, d_fresh);
+    assert_eq!(state_used.triangles_for(points.len()), state_fresh.triangles_for(points.len()));
+    // Between refreshes, after the tree went back and came out again for pose A.
+    used.value_and_vjp(&model, &at_a, &points, &mut NearestTriangles::default(), true, 1.0).expect("exact at A");
+    let cached_used = used.value_and_vjp(&model, &at_b, &points, &mut state_used, false, 1.0).expect("cached");
+    let cached_fresh = fresh.value_and_vjp(&model, &at_b, &points, &mut state_fresh, false, 1.0).expect("cached");
+    assert_eq!(cached_used.0.to_bits(), cached_fresh.0.to_bits());
+    assert_eq!(cached_used.1, cached_fresh.1);
+}

@@ -1,12 +1,18 @@
 //! The point-cloud term of one frame, `L_pc = (1/P) Σ_x min_{v ∈ M} ‖x − v‖²`, exactly, through
-//! [`crate::point_mesh`], with the frame's tree and nearest triangles kept between evaluations.
+//! [`crate::point_mesh`], with the frame's nearest triangles kept between evaluations.
 //!
-//! An optimiser moves the mesh a little per iteration, so each frame keeps its [`MeshBvh`]
-//! (refitted, not rebuilt, when the vertices move) and the nearest triangle of every point.
-//! A refresh searches the tree (exact); in between, the closest point on the cached triangle
-//! is used (exact on that triangle, an upper bound of the true term), and only those
-//! triangles' corners are posed ([`PointCloudTerm::cached_value_and_vjp`]: the same bits as
-//! posing every vertex, for about a third of the skinning).
+//! An optimiser moves the mesh a little per iteration, so each frame keeps the nearest triangle
+//! of every point. A refresh searches a [`MeshBvh`] refitted to the frame's pose (exact); in
+//! between, the closest point on the cached triangle is used (exact on that triangle, an upper
+//! bound of the true term), and only those triangles' corners are posed
+//! ([`PointCloudTerm::cached_value_and_vjp`]: the same bits as posing every vertex, for about a
+//! third of the skinning).
+//!
+//! The trees are not kept per frame: a refit recomputes every box from the vertices alone, so a
+//! frame's tree refitted from any other pose is the same tree. The term keeps a few spare trees
+//! (one per thread at work) and each exact search borrows one. A batch of 300 frames had held 300
+//! trees of about 0.6 MB each (measured on the 600-frame synthetic session: peak resident set
+//! 512 → 142 MB, Adam's pose stage about 1.1× faster, the same bits).
 
 use crate::body_model::BodyModel;
 use crate::error::{ArmoError, Result};
@@ -14,12 +20,11 @@ use crate::kinematics::JointTransforms;
 use crate::point_mesh::{closest_point_on_triangle, loss_and_vertex_pulls, MeshBvh, NearestPoint, NearestSearch};
 use crate::skinning::{skin_vertex_subset, SkinCotangentSums};
 use nalgebra::Vector3;
-use std::sync::{Arc, OnceLock};
+use std::sync::{Arc, Mutex, OnceLock};
 
 /// Per-frame state kept between evaluations.
 #[derive(Clone, Debug, Default)]
 pub struct NearestTriangles {
-    tree: Option<MeshBvh>,
     triangles: Vec<u32>,
     /// The corners of `triangles`, ascending, each once.
     corners: Vec<u32>,
@@ -54,19 +59,26 @@ impl NearestTriangles {
 }
 
 /// The term, for one model: every call takes that model (its faces, its rest mesh); a new
-/// term is `PointCloudTerm::default()`. Its clones share one rest tree (built once for them all).
+/// term is `PointCloudTerm::default()`. Its clones share one rest tree (built once for them all)
+/// and one set of spare trees.
 #[derive(Clone, Debug, Default)]
 pub struct PointCloudTerm {
-    /// A tree of the model's rest mesh, built at the first need: each frame's first tree is a
-    /// copy of it refitted to the frame's pose, for a small part of a build's time (measured: a
+    /// A tree of the model's rest mesh, built at the first need: every tree the searches use is
+    /// a copy of it refitted to a frame's pose, for a small part of a build's time (measured: a
     /// build took about as long as the rest of a frame's first evaluation). Queries stay exact;
     /// only their speed depends on how well the tree suits the pose.
     rest_tree: Arc<OnceLock<MeshBvh>>,
+    /// Copies of the rest tree not in use, each refitted to whichever pose used it last.
+    spare_trees: Arc<Mutex<Vec<MeshBvh>>>,
 }
 
 impl PointCloudTerm {
-    /// A new tree for posed `vertices`: the rest tree, refitted.
-    fn tree_for(&self, model: &BodyModel, vertices: &[f64]) -> Result<MeshBvh> {
+    /// A copy of the rest tree to refit (a spare one where there is one).
+    fn borrow_tree(&self, model: &BodyModel) -> Result<MeshBvh> {
+        // A panic elsewhere while the list was held leaves it whole: take it as it is.
+        if let Some(tree) = self.spare_trees.lock().unwrap_or_else(|e| e.into_inner()).pop() {
+            return Ok(tree);
+        }
         let rest = match self.rest_tree.get() {
             Some(tree) => tree,
             // Frames evaluated in parallel may each build it; every build is the same tree.
@@ -76,9 +88,11 @@ impl PointCloudTerm {
                 self.rest_tree.get_or_init(|| tree)
             }
         };
-        let mut tree = rest.clone();
-        tree.update_vertices(vertices)?;
-        Ok(tree)
+        Ok(rest.clone())
+    }
+
+    fn give_back(&self, tree: MeshBvh) {
+        self.spare_trees.lock().unwrap_or_else(|e| e.into_inner()).push(tree);
     }
 
     /// `L_pc` and `weight · ∂L_pc/∂vertices` (`(N, 3)` flat) for posed `vertices` (`(N, 3)` flat).
@@ -94,25 +108,18 @@ impl PointCloudTerm {
         let flat: Vec<f64> = points.iter().flat_map(|p| [p.x, p.y, p.z]).collect();
         let have_cache = state.triangles.len() == points.len();
         let exact = refresh || !have_cache;
-        let tree = match state.tree.as_mut() {
-            // Between refreshes only the cached triangles are needed: no refit.
-            Some(tree) if !exact => {
-                tree.move_vertices(vertices)?;
-                tree
-            }
-            Some(tree) => {
-                tree.update_vertices(vertices)?;
-                tree
-            }
-            None => state.tree.insert(self.tree_for(model, vertices)?),
-        };
+        let mut tree = self.borrow_tree(model)?;
         let search = match (exact, have_cache) {
             (false, _) => NearestSearch::Cached(&state.triangles),
             // The last nearest triangles bound the exact search: same result, much faster.
             (true, true) => NearestSearch::ExactFromHints(&state.triangles),
             (true, false) => NearestSearch::Exact,
         };
-        let result = tree.point_cloud_loss_and_vjp(&flat, search)?;
+        // Between refreshes only the cached triangles are needed: no refit.
+        let moved = if exact { tree.update_vertices(vertices) } else { tree.move_vertices(vertices) };
+        let result = moved.and_then(|()| tree.point_cloud_loss_and_vjp(&flat, search));
+        self.give_back(tree);
+        let result = result?;
         if exact {
             state.set_triangles(result.nearest.iter().map(|n| n.triangle).collect(), model.faces());
         }
