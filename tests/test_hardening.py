@@ -122,9 +122,12 @@ def test_ctrl_c_during_fit_raises_keyboard_interrupt_promptly(shape_iterations: 
 
         model = armo.BodyModel.load()
         session = make_session(n_frames=40, seed=5, model=model)
-        # caps far beyond what a test waits for: only Ctrl-C ends this fit early
+        # caps far beyond what a test waits for, and a stopping window as long: only Ctrl-C ends
+        # this fit early (with the default window Adam stops once L has not fallen for 20
+        # iterations, which tolerance 0 does not prevent: about 1 s into this fit)
         options = armo.FitOptions(shape_iterations=({shape_iterations}, {shape_iterations}), pose_iterations=(100000, 100000),
-                                  relative_tolerance=0.0, batch_size={batch_size}, batch_overlap=2, n_threads=2)
+                                  relative_tolerance=0.0, early_stop_window=100000, batch_size={batch_size},
+                                  batch_overlap=2, n_threads=2)
         print("fitting", flush=True)
         start = time.perf_counter()
         try:
