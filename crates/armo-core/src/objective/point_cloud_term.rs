@@ -10,7 +10,7 @@
 //!
 //! The trees are not kept per frame: a refit recomputes every box from the vertices alone, so a
 //! frame's tree refitted from any other pose is the same tree. The term keeps a few spare trees
-//! (one per thread at work) and each exact search borrows one. A batch of 300 frames had held 300
+//! (as many as searches ran at once, about one per thread) and each search borrows one. A batch of 300 frames had held 300
 //! trees of about 0.6 MB each (measured on the 600-frame synthetic session: peak resident set
 //! 512 → 142 MB, Adam's pose stage about 1.1× faster, the same bits).
 
@@ -91,6 +91,7 @@ impl PointCloudTerm {
         Ok(rest.clone())
     }
 
+    /// Returns a borrowed tree to the spares.
     fn give_back(&self, tree: MeshBvh) {
         self.spare_trees.lock().unwrap_or_else(|e| e.into_inner()).push(tree);
     }

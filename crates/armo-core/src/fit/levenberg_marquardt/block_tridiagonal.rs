@@ -114,7 +114,14 @@ mod tests {
             })
             .collect();
         let rhs: Vec<Vec<f64>> = (0..t_blocks).map(|_| (0..n).map(|_| next()).collect()).collect();
-        let dense = Mat::from_fn(t_blocks * n, t_blocks * n, |i, j| {
+        (dense(&diagonal, &coupling), diagonal, coupling, rhs)
+    }
+
+    /// The dense matrix of the blocks and couplings (`B_t = −diag(c_t)`).
+    fn dense(diagonal: &[Mat<f64>], coupling: &[Vec<f64>]) -> Mat<f64> {
+        let n = diagonal.first().map_or(0, |d| d.nrows());
+        let size = diagonal.len() * n;
+        Mat::from_fn(size, size, |i, j| {
             let (ti, tj) = (i / n, j / n);
             if ti == tj {
                 diagonal[ti][(i % n, j % n)]
@@ -123,8 +130,20 @@ mod tests {
             } else {
                 0.0
             }
-        });
-        (dense, diagonal, coupling, rhs)
+        })
+    }
+
+    /// The block solve of the system against a dense Cholesky solve of `dense`, entry by entry.
+    fn assert_matches_dense(dense: &Mat<f64>, diagonal: &[Mat<f64>], coupling: &[Vec<f64>], rhs: &[Vec<f64>], label: &str) {
+        let n = diagonal.first().map_or(0, |d| d.nrows());
+        let size = diagonal.len() * n;
+        let x = solve_block_tridiagonal(diagonal, coupling, rhs).expect("the system is SPD");
+        let b = Mat::from_fn(size, 1, |i, _| rhs[i / n][i % n]);
+        let reference = dense.llt(Side::Lower).expect("the system is SPD").solve(&b);
+        for i in 0..size {
+            let (got, want) = (x[i / n][i % n], reference[(i, 0)]);
+            assert!((got - want).abs() < 1e-9 * (1.0 + want.abs()), "{label} i={i}: {got} vs {want}");
+        }
     }
 
     #[test]
@@ -137,44 +156,22 @@ mod tests {
                 coupling.iter_mut().for_each(|c| c.iter_mut().for_each(|x| *x = 0.0));
                 Mat::from_fn(t_blocks * n, t_blocks * n, |i, j| if i / n == j / n { dense[(i, j)] } else { 0.0 })
             };
-            let x = solve_block_tridiagonal(&diagonal, &coupling, &rhs).expect("the system is SPD");
-            let b = Mat::from_fn(t_blocks * n, 1, |i, _| rhs[i / n][i % n]);
-            let reference = dense.llt(Side::Lower).expect("the system is SPD").solve(&b);
-            for i in 0..t_blocks * n {
-                let (got, want) = (x[i / n][i % n], reference[(i, 0)]);
-                assert!((got - want).abs() < 1e-9 * (1.0 + want.abs()), "T={t_blocks} n={n} i={i}: {got} vs {want}");
-            }
+            assert_matches_dense(&dense, &diagonal, &coupling, &rhs, &format!("T={t_blocks} n={n}"));
         }
     }
 
     #[test]
     fn couplings_held_in_part_or_whole_match_a_dense_cholesky_solve() {
-        // Held changes zero some couplings' entries, or every entry of one (the two halves'
-        // sweeps then meet a block with nothing to eliminate); even and odd T put the middle
-        // block on either side of it.
+        // Held changes zero some couplings' entries, or every entry of one (the block after it
+        // then has nothing to eliminate), at the start, in the middle and near the end.
         for (t_blocks, n, cut) in [(8, 6, 3), (9, 6, 4), (9, 6, 5), (2, 5, 0), (3, 5, 1)] {
             let (_, diagonal, mut coupling, rhs) = system(t_blocks, n, 40 + t_blocks as u64 + cut as u64);
             coupling[cut].iter_mut().for_each(|c| *c = 0.0);
             for (t, c) in coupling.iter_mut().enumerate() {
                 c[(t + 1) % n] = 0.0;
             }
-            let dense = Mat::from_fn(t_blocks * n, t_blocks * n, |i, j| {
-                let (ti, tj) = (i / n, j / n);
-                if ti == tj {
-                    diagonal[ti][(i % n, j % n)]
-                } else if ti.abs_diff(tj) == 1 && i % n == j % n {
-                    -coupling[ti.min(tj)][i % n]
-                } else {
-                    0.0
-                }
-            });
-            let x = solve_block_tridiagonal(&diagonal, &coupling, &rhs).expect("the system is SPD");
-            let b = Mat::from_fn(t_blocks * n, 1, |i, _| rhs[i / n][i % n]);
-            let reference = dense.llt(Side::Lower).expect("the system is SPD").solve(&b);
-            for i in 0..t_blocks * n {
-                let (got, want) = (x[i / n][i % n], reference[(i, 0)]);
-                assert!((got - want).abs() < 1e-9 * (1.0 + want.abs()), "T={t_blocks} n={n} cut={cut} i={i}: {got} vs {want}");
-            }
+            let dense = dense(&diagonal, &coupling);
+            assert_matches_dense(&dense, &diagonal, &coupling, &rhs, &format!("T={t_blocks} n={n} cut={cut}"));
         }
     }
 
@@ -195,7 +192,7 @@ mod tests {
         let (_, mut diagonal, coupling, rhs) = system(3, 2, 1);
         diagonal[2][(0, 0)] = -10.0;
         assert_eq!(solve_block_tridiagonal(&diagonal, &coupling, &rhs), Err(NotPositiveDefinite { block: 2 }));
-        // The middle block, which takes both sides' Schur terms.
+        // A block inside the recursion, with Schur terms from the one before it.
         let (_, mut diagonal, coupling, rhs) = system(5, 2, 1);
         diagonal[2][(1, 1)] = -10.0;
         assert_eq!(solve_block_tridiagonal(&diagonal, &coupling, &rhs), Err(NotPositiveDefinite { block: 2 }));
