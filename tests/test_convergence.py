@@ -193,6 +193,44 @@ def test_an_lm_phase_that_stalled_in_some_frames_has_not_converged_and_warns_nam
     assert any("stopped short of an optimum" in str(w.message) for w in caught)
 
 
+def _falling_history(stage: str, batch: int, phase: int, n: int) -> LossHistory:
+    """``n`` iterations whose loss still falls fast (Adam's rule never calls that settled)."""
+    return LossHistory(stage, batch, phase, np.geomspace(100.0, 50.0, n), {}, np.full(n, 0.5))
+
+
+def test_pose_phase_1_at_its_cap_warns_only_where_phase_2_did_not_settle_either(model) -> None:
+    # Pose phase 1 (γ and the root) is phase 2's warm start: a batch whose phase 2 settled is
+    # not under-fitted, however phase 1 ended. Shape phase 1 fits σ, which phase 2 does not move.
+    options = asdict(armo.FitOptions(shape_iterations=(5, 8), pose_iterations=(5, 8), early_stop_window=2,
+                                     nearest_refresh_every=1))
+    history = [
+        _falling_history("shape", 0, 1, 5), _flat_history("shape", 2, 4),
+        _falling_history("pose", 0, 1, 5), _flat_history("pose", 2, 4),  # batch 0: phase 2 settled
+        _falling_history("pose", 1, 1, 5), _falling_history("pose", 1, 2, 8),  # batch 1: both at their caps
+    ]
+    phases = {(c.stage, c.batch, c.phase): c for c in convergence_of(history, options)}
+    assert not phases["pose", 0, 1].converged, "the report still says phase 1 ran to its cap"
+    assert phases["pose", 0, 2].converged and not phases["pose", 1, 2].converged
+    j = model.n_joints
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        found = warn_about_fit(model, history, options, bone_scales=np.ones(j), rotvecs=np.zeros((20, j, 3)),
+                               batches=[(0, 10, 0, 12), (10, 20, 8, 20)], shape_frames=[0, 5], frame_indices=np.arange(100, 120))
+    capped = {f.message.split(":")[0]: f for f in found if f.kind == "iteration_cap"}
+    assert set(capped) == {"shape stage, phase 1", "pose stage, phase 1", "pose stage, phase 2"}, list(capped)
+    for phase in (1, 2):  # batch 1 alone: 1 of 2 batches, its core frames
+        assert "1 of 2 batch(es)" in capped[f"pose stage, phase {phase}"].message
+        np.testing.assert_array_equal(capped[f"pose stage, phase {phase}"].frames, np.arange(110, 120))
+    assert sum("iteration cap" in str(w.message) for w in caught) == 3
+    # Batch 1's phase 2 settles too: no pose warning is left, the shape stage's stays.
+    history[5] = LossHistory("pose", 1, 2, np.full(4, 5.0), {}, np.full(4, 0.5))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FitConvergenceWarning)
+        found = warn_about_fit(model, history, options, bone_scales=np.ones(j), rotvecs=np.zeros((20, j, 3)),
+                               batches=[(0, 10, 0, 12), (10, 20, 8, 20)], shape_frames=[0, 5], frame_indices=np.arange(100, 120))
+    assert [f.message.split(":")[0] for f in found if f.kind == "iteration_cap"] == ["shape stage, phase 1"]
+
+
 def test_histories_from_before_the_verdict_read_as_unknown() -> None:
     values = np.arange(24.0).reshape(3, 8)
     h = LossHistory.from_columns("pose", 0, 1, values, HISTORY_COLUMNS[:8])

@@ -329,7 +329,9 @@ def test_phases_at_their_cap_are_reported_and_warned_about_naming_the_setting(mo
     messages = [str(w.message) for w in caught if issubclass(w.category, FitConvergenceWarning)]
     assert any("shape_iterations[0]" in m for m in messages) and any("shape_iterations[1]" in m for m in messages)
     assert not any("pose_iterations[1]" in m for m in messages), "a phase that settled is not warned about"
+    assert not any("pose_iterations[0]" in m for m in messages), "pose phase 1 is the warm start of a settled phase 2"
     by_phase = {(c.stage, c.phase): c for c in result.convergence}
+    assert by_phase[("pose", 1)].iterations == 3 and not by_phase[("pose", 1)].converged, "but it is reported"
     assert by_phase[("shape", 1)].iterations == 4 and not by_phase[("shape", 1)].converged
     assert by_phase[("pose", 2)].converged and by_phase[("pose", 2)].iterations < 200
     assert by_phase[("shape", 2)].cap == 5

@@ -15,7 +15,9 @@ is proven (a lower L was found), an optimum only not disproven.
 A phase at its cap has not settled: its frames may be under-fitted, and :func:`armo.fit` and
 :meth:`armo.Session.fit` say so with a :class:`~armo.errors.FitConvergenceWarning`, as they do
 for bone scales at their bounds and rotations at their bounds in many frames (the checks of
-:mod:`armo.report.fit_warnings`).
+:mod:`armo.report.fit_warnings`). Pose phase 1 (γ and the root rotations) is the exception: it
+is phase 2's warm start over a subset of its variables, so where phase 2 converged its cap is
+recorded here (``converged=False``) but not warned about.
 """
 
 from __future__ import annotations
@@ -130,10 +132,7 @@ def warn_about_fit(
         stall_warnings,
     )
 
-    convergence = convergence_of(history, options)
-    settled = {(c.stage, c.batch, c.phase) for c in convergence if c.converged or c.stalled_frames > 0}
-    unsettled = [h for h in history if (h.stage, h.batch, h.phase) not in settled]
-    found = iteration_cap_warnings(unsettled, options, batches=batches, shape_frames=shape_frames, frame_indices=frame_indices)
+    found = iteration_cap_warnings(history, options, batches=batches, shape_frames=shape_frames, frame_indices=frame_indices)
     found += stall_warnings(history, batches=batches, shape_frames=shape_frames, frame_indices=frame_indices)
     frame_indices = np.asarray(frame_indices, dtype=np.int64)
     shape_frame_numbers = frame_indices[np.asarray(shape_frames, dtype=np.int64)]

@@ -5,6 +5,9 @@ Each check is a function of arrays and names the recording frames it concerns:
 - :func:`iteration_cap_warnings`: phases whose history reached the iteration cap of the options
   (``shape_iterations`` / ``pose_iterations``): they stopped at the cap, not because the loss
   settled (``relative_tolerance`` over ``early_stop_window``), so their frames may be under-fitted.
+  Pose phase 1 (γ and the root rotations) is only phase 2's warm start, and phase 2 moves the
+  same variables and more: its cap is reported only for batches whose phase 2 did not settle
+  either (measured: letting phase 1 settle moved no result; bench/RESULTS.md).
 - :func:`bone_scale_warnings`: bone-scale groups whose fitted α sits at or beyond the model's
   bounds: the data pull the skeleton towards proportions the model forbids (wrong keypoint map,
   calibration scale, or another animal size).
@@ -99,7 +102,8 @@ def iteration_cap_warnings(
     shape_frames: Sequence[int],
     frame_indices: np.ndarray,
 ) -> list[FitWarning]:
-    """One warning per stage and phase in which some batch (or round) ran to its iteration cap.
+    """One warning per stage and phase in which some batch (or round) ran to its iteration cap
+    without settling; pose phase 1 only in batches whose phase 2 did not converge either.
 
     Args:
         history: the fit's loss histories.
@@ -108,13 +112,23 @@ def iteration_cap_warnings(
         shape_frames: positions of the shape stage's frames.
         frame_indices: (T,) recording frame number of each position.
     """
+    from armo.convergence import convergence_of
+
     warnings = []
     caps = {"shape": tuple(int(x) for x in options["shape_iterations"]), "pose": tuple(int(x) for x in options["pose_iterations"])}
+    if {"early_stop_window", "relative_tolerance", "nearest_refresh_every"} <= set(options):
+        converged = {(c.stage, c.batch, c.phase) for c in convergence_of(history, options) if c.converged}
+    else:  # options recorded without the stopping test: below the cap and no stall
+        converged = {(h.stage, h.batch, h.phase) for h in history
+                     if len(h.total) < caps[h.stage][h.phase - 1] and not _stalled(h)}
     for stage in ("shape", "pose"):
         for phase in (1, 2):
             cap = caps[stage][phase - 1]
             phases = [h for h in history if h.stage == stage and h.phase == phase]
-            capped = [h for h in phases if len(h.total) >= cap]
+            # Pose phase 1 moves a subset of phase 2's variables: where phase 2 converged, phase 1
+            # was a warm start that phase 2 moved on from.
+            capped = [h for h in phases if len(h.total) >= cap and (stage, h.batch, phase) not in converged
+                      and not (stage == "pose" and phase == 1 and ("pose", h.batch, 2) in converged)]
             if not capped:
                 continue
             setting = f"{stage}_iterations[{phase - 1}]"
@@ -132,6 +146,12 @@ def iteration_cap_warnings(
                 np.asarray(frames, dtype=np.int64),
             ))
     return warnings
+
+
+def _stalled(h: "LossHistory") -> bool:
+    """Whether LM's verdict found a stall at the end of this phase (False for Adam and where unknown)."""
+    stalled = getattr(h, "stalled_frames", None)
+    return stalled is not None and len(stalled) > 0 and np.nan_to_num(stalled[-1]) > 0
 
 
 def stall_warnings(
@@ -158,7 +178,7 @@ def stall_warnings(
     for stage in ("shape", "pose"):
         for phase in (1, 2):
             phases = [h for h in history if h.stage == stage and h.phase == phase]
-            stalled = [h for h in phases if len(h.stalled_frames) and np.nan_to_num(h.stalled_frames[-1]) > 0]
+            stalled = [h for h in phases if _stalled(h)]
             if not stalled:
                 continue
             named, n_frames = [], 0
