@@ -2,8 +2,9 @@
 //! on the default mouse: 8 cameras × 14 keypoints and a 400-point cloud per frame.
 //!
 //! Run: `cargo run --release -p armo-bench --bin bench-objective`. Prints µs per frame for an
-//! exact evaluation (nearest triangles searched through the tree), a cached one (closest points
-//! on the last nearest triangles) and one without the cloud, on one thread.
+//! exact evaluation without earlier nearest triangles (the first search of a frame), an exact
+//! one that starts from the last nearest triangles (as the fit's refreshes do), a cached one
+//! (closest points on the last nearest triangles) and one without the cloud, on one thread.
 
 use armo_core::camera::Camera;
 use armo_core::objective::{FrameData, Objective, ObjectiveWeights};
@@ -93,17 +94,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         us[REPEATS / 2]
     };
     let mut cache = objective.new_cache();
-    let (exact, cached, without) = pool.install(|| {
+    let (first, exact, cached, without) = pool.install(|| {
+        let first = time(&mut || drop(objective.evaluate(&params)));
         let exact = time(&mut || drop(objective.evaluate_cached(&params, &mut cache, true)));
         let cached = time(&mut || drop(objective.evaluate_cached(&params, &mut cache, false)));
         let without = time(&mut || drop(keypoints_only.evaluate(&params)));
-        (exact, cached, without)
+        (first, exact, cached, without)
     });
     println!("objective + gradient, default mouse, 8 cameras × {k} keypoints, {POINTS} cloud points per frame, 1 thread, {FRAMES} frames, median of {REPEATS}:");
     println!();
     println!("| evaluation | µs/frame | evaluations/s (one frame) |");
     println!("| --- | ---: | ---: |");
-    for (name, us) in [("exact (tree search)", exact), ("cached nearest triangles", cached), ("keypoints only (no cloud)", without)] {
+    for (name, us) in [("exact, no earlier triangles (first search)", first), ("exact (tree search)", exact), ("cached nearest triangles", cached), ("keypoints only (no cloud)", without)] {
         println!("| {name} | {us:.1} | {:.0} |", 1e6 / us);
     }
     println!();
