@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from mesh_distance import point_to_mesh_distances_m  # noqa: E402
 from synthetic_session import CachedSession, load_session  # noqa: E402
 
-from armo.synth.scoring import joint_errors_mm, keypoint_reprojection_errors_px, vertex_error_mean_mm  # noqa: E402
+from armo.synth.scoring import joint_angle_errors_deg, joint_errors_mm, keypoint_reprojection_errors_px, vertex_error_mean_mm  # noqa: E402
 
 RESULTS_JSON = Path(__file__).parent / "results" / "fit_accuracy.json"
 FRAME_CHUNK = 50
@@ -67,6 +67,7 @@ def evaluate_fit(session: CachedSession, options: armo.FitOptions) -> dict[str, 
                              "fit_frames_per_s": session.n_frames / fit_s,
                              "pose_stage_frames_per_s": session.n_frames / pose_s}
     row.update(joint_errors_mm(session, result))
+    row.update(joint_angle_errors_deg(session, result.params.rotvecs, result.joints))
     row["vertex_error_mean_mm"] = vertex_error_mean_mm(session, result)
     row.update(keypoint_reprojection_errors_px(session, result))
     row.update(cloud_to_mesh_mm(session, result.params))

@@ -4,7 +4,7 @@ synthetic session, in one run.
 Three fits: Adam throughout; LM in the pose stage (``solver="lm"``; the shape stage runs Adam in
 both, with the same seed, so the shapes are identical); and LM in both stages
 (``shape_solver="lm"`` too). Reported per fit: the pose stage's wall time and
-frames per second (the core's own clock), joint errors against the truth, keypoint reprojection
+frames per second (the core's own clock), joint errors and joint-angle errors against the truth, keypoint reprojection
 errors, the objective at the result, iterations per phase and how many phases converged before
 their cap, the final projected gradient norms and the frames LM's verdict found stalled; the shape stage's time, iterations, final
 objective and bone scales at their bounds. Prints a Markdown table and writes
@@ -30,7 +30,7 @@ from fit_accuracy import machine, timed_fit  # noqa: E402
 from synthetic_session import CachedSession, load_session  # noqa: E402
 
 from armo.convergence import convergence_of  # noqa: E402
-from armo.synth.scoring import joint_errors_mm, keypoint_reprojection_errors_px  # noqa: E402
+from armo.synth.scoring import joint_angle_errors_deg, joint_errors_mm, keypoint_reprojection_errors_px  # noqa: E402
 
 RESULTS_JSON = Path(__file__).parent / "results" / "pose_solver.json"
 
@@ -41,6 +41,7 @@ def evaluate(session: CachedSession, options: armo.FitOptions) -> dict[str, floa
         result, fit_s, pose_s = timed_fit(session, options)
     row: dict[str, float] = {"pose_stage_s": pose_s, "pose_stage_frames_per_s": session.n_frames / pose_s, "fit_s": fit_s}
     row.update(joint_errors_mm(session, result))
+    row.update(joint_angle_errors_deg(session, result.params.rotvecs, result.joints))
     row.update(keypoint_reprojection_errors_px(session, result))
     objective = armo.Objective(session.model, session.cameras, keypoints=session.keypoints, points=session.points,
                                options=options)
@@ -72,6 +73,9 @@ ROWS = (
     ("pose_stage_frames_per_s", "pose stage (frames/s)", "{:.1f}"),
     ("joint_error_non_tail_mean_mm", "joint error, non-tail, mean (mm)", "{:.3f}"),
     ("joint_error_all_mean_mm", "joint error, all joints, mean (mm)", "{:.3f}"),
+    ("rotation_angle_error_mean_deg", "joint rotation angle ‖θ‖ error, non-tail, mean (°)", "{:.2f}"),
+    ("local_rotation_error_mean_deg", "local joint rotation error, non-tail, mean (°)", "{:.2f}"),
+    ("bend_error_mean_deg", "bend between bones error, non-tail, mean (°)", "{:.2f}"),
     ("keypoint_error_to_truth_median_px", "keypoint error to truth, median (px)", "{:.3f}"),
     ("objective_at_result", "objective L at the result", "{:.4f}"),
     ("pose_phase1_iterations_mean", "phase 1 iterations, mean per batch", "{:.1f}"),

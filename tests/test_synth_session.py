@@ -229,3 +229,63 @@ def test_unknown_option_is_rejected(model):
         synth.make_session(n_frames=1, model=model, noise=1.0)
     with pytest.raises(ValueError):
         synth.SynthOptions(dropout_rate=2.0)
+
+
+# ------------------------------------------------------------------------- joint-angle scores
+def test_rotation_between_is_the_angle_of_the_relative_rotation() -> None:
+    from armo.synth.scoring import rotation_between_deg
+
+    z = np.array([0.0, 0.0, 1.0])
+    # Rotations about one axis differ by the difference of their angles; 0.3 rad about x then
+    # 0.4 rad about y (orthogonal axes) by the angle of their composition.
+    assert rotation_between_deg(0.2 * z, 0.7 * z) == pytest.approx(np.degrees(0.5), abs=1e-9)
+    assert rotation_between_deg(np.zeros(3), np.zeros(3)) == pytest.approx(0.0, abs=1e-6)
+    assert rotation_between_deg(np.pi * z, -np.pi * z) == pytest.approx(0.0, abs=1e-6), "the same rotation"
+    a, b = np.array([0.3, 0.0, 0.0]), np.array([0.0, 0.4, 0.0])
+    # cos(angle/2) = cos(0.15) cos(0.2), the scalar part of q_a* q_b for orthogonal axes.
+    expected = np.degrees(2 * np.arccos(np.cos(0.15) * np.cos(0.2)))
+    assert rotation_between_deg(a, b) == pytest.approx(expected, abs=1e-9)
+    assert rotation_between_deg(np.stack([a, a]), np.stack([b, a])).shape == (2,)
+
+
+def test_bend_angles_are_the_angles_between_consecutive_bones() -> None:
+    from armo.synth.scoring import bend_angles_deg
+
+    parents = np.array([-1, 0, 1, 2, 1])  # joint 1 has two children: no bend there
+    joints = np.array([[[0, 0, 0], [1, 0, 0], [1, 1, 0], [1, 1, 3], [2, 0, 0]]], dtype=float)
+    bends = bend_angles_deg(joints, parents)
+    assert bends.shape == (1, 5)
+    assert np.isnan(bends[0, [0, 1, 3, 4]]).all()
+    assert bends[0, 2] == pytest.approx(90.0)
+    # A twist: rotating the chain after joint 2 about the bone 1→2 keeps the bend at joint 2.
+    twisted = joints.copy()
+    twisted[0, 3] = [1, 1 + 0.0, 0] + np.array([3 * np.sin(0.7), 0.0, 3 * np.cos(0.7)])
+    assert bend_angles_deg(twisted, parents)[0, 2] == pytest.approx(90.0)
+
+
+def test_joint_angle_errors_are_zero_at_the_truth_and_grow_with_a_rotation(model) -> None:
+    from armo.synth.scoring import joint_angle_errors_deg
+
+    session = synth.make_session(n_frames=3, seed=4, model=model)
+    truth = np.asarray(session.truth.rotvecs)
+    exact = joint_angle_errors_deg(session, truth, session.truth_joints)
+    assert all(v == pytest.approx(0.0, abs=1e-5) for v in exact.values()), exact
+    elbow = list(model.joint_names).index("elbow_l")
+    parents = np.asarray(model.parents)
+    body = [j for j, n in enumerate(model.joint_names) if not n.startswith("tail") and parents[j] >= 0]
+    bend_joints = [j for j in body if np.sum(parents == j) == 1]
+    assert elbow in bend_joints
+    bend_changes = []
+    for axis in np.eye(3):
+        turned = truth.copy()
+        turned[:, elbow] += np.radians(10.0) * axis
+        joints = model.pose(session.truth.replace(rotvecs=turned), vertices=False, keypoints=False).joints
+        errors = joint_angle_errors_deg(session, turned, joints)
+        # Only the elbow's rotation moved: by about 10° (the sum of rotation vectors is not the
+        # composition, but close for these angles), over every body joint.
+        assert errors["local_rotation_error_mean_deg"] * len(body) == pytest.approx(10.0, rel=0.1)
+        assert errors["rotation_angle_error_mean_deg"] <= errors["local_rotation_error_mean_deg"] + 1e-9
+        # The bend changes at the elbow alone, and by no more than the rotation.
+        bend_changes.append(errors["bend_error_mean_deg"] * len(bend_joints))
+        assert bend_changes[-1] <= 10.0 * 1.1
+    assert max(bend_changes) > 5.0, bend_changes

@@ -64,7 +64,7 @@ def run_demo(output: Path, *, n_frames: int = 240, seed: int = 0, n_threads: Opt
     stored = armo.load_results(output / "results.h5")
     result = SimpleNamespace(
         joints=stored.joints(), keypoints=stored.keypoints(), frame_losses=stored.frame_losses(),
-        vertices=stored.vertices, history=stored.history,
+        vertices=stored.vertices, history=stored.history, params=SimpleNamespace(rotvecs=stored.rotvecs()),
     )
     scores = score_fit(session, result)  # type: ignore[arg-type]
     scores["frames_per_second"] = n_frames / seconds
@@ -77,6 +77,8 @@ def run_demo(output: Path, *, n_frames: int = 240, seed: int = 0, n_threads: Opt
     print(f"  keypoints:         median reprojection error {scores['keypoint_error_to_truth_median_px']:.2f} px to the truth, "
           f"{scores['keypoint_error_to_detection_median_px']:.2f} px to the detections")
     print(f"  cloud to mesh:     RMS {scores['cloud_to_mesh_rms_mm']:.2f} mm (stray sphere and head-post points included)")
+    print(f"  joint angles (non-tail): rotation angle ‖θ‖ (as the report plots) mean error {scores['rotation_angle_error_mean_deg']:.1f}°, "
+          f"local rotation {scores['local_rotation_error_mean_deg']:.1f}°, bend between bones {scores['bend_error_mean_deg']:.1f}°")
 
     frames = [int(f) for f in np.linspace(0, n_frames - 1, 3)]
     render_fit_against_truth(output / "fit_vs_truth.png", stored.vertices(frames), session.truth_vertices(frames), model.faces,
@@ -96,7 +98,8 @@ def run_demo(output: Path, *, n_frames: int = 240, seed: int = 0, n_threads: Opt
         without = armo.load_results(output / "results_keypoints_only.h5")
         keypoints_only = score_fit(session, SimpleNamespace(
             joints=without.joints(), keypoints=without.keypoints(), frame_losses=without.frame_losses(),
-            vertices=without.vertices, history=without.history))  # type: ignore[arg-type]
+            vertices=without.vertices, history=without.history,
+            params=SimpleNamespace(rotvecs=without.rotvecs())))  # type: ignore[arg-type]
         scores["joint_error_non_tail_mean_mm_without_clouds"] = keypoints_only["joint_error_non_tail_mean_mm"]
         print(f"  joints (non-tail) without the point-cloud term: mean {keypoints_only['joint_error_non_tail_mean_mm']:.2f} mm")
         report_argv += ["--compare", str(output / "results_keypoints_only.h5")]
