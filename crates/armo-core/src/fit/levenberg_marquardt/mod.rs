@@ -349,9 +349,11 @@ fn judge(
     let s = stationarity(model, params, &columns, &x, &gradient, &bounds, kink_weights);
     let mut scratch = cache.to_vec(); // the phase's nearest triangles stay those of its result
     let mut trial = params.clone();
+    // Trial points on the result's nearest triangles: an upper bound of L there, so a decrease
+    // found is one that L has too (the verdict stays one-sided), at a seventh of an exact search.
     descent_left(&system, &x, &s, &bounds, &rotation, evaluation.value, threshold, |point| {
         layout.unpack(point, &mut trial);
-        match objective.evaluate_cached(&trial, &mut scratch, true) {
+        match objective.evaluate_cached(&trial, &mut scratch, false) {
             Ok(e) => Ok(e.value),
             Err(ArmoError::Value(_)) => Ok(f64::INFINITY), // not finite there: no decrease
             Err(other) => Err(other),

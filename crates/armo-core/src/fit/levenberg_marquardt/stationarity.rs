@@ -35,6 +35,10 @@
 //! when `δ > tolerance · |L|`, the stop's own per-step tolerance: a single step lowers L by more
 //! than LM's stopping test takes for nothing.
 //!
+//! With a point cloud, each trial point's L is taken on the result's nearest triangles (the
+//! closest points on them, not a new search): an upper bound of L there, so `δ` is a lower bound
+//! of the decrease along the line, at a seventh of the cost of exact searches.
+//!
 //! The verdict is one-sided. A stall it reports is a proven one (a point with a lower L was
 //! evaluated); an optimum it reports is only a point that this one search cannot improve on.
 //! Measured on DANNCE (bench/RESULTS.md), every frame it called stalled was one that Adam,
