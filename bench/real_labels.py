@@ -223,6 +223,16 @@ def sparse_view(cameras, names, model, keymap, labels_2d, points_3d, frames, opt
     return out
 
 
+def machine() -> dict[str, str]:
+    """The machine as ``lscpu`` names it (its first lines) and the Python version: the benchmarks'
+    figures are only comparable on one machine."""
+    import subprocess
+
+    lscpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout.splitlines()[:10]
+    return {"lscpu_head": "\n".join(lscpu), "processor": platform.processor() or platform.machine(),
+            "python": platform.python_version()}
+
+
 def main() -> None:
     import armo
 
@@ -265,7 +275,7 @@ def main() -> None:
         runs[f"{noise_px:g}px"] = {"leave_one_camera_out": loco, "sparse_view": sparse}
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps({
-        "machine": platform.processor() or platform.machine(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "machine": machine(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
         "options": "fast" if args.fast else "defaults", "option_changes": args.options, "runs": runs,
     }, indent=1))
 
