@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from fit_accuracy import machine  # noqa: E402
 from synthetic_session import load_session  # noqa: E402
 
-from armo.synth.scoring import bend_angles_deg, joint_angle_errors_deg, rotation_between_deg  # noqa: E402
+from armo.synth.scoring import body_joints, joint_angle_errors_deg, joint_angle_errors_per_frame_deg  # noqa: E402
 
 RESULTS_JSON = Path(__file__).parent / "results" / "joint_angles.json"
 
@@ -35,18 +35,11 @@ RESULTS_JSON = Path(__file__).parent / "results" / "joint_angles.json"
 def per_joint(session, result) -> dict[str, dict[str, float]]:
     """Mean errors per joint off the tail (degrees) and the truth's ‖θ‖ mean and standard deviation."""
     model = session.model
-    parents = np.asarray(model.parents)
-    truth = np.asarray(session.truth.rotvecs)
-    fitted = np.asarray(result.params.rotvecs)
-    true_angle = np.degrees(np.linalg.norm(truth, axis=-1))
-    angle_error = np.abs(np.degrees(np.linalg.norm(fitted, axis=-1)) - true_angle)
-    local = rotation_between_deg(fitted, truth)
-    bend = np.abs(bend_angles_deg(result.joints, parents) - bend_angles_deg(session.truth_joints, parents))
+    true_angle = np.degrees(np.linalg.norm(np.asarray(session.truth.rotvecs), axis=-1))
+    angle_error, local, bend = joint_angle_errors_per_frame_deg(session, result.params.rotvecs, result.joints)
     rows = {}
-    for j, name in enumerate(model.joint_names):
-        if name.startswith("tail") or parents[j] < 0:
-            continue
-        rows[name] = {
+    for j in body_joints(model):
+        rows[model.joint_names[j]] = {
             "true_angle_mean_deg": float(true_angle[:, j].mean()),
             "true_angle_sd_deg": float(true_angle[:, j].std()),
             "rotation_angle_error_mean_deg": float(angle_error[:, j].mean()),

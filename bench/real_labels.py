@@ -31,7 +31,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import time
 from pathlib import Path
 
@@ -223,18 +222,13 @@ def sparse_view(cameras, names, model, keymap, labels_2d, points_3d, frames, opt
     return out
 
 
-def machine() -> dict[str, str]:
-    """The machine as ``lscpu`` names it (its first lines) and the Python version: the benchmarks'
-    figures are only comparable on one machine."""
-    import subprocess
-
-    lscpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout.splitlines()[:10]
-    return {"lscpu_head": "\n".join(lscpu), "processor": platform.processor() or platform.machine(),
-            "python": platform.python_version()}
-
-
 def main() -> None:
+    import sys
+
     import armo
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from fit_accuracy import machine  # the machine as the other benchmarks record it (lscpu)
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--data", type=Path, default=DEFAULT_DATA)

@@ -12,7 +12,8 @@ if TYPE_CHECKING:
     from armo.fitting import FitResult
     from armo.synth.session import SyntheticSession
 
-__all__ = ["bend_angles_deg", "joint_angle_errors_deg", "rotation_between_deg", "score_fit"]
+__all__ = ["bend_angles_deg", "body_joints", "joint_angle_errors_deg", "joint_angle_errors_per_frame_deg", "rotation_between_deg",
+           "score_fit"]
 
 #: Frames posed at once when comparing vertices (bounds memory to a chunk of T×N×3).
 FRAME_CHUNK = 100
@@ -88,23 +89,38 @@ def bend_angles_deg(joints: np.ndarray, parents: np.ndarray) -> np.ndarray:
     return out
 
 
+def body_joints(model) -> list[int]:
+    """The joints off the tail but the root, in joint order: those whose angles the scores cover."""
+    parents = np.asarray(model.parents)
+    return [j for j, name in enumerate(model.joint_names) if not name.startswith("tail") and parents[j] >= 0]
+
+
+def joint_angle_errors_per_frame_deg(
+    session: "SyntheticSession", rotvecs: np.ndarray, joints: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(T, J) degrees each, every joint: the errors of :func:`joint_angle_errors_deg` per frame,
+    ``(‖θ‖ error, local rotation error, bend error)``; the bend error is NaN at the joints
+    without a bend (see :func:`bend_angles_deg`)."""
+    parents = np.asarray(session.model.parents)
+    truth = np.asarray(session.truth.rotvecs, dtype=np.float64)
+    fitted = np.asarray(rotvecs, dtype=np.float64)
+    angle = np.abs(np.degrees(np.linalg.norm(fitted, axis=-1) - np.linalg.norm(truth, axis=-1)))
+    local = rotation_between_deg(fitted, truth)
+    bend = np.abs(bend_angles_deg(joints, parents) - bend_angles_deg(session.truth_joints, parents))
+    return angle, local, bend
+
+
 def joint_angle_errors_deg(session: "SyntheticSession", rotvecs: np.ndarray, joints: np.ndarray) -> dict[str, float]:
     """Joint-angle errors of a fit (``rotvecs`` (T, J, 3) radians, ``joints`` (T, J, 3) metres)
-    against the truth, over the joints off the tail but the root, degrees:
+    against the truth, over the joints off the tail but the root (:func:`body_joints`), degrees:
 
     - ``rotation_angle_error_*``: ``|‖θ_fit‖ − ‖θ_true‖|``, the rotation angle that
       :meth:`armo.Results.joint_angles_deg` gives and the report plots;
     - ``local_rotation_error_*``: the angle between the fitted and the true local rotation;
     - ``bend_error_*``: of :func:`bend_angles_deg`, at the joints with one child.
     """
-    model = session.model
-    parents = np.asarray(model.parents)
-    body = [j for j, name in enumerate(model.joint_names) if not name.startswith("tail") and parents[j] >= 0]
-    truth = np.asarray(session.truth.rotvecs, dtype=np.float64)[:, body]
-    fitted = np.asarray(rotvecs, dtype=np.float64)[:, body]
-    angle = np.abs(np.degrees(np.linalg.norm(fitted, axis=-1) - np.linalg.norm(truth, axis=-1)))
-    local = rotation_between_deg(fitted, truth)
-    bend = np.abs(bend_angles_deg(joints, parents) - bend_angles_deg(session.truth_joints, parents))[:, body]
+    body = body_joints(session.model)
+    angle, local, bend = (e[:, body] for e in joint_angle_errors_per_frame_deg(session, rotvecs, joints))
     bend = bend[np.isfinite(bend)]
     return {
         "rotation_angle_error_mean_deg": float(angle.mean()),
